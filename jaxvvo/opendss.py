@@ -215,6 +215,10 @@ class OpenDSSCase:
         self.load_kvar0 = np.asarray(kvar, dtype=float)
         self.load_buses: tuple[str, ...] = tuple(buses)
         self.nodes: tuple[str, ...] = tuple(n.lower() for n in dss.Circuit.AllNodeNames())
+        dss.Vsources.First()
+        source = dss.CktElement.BusNames()[0].split(".")[0].lower()
+        #: [N] bool: the phase voltages that count for limits and VVR (every node but the source's).
+        self.monitored = np.array([n.split(".")[0] != source for n in self.nodes])
 
         self._check_devices(where)
         self._fixed_regs = self._snapshot_taps(

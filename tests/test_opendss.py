@@ -163,3 +163,9 @@ def test_bad_scenario_shapes_are_named():
         engine.solve(s._replace(load_kw=s.load_kw[:3]))
     with pytest.raises(ValueError, match="tap positions"):
         engine.solve(s._replace(taps=np.array([40])))
+
+
+def test_monitored_nodes_exclude_only_the_source():
+    engine = OpenDSSCase(get_case("builtin:ieee13"))
+    assert int(engine.monitored.sum()) == len(engine.nodes) - 3
+    assert not any(n.startswith("sourcebus.") for n, m in zip(engine.nodes, engine.monitored) if m)
