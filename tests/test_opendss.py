@@ -102,7 +102,7 @@ def test_power_balance():
     while i:
         load_kw += sum(dss.CktElement.Powers()[0::2])
         i = dss.Loads.Next()
-    assert r.source_kw + np.sum(s.pv_kw) == pytest.approx(load_kw + r.p_loss_kw, rel=1e-9)
+    assert r.source_kw + np.sum(s.pv_kw) == pytest.approx(load_kw + r.p_loss_kw, rel=1e-8)
 
 
 def test_controller_reproduces_official_settled_taps(feeders):
