@@ -1,0 +1,73 @@
+"""Robust DDPG, DDPG, SAC and DQN for Volt-VAR optimisation, as pure functions over pytrees.
+
+Each algorithm is a factory ``make_<algo>(spec, obs_dim, config) -> Agent`` of pure ``init``,
+``act`` and ``update`` functions (:mod:`agents.base`); :mod:`agents.train` runs Algorithm 1 in
+``lax.scan`` chunks, :mod:`agents.run` drives them over seeds with logs and checkpoints, and
+:mod:`agents.evaluate` runs a trained policy through an environment split. Hyperparameters are
+the paper's Table II (:mod:`agents.config`).
+"""
+
+from agents.base import Agent, Transition
+from agents.buffer import BufferState, buffer_add, buffer_add_many, buffer_init, buffer_sample
+from agents.checkpoint import CheckpointError, restore_pytree, save_pytree
+from agents.config import (
+    ALGORITHMS,
+    TABLE_COLUMNS,
+    DDPGConfig,
+    DQNConfig,
+    SACConfig,
+    get_config,
+    table_column,
+)
+from agents.ddpg import DDPGState, make_ddpg, make_robust_ddpg
+from agents.dqn import DQNState, make_dqn
+from agents.evaluate import decision_time_ms, rollout
+from agents.registry import make_agent, uses_robust_obs
+from agents.run import FitResult, fit, load_logs, logs_to_frame, restore_state
+from agents.sac import SACState, make_sac
+from agents.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
+from agents.train import TrainConfig, Trainer, TrainState, make_trainer
+
+__all__ = [
+    "ALGORITHMS",
+    "TABLE_COLUMNS",
+    "ActionSpec",
+    "Agent",
+    "BufferState",
+    "CheckpointError",
+    "DDPGConfig",
+    "DDPGState",
+    "DQNConfig",
+    "DQNState",
+    "FitResult",
+    "SACConfig",
+    "SACState",
+    "TrainConfig",
+    "TrainState",
+    "Trainer",
+    "Transition",
+    "VVOAction",
+    "action_from_unit",
+    "action_to_unit",
+    "buffer_add",
+    "buffer_add_many",
+    "buffer_init",
+    "buffer_sample",
+    "decision_time_ms",
+    "fit",
+    "get_config",
+    "load_logs",
+    "logs_to_frame",
+    "make_agent",
+    "make_ddpg",
+    "make_dqn",
+    "make_robust_ddpg",
+    "make_sac",
+    "make_trainer",
+    "restore_pytree",
+    "restore_state",
+    "rollout",
+    "save_pytree",
+    "table_column",
+    "uses_robust_obs",
+]

@@ -1,0 +1,51 @@
+"""What every agent shares: the transition record and the ``Agent`` named tuple of functions.
+
+An agent is built by a factory ``make_<algo>(spec, obs_dim, config) -> Agent`` and used through
+three pure functions over an explicit state pytree:
+
+- ``init(key) -> state``
+- ``act(key, state, obs[obs_dim], *, step=0, explore=True) -> VVOAction``: one decision for one
+  observation (vmap it for many); ``step`` is the number of environment interactions so far, for
+  exploration schedules (DQN's epsilon); ``explore`` is static (False: the deterministic policy).
+- ``update(key, state, batch: Transition[B]) -> (state, metrics)``: one gradient step on a
+  minibatch; ``metrics`` is a dict of scalars (losses, mean Q).
+- ``q(state, obs, action) -> Q``: the learned action value of an executed action (DDPG's critic,
+  SAC's smaller twin, DQN's mean over device heads), for inspection and the known-value tests.
+
+Actions are stored as the :class:`~agents.spaces.VVOAction` the environment executed, so one replay
+buffer and one historical dataset serve every algorithm; each agent encodes them for its critic.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+
+from agents.spaces import VVOAction
+
+__all__ = ["Agent", "Transition"]
+
+
+class Transition(NamedTuple):
+    """One step ``(s, a, r, s', done)``; leaves gain a leading ``[B]`` or ``[T]`` axis in batches.
+
+    ``done`` is True where the episode *terminated* at ``s'`` (no bootstrap from it); a time-limit
+    truncation is not ``done`` and ``next_obs`` is then the true last observation.
+    """
+
+    obs: jax.Array
+    action: VVOAction
+    reward: jax.Array
+    next_obs: jax.Array
+    done: jax.Array
+
+
+class Agent(NamedTuple):
+    """The pure functions of one algorithm (see the module docstring for their signatures)."""
+
+    init: Callable[[jax.Array], Any]
+    act: Callable[..., VVOAction]
+    update: Callable[[jax.Array, Any, Transition], tuple[Any, dict]]
+    q: Callable[[Any, jax.Array, VVOAction], jax.Array]

@@ -1,0 +1,85 @@
+"""Online testing: a trained agent's deterministic policy run through an environment split.
+
+:func:`rollout` is pure and jittable: ``n_steps`` decisions with ``explore=False`` (the DDPG actor
+``mu(s)``, SAC's modes and ``tanh(mean)``, DQN's greedy heads), the environment auto-resetting
+as it does in training. It returns the per-step record (actions, rewards, the ``info`` entries
+asked for) as arrays ``[T, ...]``, unreduced: the metrics table (loss mean/std, VVR Eq. 22,
+voltage extremes) is :mod:`jaxvvo.metrics`'s job. :func:`decision_time_ms` measures the paper's
+"executive time" (Table VI): milliseconds per decision of the jitted policy on one observation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agents.base import Agent
+
+__all__ = ["decision_time_ms", "rollout"]
+
+
+def rollout(
+    env,
+    env_params,
+    agent: Agent,
+    agent_state,
+    key: jax.Array,
+    n_steps: int,
+    *,
+    info_keys: Sequence[str] | None = None,
+    explore: bool = False,
+):
+    """Run the policy for ``n_steps`` (static) from a reset; returns a dict of ``[T, ...]`` arrays.
+
+    Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action),
+    ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for each ``info_keys`` entry
+    (default: every scalar entry of ``info``; name array entries such as voltages to keep them).
+    """
+    k_reset, k_run = jax.random.split(key)
+    obs, env_state = env.reset(k_reset, env_params)
+
+    def body(carry, k):
+        obs, env_state, t = carry
+        k_act, k_env = jax.random.split(k)
+        action = agent.act(k_act, agent_state, obs, step=t, explore=explore)
+        next_obs, env_state, reward, terminated, truncated, info = env.step(
+            k_env, env_state, action, env_params
+        )
+        keys = info_keys if info_keys is not None else [k for k in info if jnp.ndim(info[k]) == 0]
+        missing = [k for k in keys if k not in info]
+        if missing:
+            raise KeyError(f"rollout: info has no {missing}; it has {sorted(info)}")
+        record = {
+            "obs": obs,
+            "taps": action.taps,
+            "caps": action.caps,
+            "q": action.q,
+            "reward": reward,
+            "terminated": terminated,
+            "truncated": truncated,
+            **{f"info/{k}": info[k] for k in keys},
+        }
+        return (next_obs, env_state, t + 1), record
+
+    _, record = jax.lax.scan(body, (obs, env_state, jnp.int32(0)), jax.random.split(k_run, n_steps))
+    return record
+
+
+def decision_time_ms(agent: Agent, agent_state, obs: jax.Array, *, repeats: int = 200) -> float:
+    """Median wall-clock milliseconds of one jitted deterministic decision on ``obs[obs_dim]``.
+
+    Compilation is excluded; each call is timed to completion (``block_until_ready``), which is
+    what a controller issuing one decision per half-hour pays.
+    """
+    act = jax.jit(lambda s, o: agent.act(jax.random.PRNGKey(0), s, o, explore=False))
+    jax.block_until_ready(act(agent_state, obs))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(act(agent_state, obs))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e3)

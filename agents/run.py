@@ -1,0 +1,187 @@
+"""The thin Python loop around a :class:`~agents.train.Trainer`: seeds, progress, logs, checkpoints.
+
+:func:`fit` vmaps the trainer's pure functions over seeds, jits them once, and runs the chunks
+one after the other with a tqdm bar. After each chunk it writes that chunk's per-step logs and
+then the checkpoint of the whole training state (both atomically, see :mod:`agents.checkpoint`).
+Called again on the same folder it resumes after the last checkpointed chunk: a killed run loses
+at most the chunk in flight, which is recomputed identically, since all randomness lives in the
+checkpointed keys.
+
+A run folder holds::
+
+    run.json             what was run (algorithm, configs, seeds, sizes); checked on resume
+    checkpoint.npz       the training state of every seed after the last finished chunk
+    checkpoint.json      {"chunks_done": c, "steps_done": n, "pretrained": true}
+    logs/pretrain.npz    per-update losses of pre-training, [S, P] per entry
+    logs/chunk_00000.npz per-step logs of each chunk, [S, n] per entry
+    train_log.npz        (when finished) every chunk concatenated, [S, T] per entry
+    train_log.csv        (when finished) the same, tidy: one row per seed and step
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from agents.checkpoint import load_json, restore_pytree, save_json, save_pytree
+from agents.train import Trainer
+
+__all__ = ["FitResult", "fit", "load_logs", "logs_to_frame", "restore_state"]
+
+
+class FitResult(NamedTuple):
+    """The training state of every seed (leaves ``[S, ...]``) and the per-step logs ``[S, T]``."""
+
+    state: Any
+    logs: dict
+    finished: bool
+
+
+@functools.cache
+def _vmapped(trainer: Trainer):
+    """The trainer's functions vmapped over seeds and jitted, once per trainer (cached)."""
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
+    pretrain = jax.jit(jax.vmap(trainer.pretrain))
+    chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None, None)), donate_argnums=0)
+    return init, pretrain, chunk
+
+
+def _save_logs(path: Path, logs: dict) -> None:
+    save_pytree(path, logs)
+
+
+def load_logs(path: str | Path) -> dict:
+    """A logs ``.npz`` written by :func:`fit` as a dict of arrays (names as logged)."""
+    with np.load(path) as data:
+        return {name[5:].strip("[]'\""): data[name] for name in sorted(data.files)}
+
+
+def logs_to_frame(logs: dict):
+    """Per-step logs ``{name: [S, T]}`` as a tidy :class:`pandas.DataFrame` (seed, step, ...)."""
+    import pandas as pd
+
+    n_seeds, n_steps = next(iter(logs.values())).shape[:2]
+    frame = {
+        "seed": np.repeat(np.arange(n_seeds), n_steps),
+        "step": np.tile(np.arange(n_steps), n_seeds),
+    }
+    for name, value in logs.items():
+        if value.ndim == 2:
+            frame[name] = value.reshape(-1)
+    return pd.DataFrame(frame)
+
+
+def restore_state(trainer: Trainer, keys, env_params, out_dir, history=None):
+    """The checkpointed training state in ``out_dir`` (for evaluation or inspection)."""
+    init, _, _ = _vmapped(trainer)
+    template = jax.eval_shape(init, keys, env_params, history)
+    return restore_pytree(Path(out_dir) / "checkpoint.npz", template)
+
+
+def _check_run(out: Path, run: dict) -> None:
+    run = json.loads(json.dumps(run))
+    path = out / "run.json"
+    if not path.exists():
+        save_json(path, run)
+        return
+    old = load_json(path)
+    diff = sorted(k for k in set(old) | set(run) if old.get(k) != run.get(k))
+    if diff:
+        raise ValueError(
+            f"{path}: the folder holds a run with other settings ({', '.join(diff)}); "
+            "choose another --out folder or delete this one"
+        )
+
+
+def fit(
+    trainer: Trainer,
+    keys,
+    env_params,
+    out_dir: str | Path,
+    *,
+    history=None,
+    run_info: dict | None = None,
+    progress: bool = True,
+    max_chunks: int | None = None,
+) -> FitResult:
+    """Train one seed per key (``keys[S, ...]``) with checkpoints and logs in ``out_dir``.
+
+    ``run_info``: JSON-able description of the run (algorithm, configs), stored in ``run.json``
+    and compared on resume. ``max_chunks``: stop after that many chunks in this call (the rest
+    resumes on the next call); ``finished`` says whether the run is complete.
+    """
+    from tqdm.auto import tqdm
+
+    out = Path(out_dir)
+    cfg = trainer.config
+    keys = jnp.asarray(keys)
+    run = {
+        **(run_info or {}),
+        "n_seeds": int(keys.shape[0]),
+        "keys": np.asarray(jax.random.key_data(keys) if _typed(keys) else keys).tolist(),
+        "train_config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+        "history_transitions": None
+        if history is None
+        else int(jax.tree.leaves(history)[0].shape[0]),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    _check_run(out, run)
+    init, pretrain, chunk = _vmapped(trainer)
+    ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
+    if meta_path.exists() and ckpt.exists():
+        meta = load_json(meta_path)
+        state = restore_pytree(ckpt, jax.eval_shape(init, keys, env_params, history))
+    else:
+        state = init(keys, env_params, history)
+        if history is not None and cfg.pretrain_steps > 0:
+            state, metrics = pretrain(state)
+            _save_logs(out / "logs" / "pretrain.npz", jax.device_get(metrics))
+        meta = {"chunks_done": 0, "steps_done": 0, "pretrained": history is not None}
+        save_pytree(ckpt, state)
+        save_json(meta_path, meta)
+
+    done = meta["chunks_done"]
+    stop = cfg.n_chunks if max_chunks is None else min(cfg.n_chunks, done + max_chunks)
+    bar = tqdm(
+        total=cfg.total_steps,
+        initial=meta["steps_done"],
+        unit="step",
+        desc=f"train x{keys.shape[0]} seeds",
+        disable=not progress,
+    )
+    for c in range(done, stop):
+        n_active = min(cfg.chunk_steps, cfg.total_steps - c * cfg.chunk_steps)
+        state, logs = chunk(state, env_params, jnp.int32(n_active))
+        logs = {k: np.asarray(v)[:, :n_active] for k, v in jax.device_get(logs).items()}
+        _save_logs(out / "logs" / f"chunk_{c:05d}.npz", logs)
+        meta = {**meta, "chunks_done": c + 1, "steps_done": meta["steps_done"] + n_active}
+        save_pytree(ckpt, state)
+        save_json(meta_path, meta)
+        bar.update(n_active)
+        if "reward" in logs:
+            bar.set_postfix(reward=f"{logs['reward'].mean():.3f}")
+    bar.close()
+
+    all_logs = _gather_logs(out, meta["chunks_done"])
+    finished = meta["chunks_done"] == cfg.n_chunks
+    if finished and all_logs:
+        _save_logs(out / "train_log.npz", all_logs)
+        logs_to_frame(all_logs).to_csv(out / "train_log.csv", index=False)
+    return FitResult(state=state, logs=all_logs, finished=finished)
+
+
+def _typed(keys) -> bool:
+    return jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
+
+
+def _gather_logs(out: Path, n_chunks: int) -> dict:
+    parts = [load_logs(out / "logs" / f"chunk_{c:05d}.npz") for c in range(n_chunks)]
+    if not parts:
+        return {}
+    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}

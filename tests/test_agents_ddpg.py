@@ -1,0 +1,124 @@
+"""DDPG and robust DDPG: the update against Eqs. (16)-(21) by hand, and probe values."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from agents.config import get_config
+from agents.ddpg import make_ddpg, make_robust_ddpg
+from agents.networks import MLP
+from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
+from agents.spaces import action_to_unit
+from agents.train import offline_updates
+
+CFG = get_config("ddpg", "ieee13")
+# One agent for every test here: TwoStep and TargetAction share the 13-bus action spec and a
+# two-dimensional observation, so each jitted function compiles once for the whole module.
+AGENT = make_ddpg(TwoStep().action_spec, 2, CFG)
+INIT = jax.jit(AGENT.init)
+UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
+
+
+def _trained(env, n_updates=3000):
+    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
+    state, _ = UPDATES(
+        AGENT, INIT(jax.random.PRNGKey(0)), data, jax.random.PRNGKey(2), n_updates, 64
+    )
+    return state, data
+
+
+def test_one_update_is_eqs_16_to_21():
+    env = TwoStep()
+    spec, nd = env.action_spec, env.action_spec.n_discrete
+    state = INIT(jax.random.PRNGKey(0))
+    batch = random_transitions(env, jax.random.PRNGKey(1), CFG.batch_size)
+    new, metrics = jax.jit(AGENT.update)(jax.random.PRNGKey(2), state, batch)
+
+    actor = MLP(CFG.hidden, CFG.hidden_activations, spec.n_devices)
+    critic = MLP(CFG.hidden, CFG.hidden_activations, 1)
+
+    def mu(params, s):
+        z = actor.apply(params, s)
+        return jnp.concatenate([jax.nn.sigmoid(z[:, :nd]), jnp.tanh(z[:, nd:])], axis=1)
+
+    def q(params, s, a):
+        return critic.apply(params, jnp.concatenate([s, a], axis=1))[:, 0]
+
+    @jax.jit
+    def by_hand(state, new, batch):
+        a = jnp.concatenate(action_to_unit(spec, batch.action), axis=1)
+        y = batch.reward + CFG.gamma * (1 - batch.done) * q(
+            state.critic_target, batch.next_obs, mu(state.actor_target, batch.next_obs)
+        )  # Eq. (17) with the target networks
+        loss = jnp.mean((q(state.critic, batch.obs, a) - y) ** 2)  # Eq. (16)
+        # the actor's objective is evaluated with the updated critic, Eq. (19)
+        actor_obj = -jnp.mean(q(new.critic, batch.obs, mu(state.actor, batch.obs)))
+        # Eq. (21): targets move by tau towards the new online parameters
+        soft = [
+            jax.tree_util.tree_map(lambda o, t: CFG.tau * o + (1 - CFG.tau) * t, on, old)
+            for on, old in ((new.critic, state.critic_target), (new.actor, state.actor_target))
+        ]
+        return loss, actor_obj, soft
+
+    loss, actor_obj, (critic_t, actor_t) = by_hand(state, new, batch)
+    np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=1e-5)
+    np.testing.assert_allclose(metrics["actor_loss"], actor_obj, rtol=1e-5)
+    for got, want in ((new.critic_target, critic_t), (new.actor_target, actor_t)):
+        for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
+            np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-7)
+    assert int(new.step) == 1
+
+
+def test_critic_learns_the_two_step_values():
+    # Q(s0, a) = gamma * 1, Q(s1, a) = 1 for every action
+    env = TwoStep()
+    state, _ = _trained(env)
+    qs = np.asarray(two_step_q(AGENT, state, env.action_spec))
+    for t, value in ((0, CFG.gamma), (1, 1.0)):
+        assert abs(qs[t].mean() - value) < 0.03, (t, qs[t].mean())
+        assert np.abs(qs[t] - value).max() < 0.08
+
+
+def test_actor_finds_the_best_hybrid_action():
+    # reward 0 at an observation-dependent tap, capacitor pattern and inverter Q; random ~ -2.5
+    env = TargetAction()
+    state, data = _trained(env)
+    assert float(data.reward.mean()) < -2.0
+    score = greedy_score(env, AGENT, state)
+    assert score["reward"] > -0.6, score
+    assert score["tap_error"] < 1.0 and score["q_error"] < 0.15, score
+
+
+def test_exploration_noise_is_gaussian_in_the_head_range():
+    state = INIT(jax.random.PRNGKey(0))
+    obs = jnp.array([1.0, 0.0])
+
+    @jax.jit
+    def draws(state):
+        base = AGENT.act(jax.random.PRNGKey(0), state, obs, explore=False)
+        keys = jax.random.split(jax.random.PRNGKey(1), 20_000)
+        return base, jax.vmap(lambda k: AGENT.act(k, state, obs))(keys)
+
+    base, noisy = jax.device_get(draws(state))
+    # inverter heads start near tanh(0) = 0, far from the clip: q - q0 ~ N(0, noise^2)
+    dev = noisy.q - base.q[None]
+    np.testing.assert_allclose(dev.std(axis=0), CFG.noise, rtol=0.03)
+    np.testing.assert_allclose(dev.mean(axis=0), 0.0, atol=5 * CFG.noise / np.sqrt(20_000))
+    # tap heads near sigmoid(0) = 0.5 -> 16; noise 0.07 on [0, 1] is 2.24 positions
+    np.testing.assert_allclose(noisy.taps.astype(float).std(), 32 * CFG.noise, rtol=0.05)
+
+
+def test_robust_ddpg_is_ddpg_on_the_adversarial_state():
+    env = TwoStep()
+    with pytest.raises(ValueError, match="robust=True"):
+        make_robust_ddpg(env.action_spec, 6, CFG)
+    robust = get_config("robust_ddpg", "ieee13")
+    # same learner, wider observation: [s, y_L, y_U]
+    agent = make_robust_ddpg(env.action_spec, 6, robust)
+    state = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
+    assert state.actor["params"]["Dense_0"]["kernel"].shape == (6, 30)
+    assert state.critic["params"]["Dense_0"]["kernel"].shape == (6 + 6, 30)
+    assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(
+        jax.eval_shape(make_ddpg(env.action_spec, 6, robust).init, jax.random.PRNGKey(0))
+    )

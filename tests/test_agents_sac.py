@@ -1,0 +1,104 @@
+"""SAC with per-device heads: sampling, log-densities, soft values on probes."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats
+
+from agents.config import get_config
+from agents.losses import squashed_gaussian
+from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
+from agents.sac import make_sac
+from agents.train import offline_updates
+
+CFG = get_config("sac", "ieee13")
+AGENT = make_sac(TwoStep().action_spec, 2, CFG)
+INIT = jax.jit(AGENT.init)
+UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
+
+
+def _trained(env, n_updates=2000):
+    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
+    state, metrics = UPDATES(
+        AGENT, INIT(jax.random.PRNGKey(0)), data, jax.random.PRNGKey(2), n_updates, 64
+    )
+    return state, metrics
+
+
+def test_squashed_gaussian_density_is_the_change_of_variables():
+    mean, log_std = jnp.array([0.3, -1.0, 2.0]), jnp.array([-0.5, 0.2, -1.0])
+    q, logp = squashed_gaussian(jax.random.PRNGKey(0), mean, log_std)
+    u = np.arctanh(np.asarray(q, np.float64))
+    by_hand = stats.norm.logpdf(u, mean, np.exp(log_std)) - np.log(1 - np.tanh(u) ** 2)
+    np.testing.assert_allclose(logp, by_hand.sum(), rtol=1e-6)
+
+
+def test_policy_samples_follow_its_own_distribution():
+    state = INIT(jax.random.PRNGKey(0))
+    # push the tap logits away from uniform so a wrong sampler would show
+    logits = state.actor["params"]["Dense_3"]["bias"]
+    state = state.replace(
+        actor={
+            "params": {
+                **state.actor["params"],
+                "Dense_3": {
+                    **state.actor["params"]["Dense_3"],
+                    "bias": logits.at[:33].set(jnp.linspace(-2, 2, 33, dtype=logits.dtype)),
+                },
+            }
+        }
+    )
+    obs = jnp.array([0.0, 1.0])
+
+    @jax.jit
+    def draws(state):
+        keys = jax.random.split(jax.random.PRNGKey(1), 20_000)
+        return jax.vmap(lambda k: AGENT.act(k, state, obs))(keys).taps[:, 0]
+
+    taps = np.asarray(draws(state))
+    z = AGENT_LOGITS(state, obs)[:33]
+    p = np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+    counts = np.bincount(taps, minlength=33)
+    chi2 = ((counts - 20_000 * p) ** 2 / (20_000 * p)).sum()
+    assert chi2 < stats.chi2.ppf(0.999, 32), chi2
+
+
+@jax.jit
+def AGENT_LOGITS(state, obs):
+    from agents.networks import MLP
+
+    return MLP(CFG.hidden, CFG.hidden_activations, 33 + 2 + 2 + 6).apply(state.actor, obs)
+
+
+def test_soft_q_values_on_two_steps():
+    # Q(s1, a) = 1 (terminal); Q(s0, a) = gamma (1 + alpha H(pi(.|s1))): the soft value of s1
+    # is its reward plus the temperature times the policy's entropy there.
+    env = TwoStep()
+    state, _ = _trained(env)
+    qs = np.asarray(two_step_q(AGENT, state, env.action_spec))
+    assert abs(qs[1].mean() - 1.0) < 0.05, qs[1].mean()
+
+    @jax.jit
+    def entropy_at_s1(state):
+        # discrete heads exactly, inverter heads by Monte Carlo on -log pi
+        z = AGENT_LOGITS(state, jnp.array([0.0, 1.0]))
+        h = 0.0
+        for lo, hi in ((0, 33), (33, 35), (35, 37)):
+            lp = jax.nn.log_softmax(z[lo:hi])
+            h -= jnp.sum(jnp.exp(lp) * lp)
+        mean, log_std = z[37:40], jnp.clip(z[40:43], -5.0, 2.0)
+        keys = jax.random.split(jax.random.PRNGKey(7), 20_000)
+        logp = jax.vmap(lambda k: squashed_gaussian(k, mean, log_std)[1])(keys)
+        return h - jnp.mean(logp)
+
+    expected = CFG.gamma * (1.0 + CFG.alpha * float(entropy_at_s1(state)))
+    assert abs(qs[0].mean() - expected) < 0.08, (qs[0].mean(), expected)
+    assert expected > CFG.gamma + 0.5  # the entropy term is really there
+
+
+def test_actor_finds_the_best_hybrid_action():
+    env = TargetAction()
+    state, _ = _trained(env)
+    score = greedy_score(env, AGENT, state)
+    assert score["reward"] > -1.0, score
+    assert score["cap_accuracy"] > 0.9 and score["q_error"] < 0.15, score
