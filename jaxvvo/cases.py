@@ -8,7 +8,13 @@ them, and the power-flow surrogate is built from that compiled circuit.
 The paper's cases (Section IV.A, Table I):
 
 * ``ieee13``: PV units at 634, 680 and 684; the three single-phase regulators ``reg1..reg3`` are
-  one ganged unit (one tap for all three phases); the two capacitors are switched as units.
+  merged into one ganged unit (the paper: "merged into a single unit that adjusts the tap
+  positions"): they are replaced by one three-phase wye-wye regulator ``reg1abc`` with the same
+  per-phase rating and impedance (3 x 1666 kVA, 2.4 kV per phase, X 0.01 %, load loss 0.01 %),
+  controlled by one RegControl with the feeder's settings (122 V, band 2, PT 20, CT 700 A,
+  R 3, X 9) watching phase a, so that the historical controller and the agent move the same
+  single tap. At equal taps the ganged case and the feeder give the same voltages (a test
+  checks this). The two capacitors are switched as units.
   The paper quotes "100 kVar and 150 kVar" for them, which matches neither published bank
   (Cap1 is 600 kvar three-phase at 675, i.e. 200 kvar per phase; Cap2 is 100 kvar on phase c of
   611). We read the sentence as describing the switching (each bank is one on/off device, Cap1
@@ -174,16 +180,29 @@ def _pv(bus: str) -> PVUnit:
     return PVUnit(name=f"pv_{bus}".lower(), bus=bus)
 
 
+#: The 13-node feeder's three single-phase regulators merged into one ganged three-phase unit.
+_IEEE13_GANG_REG = (
+    *(f"Transformer.reg{k}.enabled=no" for k in (1, 2, 3)),
+    *(f"RegControl.reg{k}.enabled=no" for k in (1, 2, 3)),
+    f"New Transformer.reg1abc phases=3 windings=2 buses=[650 rg60] conns=[wye wye] "
+    f"kvs=[{2.4 * math.sqrt(3):.12g} {2.4 * math.sqrt(3):.12g}] kvas=[4998 4998] XHL=0.01 "
+    "%LoadLoss=0.01",
+    "New RegControl.reg1abc transformer=reg1abc winding=2 vreg=122 band=2 ptratio=20 ctprim=700 "
+    "R=3 X=9",
+)
+
 IEEE13 = VVOCase(
     name="ieee13",
     feeder="ieee13",
     pvs=tuple(_pv(b) for b in ("634", "680", "684")),
-    regulators=(RegulatorGroup("reg1", ("reg1", "reg2", "reg3")),),
+    regulators=(RegulatorGroup("reg1", ("reg1abc",)),),
     capacitors=(CapacitorUnit("cap1", ("cap1",)), CapacitorUnit("cap2", ("cap2",))),
     counts=FeederCounts(loads=9, regulators=1, capacitors=2, inverters=3),
+    modifications=_IEEE13_GANG_REG,
     description=(
         "IEEE 13-node feeder with PV at 634, 680, 684; the three single-phase regulators at 650 "
-        "ganged into one unit; Cap1 (600 kvar, 675) and Cap2 (100 kvar, 611.3) each one switch."
+        "merged into one ganged three-phase unit; Cap1 (600 kvar, 675) and Cap2 (100 kvar, "
+        "611.3) each one switch."
     ),
 )
 

@@ -203,6 +203,9 @@ class OpenDSSCase:
         _run(dss, "Set ControlMode=OFF", where)
         _run(dss, f"Set Tolerance={tolerance:g} MaxIterations={max_iterations:d}", where)
         _run(dss, f"Set MaxControlIter={max_control_iterations:d}", where)
+        # A first solve rebuilds the bus list after the modifications (disabled elements can
+        # reorder it), so the node order read below is the one every later solve reports.
+        self._solve()
 
         self.loads: tuple[str, ...] = tuple(_iterate(dss.Loads))
         kw, kvar, buses = [], [], []

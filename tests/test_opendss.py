@@ -113,7 +113,8 @@ def test_controller_reproduces_official_settled_taps(feeders):
         official.Transformers.Name(t)
         official.Transformers.Wdg(2)
         settled.append(round((official.Transformers.Tap() - 0.9) / 0.00625))
-    engine = OpenDSSCase("ieee13")
+    engine = OpenDSSCase(str(feeders / "13Bus" / "IEEE13Nodeckt.dss"))  # the feeder's own
+    assert [g.transformers for g in engine.case.regulators] == [("reg1",), ("reg2",), ("reg3",)]
     out = engine.solve_controlled(engine.default_scenario(), start="neutral")
     assert out.result.converged
     assert out.transformer_taps.tolist() == settled == [25, 22, 25]
@@ -169,3 +170,31 @@ def test_monitored_nodes_exclude_only_the_source():
     engine = OpenDSSCase(get_case("builtin:ieee13"))
     assert int(engine.monitored.sum()) == len(engine.nodes) - 3
     assert not any(n.startswith("sourcebus.") for n, m in zip(engine.nodes, engine.monitored) if m)
+
+
+def test_ganged_ieee13_regulator_equals_the_three_single_phase_units():
+    ganged = OpenDSSCase(get_case("builtin:ieee13"))
+    feeder = OpenDSSCase(get_case_from_builtin_feeder())
+    assert set(ganged.nodes) == set(feeder.nodes)  # same nodes; OpenDSS orders buses by element
+    order = [feeder.nodes.index(n) for n in ganged.nodes]
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        s = _random_scenario(ganged, rng)
+        tap = int(s.taps[0])
+        a = ganged.solve(s)
+        b = feeder.solve(s._replace(taps=np.array([tap, tap, tap])))
+        assert a.converged and b.converged
+        np.testing.assert_allclose(a.vpu, b.vpu[order], rtol=0, atol=1e-8)
+        assert a.p_loss_kw == pytest.approx(b.p_loss_kw, rel=1e-8)
+    out = ganged.solve_controlled(ganged.default_scenario(), start="neutral")
+    assert out.result.converged and out.transformer_taps.tolist() == out.taps.tolist()
+
+
+def get_case_from_builtin_feeder():
+    """The built-in 13-node feeder as it is (three single-phase regulators), with the case's PV."""
+    from dataclasses import replace
+
+    from jaxvvo.cases import case_from_feeder
+
+    generic = case_from_feeder("builtin:ieee13")
+    return replace(generic, pvs=get_case("ieee13").pvs, capacitors=get_case("ieee13").capacitors)
