@@ -1,0 +1,268 @@
+"""The VVO environment, functional and vmappable (gymnax-style, no gymnax dependency).
+
+One step is one half-hour: apply the action (:class:`VVOAction`: taps, capacitor states and
+inverter Q fractions), solve the power flow with the actual loads and PV of that half-hour,
+compute the reward (Eq. 11, :mod:`jaxvvo.env_reward`), move to the next half-hour. Episodes last
+``episode_length`` steps (default one day, 48) and start at random days of the chosen split;
+``step`` resets by itself where an episode ended (the returned ``obs`` is then the new episode's
+first, ``info['final_obs']`` the one the step reached).
+
+    >>> engine = OpenDSSCase("ieee13")
+    >>> env = make_env(engine)                                  # static, hashable
+    >>> params = make_params(env, engine, case_series, split="train", observe="actual")
+    >>> obs, state = env.reset(key, params)
+    >>> obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
+    >>> jax.vmap(env.step, in_axes=(0, 0, 0, None))(keys, states, actions, params)
+
+``reset(key, params) -> (obs, state)`` and ``step(key, state, action, params)`` are pure and
+jittable, and vmap over keys, states and actions and over :class:`EnvParams`. The observation
+(layout and normalisation) is documented in :mod:`jaxvvo.env_obs`; the action in
+:mod:`jaxvvo.env_spaces`; the step's pieces in :mod:`jaxvvo.env_core`, shared with the OpenDSS
+twin :class:`jaxvvo.env_twin.OpenDSSVVOEnv`.
+
+``info``: ``reward``, ``loss_cost``, ``violation_cost``, ``switching_cost`` ($, before the
+reward scale), ``switchings``, ``p_loss_kw``, ``v_min``, ``v_max``, ``v_mean`` (monitored phase
+voltages, pu), ``n_violations``, ``converged`` (power-flow status), ``pf_iterations``,
+``pf_residual``, ``t`` (the row controlled), and ``final_obs``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxvvo.env_core import (
+    EnvParams,
+    EnvState,
+    EnvStatic,
+    PhysicsResult,
+    auto_reset,
+    observation,
+    pre_physics,
+    reset_state,
+    transition,
+)
+from jaxvvo.env_obs import EnvSeries, ObsLayout, build_series, make_layout
+from jaxvvo.env_reward import Costs, make_costs
+from jaxvvo.env_spaces import (
+    ActionSpec,
+    VVOAction,
+    action_from_box,
+    action_from_unit,
+    action_to_box,
+    action_to_unit,
+)
+
+__all__ = [
+    "ActionSpec",
+    "Costs",
+    "EnvParams",
+    "EnvSeries",
+    "EnvState",
+    "ObsLayout",
+    "PhysicsResult",
+    "VVOAction",
+    "VVOEnv",
+    "action_from_box",
+    "action_from_unit",
+    "action_to_box",
+    "action_to_unit",
+    "make_costs",
+    "make_env",
+    "make_params",
+    "split_rows",
+    "surrogate_physics",
+]
+
+Physics = Callable[[Any, Any], PhysicsResult]
+
+
+@dataclass(frozen=True, eq=False)
+class VVOEnv(EnvStatic):
+    """The functional VVO environment of one case (static; hashed by identity).
+
+    Attributes (beyond :class:`~jaxvvo.env_core.EnvStatic`):
+      physics: ``physics(network, scenario) -> PhysicsResult``, jittable and vmappable; the
+        network is ``params.network``. :func:`make_env` puts the JAX power flow here.
+    """
+
+    physics: Physics | None = None
+
+    @property
+    def action_spec(self) -> ActionSpec:
+        return self.spec
+
+    def reset(self, key, params: EnvParams):
+        """``(obs[obs_dim], state)`` of a fresh episode at a random day of the split."""
+        state = reset_state(self, key, params)
+        return observation(self, params, state), state
+
+    def step(self, key, state: EnvState, action: VVOAction, params: EnvParams):
+        """``(obs, state, reward, terminated, truncated, info)``, resetting where it ended."""
+        if self.physics is None:
+            raise ValueError("this VVOEnv has no physics (make_env(..., physics=...))")
+        scenario = pre_physics(self, params, state, action)
+        result = self.physics(params.network, scenario)
+        final_obs, next_state, reward, terminated, truncated, info = transition(
+            self, params, state, scenario, result
+        )
+        obs, state = auto_reset(
+            self, key, params, next_state, final_obs, jnp.logical_or(terminated, truncated)
+        )
+        return obs, state, reward, terminated, truncated, info
+
+
+def surrogate_physics(engine) -> tuple[Physics, Any]:
+    """The JAX power flow of a compiled case: ``(physics, network)``.
+
+    ``physics(network, scenario)`` solves one :class:`~jaxvvo.opendss.Scenario` with
+    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.cases.TapRange`).
+    """
+    import powerflow
+
+    network = powerflow.from_opendss(engine)
+    taps = engine.case.taps
+
+    def physics(net, scenario) -> PhysicsResult:
+        dtype = jnp.asarray(scenario.load_kw).dtype
+        injections = powerflow.Injections(
+            load_kw=scenario.load_kw,
+            load_kvar=scenario.load_kvar,
+            pv_kw=scenario.pv_kw,
+            pv_kvar=scenario.pv_kvar,
+        )
+        controls = powerflow.Controls(
+            tap_ratio=taps.ratio_min + jnp.asarray(scenario.taps, dtype) * taps.step,
+            cap_on=jnp.asarray(scenario.caps, dtype),
+        )
+        r = powerflow.solve(net, injections, controls)
+        return PhysicsResult(
+            vpu=r.vpu,
+            p_loss_kw=r.p_loss_kw,
+            converged=r.converged,
+            iterations=r.iterations,
+            residual=r.residual,
+        )
+
+    return physics, network
+
+
+def make_env(
+    engine,
+    *,
+    robust: bool = False,
+    episode_length: int = 48,
+    physics: Physics | str | None = "surrogate",
+    terminate_on_failure: bool = False,
+    obs_dtype=jnp.float32,
+) -> VVOEnv:
+    """The environment of a compiled case (:class:`~jaxvvo.opendss.OpenDSSCase`).
+
+    Args:
+      robust: append the EnbPI bounds to the observation (the paper's ``s_adv``, Eq. 15).
+      episode_length: half-hours per episode.
+      physics: ``"surrogate"`` (the JAX power flow; build its network with :func:`make_params`),
+        a callable ``physics(network, scenario) -> PhysicsResult``, or ``None`` (no physics: for
+        the OpenDSS twin, which brings its own).
+      terminate_on_failure: end the episode where the power flow fails (it is always penalised).
+      obs_dtype: dtype of observations and rewards (float32 for the agents).
+    """
+    if episode_length < 1:
+        raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+    if physics == "surrogate":
+        physics, _ = _surrogate_cached(engine)
+    return VVOEnv(
+        spec=ActionSpec.from_case(engine.case),
+        layout=make_layout(engine, robust=robust),
+        monitored=np.asarray(engine.monitored, dtype=bool),
+        episode_length=episode_length,
+        terminate_on_failure=terminate_on_failure,
+        obs_dtype=obs_dtype,
+        physics=physics,
+    )
+
+
+_SURROGATES: dict[int, tuple[Physics, Any]] = {}
+
+
+def _surrogate_cached(engine):
+    key = id(engine)
+    if key not in _SURROGATES:
+        _SURROGATES[key] = surrogate_physics(engine)
+    return _SURROGATES[key]
+
+
+def split_rows(data, split) -> tuple[int, int]:
+    """The half-open row range of ``split`` in a case series: a name (``"history"``,
+    ``"train"``, ``"test"``, ``"all"``) looked up on the series, or a ``(start, stop)`` pair,
+    ``range`` or ``slice``."""
+    total = len(np.asarray(data.time))
+    if isinstance(split, str):
+        if split == "all":
+            return 0, total
+        ranges = getattr(data, "splits", None)
+        value = ranges.get(split) if isinstance(ranges, dict) else getattr(data, split, None)
+        if value is None:
+            raise ValueError(f"the series has no split {split!r}")
+        split = value
+    if isinstance(split, slice):
+        split = range(*split.indices(total))
+    if isinstance(split, range):
+        return int(split.start), int(split.stop)
+    start, stop = split
+    return int(start), int(stop)
+
+
+def make_params(
+    env: VVOEnv,
+    engine,
+    data,
+    *,
+    split="train",
+    observe: str = "forecast",
+    costs: Costs | None = None,
+    taps_prev=None,
+    caps_prev=None,
+    network=None,
+    dtype=None,
+) -> EnvParams:
+    """The numeric parameters of ``env`` on one split of a case series.
+
+    Args:
+      data: the case's ``CaseSeries`` (:mod:`jaxvvo.data`), or anything with its fields.
+      split: see :func:`split_rows`.
+      observe: ``"forecast"`` (online testing) or ``"actual"`` (offline training).
+      costs: reward weights (default: the paper's, :func:`~jaxvvo.env_reward.make_costs`, with the
+        case's voltage limits).
+      taps_prev, caps_prev: [T, R] / [T, C] settings in force before each row of ``data``, where
+        episodes starting there begin (e.g. the historical dataset's previous half-hour,
+        :func:`jaxvvo.dataset.settings_before`); default the case's compiled settings.
+      network: the physics' numeric parameters; default the JAX power flow's network of
+        ``engine`` when ``env`` uses the surrogate, else ``None``.
+      dtype: float dtype of the series (default JAX's default float).
+    """
+    series = build_series(
+        env.layout,
+        engine,
+        data,
+        split_rows(data, split),
+        episode_length=env.episode_length,
+        observe=observe,
+        taps_prev=taps_prev,
+        caps_prev=caps_prev,
+        dtype=dtype,
+    )
+    case = engine.case
+    if costs is None:
+        costs = make_costs(v_min=case.v_min, v_max=case.v_max, dtype=dtype)
+    if network is None and env.physics is not None and id(engine) in _SURROGATES:
+        physics, net = _SURROGATES[id(engine)]
+        if physics is env.physics:
+            network = net
+    kva = jnp.asarray([pv.kva_rated for pv in case.pvs], dtype=series.pv_kw.dtype)
+    return EnvParams(series=series, costs=costs, pv_kva=kva, network=network)
