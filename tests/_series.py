@@ -22,7 +22,7 @@ class SyntheticSeries(NamedTuple):
     splits: dict
 
 
-def synthetic_series(engine, days: int = 6, seed: int = 0) -> SyntheticSeries:
+def synthetic_series(engine, days: int = 10, seed: int = 0) -> SyntheticSeries:
     """Half-hourly loads (snapshot x a daily shape x noise) and PV (a bell from 6 h to 18 h, up
     to the 500 kW rating), forecasts with 5 % noise and +-10 % bounds; starts on a Monday."""
     rng = np.random.default_rng(seed)
