@@ -1,0 +1,182 @@
+"""The functional environment: reset, auto-reset, jit and vmap, failed power flows.
+
+These tests check the environment's mechanics with a small linear stand-in for the physics (the
+JAX power flow is checked against OpenDSS in test_env_surrogate.py); the reward and observation
+code they run is the one checked by hand in test_env_reward.py and test_env_obs.py.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from _series import synthetic_series
+from jaxvvo.env import EnvParams, PhysicsResult, VVOAction, make_costs, make_env, make_params
+from jaxvvo.env_core import observation, reset_state
+from jaxvvo.opendss import OpenDSSCase
+
+
+def linear_physics(net, sc):
+    """Voltages linear in the injections and the tap, loss quadratic in the net load; 'fails'
+    (NaN, not converged) where the net load exceeds ``net['fail_kw']``."""
+    ratio = 1.0 + (sc.taps[0] - 16) * 0.00625
+    inj = jnp.concatenate([sc.load_kw, sc.load_kvar, sc.pv_kw, sc.pv_kvar])
+    vpu = ratio * (1.0 + net["k"] @ inj) + net["kc"] @ sc.caps.astype(inj.dtype)
+    net_kw = jnp.sum(sc.load_kw) - jnp.sum(sc.pv_kw)
+    ok = net_kw < net["fail_kw"]
+    return PhysicsResult(
+        vpu=jnp.where(ok, vpu, jnp.nan),
+        p_loss_kw=jnp.where(ok, 1e-5 * net_kw**2, jnp.nan),
+        converged=ok,
+        iterations=jnp.int32(3),
+        residual=jnp.where(ok, 1e-12, jnp.nan),
+    )
+
+
+@pytest.fixture(scope="module")
+def setup():
+    engine = OpenDSSCase("builtin:ieee13")
+    data = synthetic_series(engine)
+    n, L, G = len(engine.nodes), len(engine.loads), len(engine.pvs)
+    rng = np.random.default_rng(0)
+    net = {
+        "k": jnp.asarray(rng.uniform(-1, 1, (n, 2 * L + 2 * G)) * 2e-5),
+        "kc": jnp.asarray(rng.uniform(0, 0.01, (n, 2))),
+        "fail_kw": jnp.asarray(1e9),
+    }
+    env = make_env(engine, physics=linear_physics, episode_length=6, obs_dtype=jnp.float64)
+    params = make_params(env, engine, data, split="train", observe="actual", network=net)
+    return engine, env, params
+
+
+@pytest.fixture(scope="module")
+def jitted(setup):
+    """One compiled function per use (compiles dominate these tests on a busy 2-core machine)."""
+    _, env, _ = setup
+    return {
+        "reset": jax.jit(env.reset),
+        "step": jax.jit(env.step),
+        "vreset": jax.jit(jax.vmap(env.reset, in_axes=(0, None))),
+        "vstep": jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None))),
+    }
+
+
+def _keys(seed, n):
+    return jax.random.split(jax.random.key(seed), n)
+
+
+def _actions(seed, n, spec):
+    rng = np.random.default_rng(seed)
+    return VVOAction(
+        taps=rng.integers(0, 33, (n, spec.n_regulators)).astype(np.int32),
+        caps=rng.integers(0, 2, (n, spec.n_capacitors)).astype(np.int32),
+        q=rng.uniform(-1, 1, (n, spec.n_inverters)),
+    )
+
+
+def _at(tree, *i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def test_reset_shapes_and_start_days(setup, jitted):
+    _, env, params = setup
+    obs, state = jitted["reset"](jax.random.key(0), params)
+    assert obs.shape == (env.obs_dim,) and obs.dtype == jnp.float64
+    assert np.all(np.isfinite(obs))
+    starts = np.asarray(params.series.starts)[: int(params.series.n_starts)]
+    ts = jitted["vreset"](_keys(1, 64), params)[1].t
+    assert set(np.asarray(ts).tolist()) == set(starts.tolist())  # every day of the split, no other
+    np.testing.assert_array_equal(state.taps, params.series.taps_prev[state.t])
+    assert int(state.step) == 0 and np.all(np.asarray(state.pv_kvar) == 0)
+
+
+def test_auto_reset_at_the_end_of_an_episode(setup, jitted):
+    _, env, params = setup
+    obs, state = jitted["reset"](jax.random.key(2), params)
+    t0 = int(state.t)
+    actions = _actions(3, 6, env.spec)
+    keys = _keys(10, 6)
+    for i in range(6):
+        a = _at(actions, i)
+        obs, state, reward, terminated, truncated, info = jitted["step"](keys[i], state, a, params)
+        assert not bool(terminated) and bool(truncated) == (i == 5)
+        assert int(info["t"]) == t0 + i
+    # The observation the last step reached (before the reset) is in info; obs is the new episode's.
+    fresh = reset_state(env, None, params, start=state.t)
+    assert int(state.step) == 0 and int(state.t) in np.asarray(params.series.starts).tolist()
+    np.testing.assert_array_equal(state.taps, fresh.taps)
+    np.testing.assert_allclose(obs, jax.jit(observation, static_argnums=0)(env, params, fresh), rtol=0, atol=0)
+    sl = env.layout.slices()
+    np.testing.assert_allclose(info["final_obs"][sl["taps"]], (np.asarray(a.taps) - 16) / 16)
+    assert float(info["final_obs"][sl["time"]][1]) == pytest.approx(np.cos(2 * np.pi * 6 / 48))
+
+
+def test_vmapped_environments_are_independent(setup, jitted):
+    _, env, params = setup
+    n, steps = 6, 8  # crosses an episode end (length 6)
+    keys, step_keys = _keys(4, n), _keys(5, n)
+    actions = _actions(5, n * steps, env.spec)
+    actions = jax.tree_util.tree_map(lambda x: x.reshape(n, steps, *x.shape[1:]), actions)
+    obs_b, state_b = jitted["vreset"](keys, params)
+    out_b = []
+    for i in range(steps):
+        a = jax.tree_util.tree_map(lambda x: x[:, i], actions)
+        obs_b, state_b, r, term, trunc, info = jitted["vstep"](step_keys, state_b, a, params)
+        out_b.append((obs_b, r))
+    for e in range(n):
+        obs, state = jitted["reset"](keys[e], params)
+        for i in range(steps):
+            obs, state, r, *_ = jitted["step"](step_keys[e], state, _at(actions, e, i), params)
+            np.testing.assert_allclose(out_b[i][0][e], obs, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(out_b[i][1][e], r, rtol=1e-12, atol=1e-12)
+
+
+def test_vmap_over_params_and_lax_scan_rollout(setup):
+    _, env, params = setup
+    doubled = params._replace(costs=params.costs._replace(c_v=2.0 * params.costs.c_v, c_p=2.0 * params.costs.c_p, c_u=2.0 * params.costs.c_u))
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), params, doubled)
+    actions = _actions(6, 20, env.spec)
+
+    def rollout(p):
+        obs, state = env.reset(jax.random.key(7), p)
+
+        def body(carry, xs):
+            state = carry
+            key, a = xs
+            obs, state, r, term, trunc, info = env.step(key, state, a, p)
+            return state, (r, info["n_violations"], trunc)
+
+        keys = _keys(8, 20)
+        return jax.lax.scan(body, state, (keys, actions))[1]
+
+    r, n_viol, trunc = jax.jit(jax.vmap(rollout))(both)
+    np.testing.assert_allclose(r[1], 2.0 * r[0], rtol=1e-12)
+    np.testing.assert_array_equal(n_viol[0], n_viol[1])
+    assert np.asarray(trunc[0]).tolist() == ([False] * 5 + [True]) * 3 + [False] * 2
+
+
+def test_failed_power_flow_is_flagged_and_penalised(setup, jitted):
+    engine, env, params = setup
+    failing = params._replace(network={**params.network, "fail_kw": jnp.asarray(-1e9)})
+    obs, state = jitted["reset"](jax.random.key(9), failing)
+    a = _at(_actions(1, 1, env.spec), 0)._replace(taps=state.taps, caps=state.caps)  # no switching
+    obs, state2, r, term, trunc, info = jitted["step"](jax.random.key(0), state, a, failing)
+    assert not bool(info["converged"]) and not bool(term)
+    n_mon = int(np.sum(engine.monitored))
+    assert int(info["n_violations"]) == n_mon and float(r) == pytest.approx(-5.0 * n_mon)
+    scalars = {k: v for k, v in info.items() if k != "final_obs"}
+    assert all(np.all(np.isfinite(np.asarray(v, float))) for k, v in scalars.items() if k != "pf_residual")
+    assert np.all(np.isfinite(obs))
+    ending = make_env(engine, physics=linear_physics, episode_length=6, terminate_on_failure=True)
+    out = jax.jit(ending.step)(jax.random.key(0), state, a, failing)
+    assert bool(out[3]) and int(out[1].step) == 0  # terminated, and reset
+
+
+def test_custom_costs_reach_the_reward(setup, jitted):
+    engine, env, params = setup
+    free = params._replace(costs=make_costs(c_p=0.0, c_v=0.0, c_u=1.0, scale=1.0))
+    obs, state = jitted["reset"](jax.random.key(11), free)
+    a = VVOAction(taps=state.taps + 3, caps=1 - state.caps, q=jnp.zeros(3))
+    r = jitted["step"](jax.random.key(0), state, a, free)[2]
+    assert float(r) == pytest.approx(-(3 + 2))
+    assert isinstance(params, EnvParams)
