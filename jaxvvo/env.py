@@ -32,7 +32,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -230,6 +229,7 @@ def make_params(
     caps_prev=None,
     network=None,
     dtype=None,
+    need_starts: bool = True,
 ) -> EnvParams:
     """The numeric parameters of ``env`` on one split of a case series.
 
@@ -245,6 +245,8 @@ def make_params(
       network: the physics' numeric parameters; default the JAX power flow's network of
         ``engine`` when ``env`` uses the surrogate, else ``None``.
       dtype: float dtype of the series (default JAX's default float).
+      need_starts: raise where no episode can start in the split (see
+        :func:`~jaxvvo.env_obs.build_series`).
     """
     series = build_series(
         env.layout,
@@ -256,6 +258,7 @@ def make_params(
         taps_prev=taps_prev,
         caps_prev=caps_prev,
         dtype=dtype,
+        need_starts=need_starts,
     )
     case = engine.case
     if costs is None:

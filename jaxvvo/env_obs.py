@@ -86,8 +86,12 @@ class ObsLayout:
 
     @property
     def obs_dim(self) -> int:
-        return 4 * self.n_bus + self.n_regulators + self.n_capacitors + 4 + 4 * self.n_bus * int(
-            self.robust
+        return (
+            4 * self.n_bus
+            + self.n_regulators
+            + self.n_capacitors
+            + 4
+            + 4 * self.n_bus * int(self.robust)
         )
 
 
@@ -190,6 +194,7 @@ def build_series(
     taps_prev=None,
     caps_prev=None,
     dtype=None,
+    need_starts: bool = True,
 ) -> EnvSeries:
     """Cut rows ``[a, b)`` of a case's time series into an :class:`EnvSeries`.
 
@@ -207,6 +212,8 @@ def build_series(
         ``data`` (e.g. the historical controller's settings of the previous half-hour); default:
         the case's compiled settings everywhere.
       dtype: float dtype of the arrays (default: JAX's default float).
+      need_starts: raise where no episode can start in the rows (off for pre-training data,
+        which never resets).
     """
     where = f"case {engine.case.name!r}"
     if observe not in ("forecast", "actual"):
@@ -271,7 +278,7 @@ def build_series(
     local = np.arange(n)
     ok = midnight & (local >= 1) & (local + episode_length <= n - 1)
     starts = local[ok].astype(np.int32)
-    if starts.size == 0:
+    if starts.size == 0 and need_starts:
         raise ValueError(
             f"{where}: rows [{a}, {b}) hold no full day of {episode_length} half-hours "
             "starting at midnight with a half-hour before it and one after it"
@@ -296,7 +303,7 @@ def build_series(
         time=arr(feats),
         taps_prev=jnp.asarray(taps_prev, jnp.int32),
         caps_prev=jnp.asarray(caps_prev, jnp.int32),
-        starts=jnp.asarray(starts, jnp.int32),
+        starts=jnp.asarray(starts if starts.size else np.ones(1), jnp.int32),
         n_starts=jnp.asarray(starts.size, jnp.int32),
         scale=arr(scale),
     )

@@ -51,7 +51,8 @@ class ActionSpec:
 
     @classmethod
     def from_case(cls, case) -> ActionSpec:
-        """The action sizes of a :class:`~jaxvvo.cases.VVOCase` (its device order is the action's)."""
+        """The action sizes of a :class:`~jaxvvo.cases.VVOCase` (its device order is the action's
+        order)."""
         return cls(
             n_regulators=len(case.regulators),
             tap_positions=case.taps.positions,
@@ -81,7 +82,7 @@ class ActionSpec:
 
 
 class VVOAction(NamedTuple):
-    """One control decision: ``taps[R]`` int32 in 0..32, ``caps[C]`` int32 0/1, ``q[G]`` in [-1, 1]."""
+    """One decision: ``taps[R]`` int32 in 0..32, ``caps[C]`` int32 0/1, ``q[G]`` in [-1, 1]."""
 
     taps: jax.Array
     caps: jax.Array

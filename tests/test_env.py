@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from _series import synthetic_series
+
 from jaxvvo.env import EnvParams, PhysicsResult, VVOAction, make_costs, make_env, make_params
 from jaxvvo.env_core import observation, reset_state
 from jaxvvo.opendss import OpenDSSCase
@@ -98,14 +98,16 @@ def test_auto_reset_at_the_end_of_an_episode(setup, jitted):
     keys = _keys(10, 6)
     for i in range(6):
         a = _at(actions, i)
-        obs, state, reward, terminated, truncated, info = jitted["step"](keys[i], state, a, params)
+        obs, state, _reward, terminated, truncated, info = jitted["step"](keys[i], state, a, params)
         assert not bool(terminated) and bool(truncated) == (i == 5)
         assert int(info["t"]) == t0 + i
     # The observation the last step reached (before the reset) is in info; obs is the new episode's.
     fresh = reset_state(env, None, params, start=state.t)
     assert int(state.step) == 0 and int(state.t) in np.asarray(params.series.starts).tolist()
     np.testing.assert_array_equal(state.taps, fresh.taps)
-    np.testing.assert_allclose(obs, jax.jit(observation, static_argnums=0)(env, params, fresh), rtol=0, atol=0)
+    np.testing.assert_allclose(
+        obs, jax.jit(observation, static_argnums=0)(env, params, fresh), rtol=0, atol=0
+    )
     sl = env.layout.slices()
     np.testing.assert_allclose(info["final_obs"][sl["taps"]], (np.asarray(a.taps) - 16) / 16)
     assert float(info["final_obs"][sl["time"]][1]) == pytest.approx(np.cos(2 * np.pi * 6 / 48))
@@ -120,8 +122,8 @@ def test_vmapped_environments_are_independent(setup, jitted):
     obs_b, state_b = jitted["vreset"](keys, params)
     out_b = []
     for i in range(steps):
-        a = jax.tree_util.tree_map(lambda x: x[:, i], actions)
-        obs_b, state_b, r, term, trunc, info = jitted["vstep"](step_keys, state_b, a, params)
+        a = jax.tree_util.tree_map(lambda x, i=i: x[:, i], actions)
+        obs_b, state_b, r, _term, _trunc, _info = jitted["vstep"](step_keys, state_b, a, params)
         out_b.append((obs_b, r))
     for e in range(n):
         obs, state = jitted["reset"](keys[e], params)
@@ -133,17 +135,21 @@ def test_vmapped_environments_are_independent(setup, jitted):
 
 def test_vmap_over_params_and_lax_scan_rollout(setup):
     _, env, params = setup
-    doubled = params._replace(costs=params.costs._replace(c_v=2.0 * params.costs.c_v, c_p=2.0 * params.costs.c_p, c_u=2.0 * params.costs.c_u))
+    doubled = params._replace(
+        costs=params.costs._replace(
+            c_v=2.0 * params.costs.c_v, c_p=2.0 * params.costs.c_p, c_u=2.0 * params.costs.c_u
+        )
+    )
     both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), params, doubled)
     actions = _actions(6, 20, env.spec)
 
     def rollout(p):
-        obs, state = env.reset(jax.random.key(7), p)
+        _obs, state = env.reset(jax.random.key(7), p)
 
         def body(carry, xs):
             state = carry
             key, a = xs
-            obs, state, r, term, trunc, info = env.step(key, state, a, p)
+            _obs, state, r, _term, trunc, info = env.step(key, state, a, p)
             return state, (r, info["n_violations"], trunc)
 
         keys = _keys(8, 20)
@@ -160,12 +166,14 @@ def test_failed_power_flow_is_flagged_and_penalised(setup, jitted):
     failing = params._replace(network={**params.network, "fail_kw": jnp.asarray(-1e9)})
     obs, state = jitted["reset"](jax.random.key(9), failing)
     a = _at(_actions(1, 1, env.spec), 0)._replace(taps=state.taps, caps=state.caps)  # no switching
-    obs, state2, r, term, trunc, info = jitted["step"](jax.random.key(0), state, a, failing)
+    obs, _state2, r, term, _trunc, info = jitted["step"](jax.random.key(0), state, a, failing)
     assert not bool(info["converged"]) and not bool(term)
     n_mon = int(np.sum(engine.monitored))
     assert int(info["n_violations"]) == n_mon and float(r) == pytest.approx(-5.0 * n_mon)
     scalars = {k: v for k, v in info.items() if k != "final_obs"}
-    assert all(np.all(np.isfinite(np.asarray(v, float))) for k, v in scalars.items() if k != "pf_residual")
+    assert all(
+        np.all(np.isfinite(np.asarray(v, float))) for k, v in scalars.items() if k != "pf_residual"
+    )
     assert np.all(np.isfinite(obs))
     ending = make_env(engine, physics=linear_physics, episode_length=6, terminate_on_failure=True)
     out = jax.jit(ending.step)(jax.random.key(0), state, a, failing)
@@ -173,9 +181,9 @@ def test_failed_power_flow_is_flagged_and_penalised(setup, jitted):
 
 
 def test_custom_costs_reach_the_reward(setup, jitted):
-    engine, env, params = setup
+    _engine, _env, params = setup
     free = params._replace(costs=make_costs(c_p=0.0, c_v=0.0, c_u=1.0, scale=1.0))
-    obs, state = jitted["reset"](jax.random.key(11), free)
+    _obs, state = jitted["reset"](jax.random.key(11), free)
     a = VVOAction(taps=state.taps + 3, caps=1 - state.caps, q=jnp.zeros(3))
     r = jitted["step"](jax.random.key(0), state, a, free)[2]
     assert float(r) == pytest.approx(-(3 + 2))

@@ -3,8 +3,8 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from _series import synthetic_series
+
 from jaxvvo.env import make_env, make_params, split_rows
 from jaxvvo.env_core import observation, reset_state
 from jaxvvo.env_obs import time_features
@@ -30,12 +30,26 @@ def test_layout_of_ieee13(engine):
     robust = make_env(engine, physics=None, robust=True)
     assert robust.obs_dim == 51 + 4 * 11
     sl = robust.layout.slices()
-    assert list(sl) == ["p_prev", "p_hat", "q_prev", "q_hat", "taps", "caps", "time", "p_lo", "p_hi", "q_lo", "q_hi"]
+    assert list(sl) == [
+        "p_prev",
+        "p_hat",
+        "q_prev",
+        "q_hat",
+        "taps",
+        "caps",
+        "time",
+        "p_lo",
+        "p_hi",
+        "q_lo",
+        "q_hi",
+    ]
     assert sl["q_hi"].stop == robust.obs_dim
 
 
 def test_time_features_at_known_times():
-    t = np.array(["2016-01-04T00:00", "2016-01-04T06:00", "2016-01-07T12:00"], dtype="datetime64[m]")
+    t = np.array(
+        ["2016-01-04T00:00", "2016-01-04T06:00", "2016-01-07T12:00"], dtype="datetime64[m]"
+    )
     f = time_features(t)  # 2016-01-04 is a Monday
     np.testing.assert_allclose(f[0], [0, 1, 0, 1], atol=1e-12)
     np.testing.assert_allclose(f[1, :2], [1, 0], atol=1e-12)
@@ -53,14 +67,16 @@ def test_observation_values_by_hand(engine, data):
     assert np.all((starts - 1 + a) % 48 == 0) and starts.min() >= 1
     state = reset_state(env, None, params, start=starts[0])
     pv_kvar = np.array([10.0, -20.0, 30.0])
-    state = state._replace(taps=jnp.array([20]), caps=jnp.array([0, 1]), pv_kvar=jnp.asarray(pv_kvar))
+    state = state._replace(
+        taps=jnp.array([20]), caps=jnp.array([0, 1]), pv_kvar=jnp.asarray(pv_kvar)
+    )
     obs = np.asarray(observation(env, params, state))
     assert obs.shape == (env.obs_dim,) and np.all(np.isfinite(obs))
     row = a - 1 + int(starts[0])  # row of the full series
     buses = env.layout.buses
     kva = {"634": 550.0, "680": 550.0, "684": 550.0}
     scale = {b: kva.get(b, 0.0) for b in buses}
-    for name, bus, p, q in zip(engine.loads, engine.load_buses, engine.load_kw0, engine.load_kvar0):
+    for bus, p, q in zip(engine.load_buses, engine.load_kw0, engine.load_kvar0):
         scale[bus] += np.hypot(p, q)
     p_prev, p_hat, q_prev, q_hat = ({b: 0.0 for b in buses} for _ in range(4))
     lo = {k: {b: 0.0 for b in buses} for k in ("p_lo", "p_hi", "q_lo", "q_hi")}
@@ -80,12 +96,24 @@ def test_observation_values_by_hand(engine, data):
         lo["p_lo"][pv.bus] += data.pv_kw_lo[row, g]
         lo["p_hi"][pv.bus] += data.pv_kw_hi[row, g]
     sl = env.layout.slices()
-    for block, ref in [("p_prev", p_prev), ("p_hat", p_hat), ("q_prev", q_prev), ("q_hat", q_hat), *lo.items()]:
-        np.testing.assert_allclose(obs[sl[block]], [ref[b] / scale[b] for b in buses], rtol=1e-12, err_msg=block)
+    for block, ref in [
+        ("p_prev", p_prev),
+        ("p_hat", p_hat),
+        ("q_prev", q_prev),
+        ("q_hat", q_hat),
+        *lo.items(),
+    ]:
+        np.testing.assert_allclose(
+            obs[sl[block]], [ref[b] / scale[b] for b in buses], rtol=1e-12, err_msg=block
+        )
     np.testing.assert_allclose(obs[sl["taps"]], [(20 - 16) / 16])
     np.testing.assert_array_equal(obs[sl["caps"]], [-1, 1])
-    np.testing.assert_allclose(obs[sl["time"]], [0, 1, *time_features(data.time[row : row + 1])[0, 2:]], atol=1e-12)
-    assert np.all(obs[sl["p_lo"]] <= obs[sl["p_hat"]] + 1e-12) and np.all(obs[sl["p_hat"]] <= obs[sl["p_hi"]] + 1e-12)
+    np.testing.assert_allclose(
+        obs[sl["time"]], [0, 1, *time_features(data.time[row : row + 1])[0, 2:]], atol=1e-12
+    )
+    assert np.all(obs[sl["p_lo"]] <= obs[sl["p_hat"]] + 1e-12) and np.all(
+        obs[sl["p_hat"]] <= obs[sl["p_hi"]] + 1e-12
+    )
 
 
 def test_offline_observes_actual_values(engine, data):
@@ -97,7 +125,9 @@ def test_offline_observes_actual_values(engine, data):
     obs = np.asarray(observation(env, params, state))
     assert obs.dtype == np.float32 and obs.shape == (51,) and s.bounds.shape[1] == 0
     sl = env.layout.slices()
-    np.testing.assert_allclose(obs[sl["p_hat"]], np.asarray(s.p_bus[s.starts[0]] / s.scale), rtol=1e-6)
+    np.testing.assert_allclose(
+        obs[sl["p_hat"]], np.asarray(s.p_bus[s.starts[0]] / s.scale), rtol=1e-6
+    )
     assert np.all(np.abs(obs) <= 2.0)  # normalised: |injection| within two bus ratings
 
 

@@ -17,7 +17,9 @@ def test_reward_of_a_known_step_by_hand():
     assert int(s.n_violations) == 3  # 0.949, 1.0501, 0.93; the limits themselves are inside
     assert float(s.v_min) == pytest.approx(0.93) and float(s.v_max) == pytest.approx(1.0501)
     assert float(s.v_mean) == pytest.approx(np.mean([0.949, 0.95, 1.0, 1.05, 1.0501, 0.93]))
-    terms = reward_terms(costs, s, jnp.array([16]), jnp.array([19]), jnp.array([1, 0]), jnp.array([0, 0]))
+    terms = reward_terms(
+        costs, s, jnp.array([16]), jnp.array([19]), jnp.array([1, 0]), jnp.array([0, 0])
+    )
     assert int(terms.switchings) == 4  # three tap positions and one capacitor
     assert float(terms.loss_cost) == pytest.approx(20.0 * 0.036)  # $/MWh x MW (loss_hours 1)
     assert float(terms.violation_cost) == pytest.approx(3.0)

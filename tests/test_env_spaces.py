@@ -44,7 +44,9 @@ def test_unit_and_box_forms_round_trip_on_the_whole_grid():
 
 
 def test_unit_form_reads_sigmoid_and_tanh_heads():
-    a = action_from_unit(SPEC, jnp.array([0.5 / 32 - 1e-6, 1.7, 0.49, 0.51]), jnp.array([-3.0, 0.3, 2.0]))
+    a = action_from_unit(
+        SPEC, jnp.array([0.5 / 32 - 1e-6, 1.7, 0.49, 0.51]), jnp.array([-3.0, 0.3, 2.0])
+    )
     assert a.taps.tolist() == [0, 32]  # round(32 x), x clipped to [0, 1]
     assert a.caps.tolist() == [0, 1]  # x > 0.5
     np.testing.assert_allclose(a.q, [-1.0, 0.3, 1.0])
@@ -65,7 +67,9 @@ def test_box_form_is_symmetric_and_checks_its_length():
 
 
 def test_clip_action_makes_any_action_valid():
-    a = clip_action(SPEC, VVOAction(jnp.array([-4, 40]), jnp.array([3, -1]), jnp.array([-2.0, 0.1, 9.0])))
+    a = clip_action(
+        SPEC, VVOAction(jnp.array([-4, 40]), jnp.array([3, -1]), jnp.array([-2.0, 0.1, 9.0]))
+    )
     assert a.taps.tolist() == [0, 32] and a.caps.tolist() == [1, 0]
     np.testing.assert_allclose(a.q, [-1.0, 0.1, 1.0])
     a = clip_action(SPEC, VVOAction(jnp.array([3.6, 0.2]), jnp.array([0.7, 0.2]), jnp.zeros(3)))
@@ -76,13 +80,19 @@ def test_inverter_kvar_obeys_eq5():
     kva = jnp.full(3, 550.0)
     # At 500 kW of a 550 kVA inverter: sqrt(550^2 - 500^2) = 229.128... kvar left.
     kvar = inverter_kvar(jnp.array([1.0, -1.0, 0.5]), jnp.full(3, 500.0), kva)
-    np.testing.assert_allclose(kvar, [229.128784747792, -229.128784747792, 114.564392373896], rtol=1e-12)
+    np.testing.assert_allclose(
+        kvar, [229.128784747792, -229.128784747792, 114.564392373896], rtol=1e-12
+    )
     # The paper's example: s = 1.1 p -> |q| <= sqrt(1.21 - 1) p = 0.4583 p.
     np.testing.assert_allclose(inverter_kvar(1.0, 1.0, 1.1), np.sqrt(0.21), rtol=1e-12)
     # No headroom at or above the rating, and never NaN.
-    np.testing.assert_array_equal(inverter_kvar(jnp.ones(3), jnp.array([550.0, 600.0, 0.0]), kva)[:2], [0, 0])
+    np.testing.assert_array_equal(
+        inverter_kvar(jnp.ones(3), jnp.array([550.0, 600.0, 0.0]), kva)[:2], [0, 0]
+    )
     rng = np.random.default_rng(0)
     q, p = rng.uniform(-3, 3, 1000), rng.uniform(0, 560, 1000)
     k = jax.jit(inverter_kvar)(q, p, jnp.full(1000, 550.0))
     assert np.all(np.abs(k) <= np.sqrt(np.maximum(550.0**2 - p**2, 0)) * (1 + 1e-12))
-    np.testing.assert_allclose(k, np.clip(q, -1, 1) * np.sqrt(np.maximum(550.0**2 - p**2, 0)), rtol=1e-12)
+    np.testing.assert_allclose(
+        k, np.clip(q, -1, 1) * np.sqrt(np.maximum(550.0**2 - p**2, 0)), rtol=1e-12
+    )

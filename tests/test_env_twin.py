@@ -4,9 +4,9 @@ import gymnasium
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _series import synthetic_series
 from gymnasium.utils.env_checker import check_env
 
-from _series import synthetic_series
 from jaxvvo.env_spaces import VVOAction
 from jaxvvo.env_twin import OpenDSSVVOEnv
 from jaxvvo.opendss import OpenDSSCase
@@ -29,7 +29,13 @@ class _NoIterationCount(gymnasium.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, {k: v for k, v in info.items() if k != "pf_iterations"}
+        return (
+            obs,
+            reward,
+            terminated,
+            truncated,
+            {k: v for k, v in info.items() if k != "pf_iterations"},
+        )
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")  # the checker's notes on unbounded boxes
@@ -42,7 +48,7 @@ def test_gymnasium_checker_passes(engine):
 
 
 def test_reward_terms_by_hand_on_opendss_steps(twin, engine):
-    obs, info = twin.reset(seed=3)
+    twin.reset(seed=3)
     taps, caps = int(twin.state.taps[0]), np.asarray(twin.state.caps)
     rng = np.random.default_rng(0)
     for _ in range(6):
@@ -51,7 +57,7 @@ def test_reward_terms_by_hand_on_opendss_steps(twin, engine):
             caps=jnp.asarray(rng.integers(0, 2, 2), jnp.int32),
             q=jnp.asarray(rng.uniform(-1, 1, 3)),
         )
-        obs, reward, terminated, truncated, info = twin.step(a)
+        _obs, reward, terminated, _truncated, info = twin.step(a)
         vpu = info["vpu"][engine.monitored]
         assert info["converged"] and not terminated
         n_viol = int(np.sum((vpu < 0.95) | (vpu > 1.05)))
@@ -61,7 +67,9 @@ def test_reward_terms_by_hand_on_opendss_steps(twin, engine):
         assert int(info["n_violations"]) == n_viol and int(info["switchings"]) == switchings
         assert float(info["p_loss_kw"]) == pytest.approx(loss, rel=1e-9)
         assert reward == pytest.approx(by_hand, rel=1e-9)  # the re-solve warm-starts elsewhere
-        assert float(info["v_min"]) == pytest.approx(vpu.min()) and float(info["v_max"]) == pytest.approx(vpu.max())
+        assert float(info["v_min"]) == pytest.approx(vpu.min()) and float(
+            info["v_max"]
+        ) == pytest.approx(vpu.max())
         assert float(info["v_mean"]) == pytest.approx(vpu.mean())
         taps, caps = int(a.taps[0]), np.asarray(a.caps)
         np.testing.assert_array_equal(twin.state.taps, a.taps)
@@ -72,9 +80,13 @@ def test_inverter_q_is_clipped_at_the_actual_pv(twin, engine):
     row = int(twin.state.t)
     pv_kw = np.asarray(twin.params.series.pv_kw[row])
     assert np.all(pv_kw > 0)
-    _, _, _, _, info = twin.step(VVOAction(jnp.array([16]), jnp.array([1, 1]), jnp.array([1.0, -1.0, 7.0])))
+    _, _, _, _, info = twin.step(
+        VVOAction(jnp.array([16]), jnp.array([1, 1]), jnp.array([1.0, -1.0, 7.0]))
+    )
     headroom = np.sqrt(550.0**2 - pv_kw**2)
-    np.testing.assert_allclose(info["scenario"].pv_kvar, headroom * np.array([1, -1, 1]), rtol=1e-12)
+    np.testing.assert_allclose(
+        info["scenario"].pv_kvar, headroom * np.array([1, -1, 1]), rtol=1e-12
+    )
     dss = engine.dss
     for name, kvar in zip(engine.pvs, info["scenario"].pv_kvar):  # what OpenDSS was given
         dss.Generators.Name(name)
@@ -84,7 +96,7 @@ def test_inverter_q_is_clipped_at_the_actual_pv(twin, engine):
 
 def test_episode_truncates_after_a_day(engine):
     env = OpenDSSVVOEnv(engine, synthetic_series(engine), split="train", episode_length=5)
-    obs, info = env.reset(seed=0)
+    _obs, info = env.reset(seed=0)
     flags = [env.step(env.action_space.sample())[3] for _ in range(5)]
     assert flags == [False] * 4 + [True]
     assert int(env.state.t) == info["t"] + 5
