@@ -3,8 +3,8 @@ engine; the schema round-trips through parquet; pre-training transitions by hand
 
 import numpy as np
 import pytest
-
 from _series import synthetic_series
+
 from jaxvvo.dataset import (
     historical_dataset,
     history_transitions,
@@ -51,7 +51,7 @@ def test_schema_round_trips(built):
 
 
 def test_taps_are_what_the_controllers_settle_on_in_a_fresh_engine(built):
-    engine, data, frame = built
+    _, data, frame = built
     fresh = OpenDSSCase("builtin:ieee13")
     case = fresh.case
     taps = _cols(frame, "tap", [g.name for g in case.regulators])
@@ -110,3 +110,4 @@ def test_pretraining_transitions_by_hand(built):
     taps_prev, caps_prev = settings_before(frame, engine, len(data.time))
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])
+    np.testing.assert_array_equal(caps_prev[1:], caps[:-1])
