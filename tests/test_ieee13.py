@@ -9,8 +9,24 @@ from jaxvvo.feeders import KNOWN_FEEDERS, feeders_folder, resolve_feeder
 from jaxvvo.opendss import new_engine
 
 REGULATORS = ("reg1", "reg2", "reg3")
-BUSES = {"sourcebus", "650", "rg60", "632", "633", "634", "645", "646", "670", "671", "680",
-         "684", "611", "652", "692", "675"}
+BUSES = {
+    "sourcebus",
+    "650",
+    "rg60",
+    "632",
+    "633",
+    "634",
+    "645",
+    "646",
+    "670",
+    "671",
+    "680",
+    "684",
+    "611",
+    "652",
+    "692",
+    "675",
+}
 #: Kersting's published tap positions (A 10, B 8, C 11), as ratios of 0.00625 pu steps.
 PUBLISHED_TAPS = {"reg1": 1.0625, "reg2": 1.05, "reg3": 1.06875}
 
@@ -67,9 +83,15 @@ def _loads(dss) -> dict[str, tuple]:
     i = dss.Loads.First()
     while i:
         bus = dss.CktElement.BusNames()[0].lower()
-        out[dss.Loads.Name().lower()] = (dss.Loads.kW(), dss.Loads.kvar(), dss.Loads.Model(),
-                                         dss.Loads.IsDelta(), dss.Loads.kV(), bus,
-                                         dss.CktElement.NumPhases())
+        out[dss.Loads.Name().lower()] = (
+            dss.Loads.kW(),
+            dss.Loads.kvar(),
+            dss.Loads.Model(),
+            dss.Loads.IsDelta(),
+            dss.Loads.kV(),
+            bus,
+            dss.CktElement.NumPhases(),
+        )
         i = dss.Loads.Next()
     return out
 
