@@ -48,6 +48,7 @@ import pandas as pd
 __all__ = [
     "MAX_VOLTAGE_COLUMNS",
     "HistoryBatch",
+    "baseline_metrics",
     "historical_dataset",
     "history_transitions",
     "read_dataset",
@@ -325,6 +326,34 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     return HistoryBatch(obs, action, reward, next_obs, done), info
 
 
+def baseline_metrics(frame: pd.DataFrame) -> dict:
+    """The historical controller as a baseline, in the paper's metrics (Tables III-V).
+
+    Returns ``loss_mw_mean``, ``loss_mw_std`` (over half-hours), ``vvr`` (Eq. 22: violations
+    over half-hours times monitored phase voltages, in %), ``v_min``, ``v_max``, ``v_mean`` (pu,
+    over all half-hours), ``switchings`` (tap positions moved plus capacitor switchings, summed)
+    and ``half_hours``.
+    """
+    monitored = json.loads(frame.attrs["jaxvvo.monitored"])
+    n_ph = int(np.sum(monitored))
+    loss = frame["p_loss_kw"].to_numpy() / 1000.0
+    moves = 0
+    for prefix in ("tap.", "cap."):
+        cols = [c for c in frame.columns if c.startswith(prefix)]
+        if cols:
+            moves += int(np.abs(np.diff(frame[cols].to_numpy(np.int64), axis=0)).sum())
+    return {
+        "half_hours": len(frame),
+        "loss_mw_mean": float(loss.mean()),
+        "loss_mw_std": float(loss.std()),
+        "vvr": 100.0 * float(frame["n_violations"].sum()) / (len(frame) * n_ph),
+        "v_min": float(frame["v_min"].min()),
+        "v_max": float(frame["v_max"].max()),
+        "v_mean": float(frame["v_mean"].mean()),
+        "switchings": moves,
+    }
+
+
 def _case_series(engine):
     """The case's profile series from :mod:`jaxvvo.data` (issue 6)."""
     try:
@@ -353,11 +382,12 @@ def _run(args) -> int:
     )
     write_dataset(frame, out)
     seconds = time.perf_counter() - start
+    m = baseline_metrics(frame)
     print(
         f"{engine.case.name}: {len(frame)} half-hours (rows {rows[0]}..{rows[1] - 1}) in "
-        f"{seconds:.1f} s -> {out}; {int((~frame['converged']).sum())} not converged, "
-        f"{int(frame['n_violations'].sum())} phase-voltage violations, "
-        f"mean loss {frame['p_loss_kw'].mean():.2f} kW"
+        f"{seconds:.1f} s -> {out}; {int((~frame['converged']).sum())} not converged; "
+        f"loss {m['loss_mw_mean']:.4f} +- {m['loss_mw_std']:.4f} MW, VVR {m['vvr']:.2f} %, "
+        f"voltages {m['v_min']:.4f}..{m['v_max']:.4f} pu"
     )
     return 0
 

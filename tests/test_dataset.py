@@ -6,6 +6,7 @@ import pytest
 from _series import synthetic_series
 
 from jaxvvo.dataset import (
+    baseline_metrics,
     historical_dataset,
     history_transitions,
     read_dataset,
@@ -111,3 +112,19 @@ def test_pretraining_transitions_by_hand(built):
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])
     np.testing.assert_array_equal(caps_prev[1:], caps[:-1])
+
+
+def test_baseline_metrics_by_hand(built):
+    engine, _, frame = built
+    m = baseline_metrics(frame)
+    vpu = _cols(frame, "vpu", engine.nodes)[:, engine.monitored].astype(float)
+    n_ph = int(engine.monitored.sum())
+    assert m["vvr"] == pytest.approx(100 * np.sum((vpu < 0.95) | (vpu > 1.05)) / vpu.size)
+    assert vpu.shape[1] == n_ph == 38  # 41 nodes less the source bus's three
+    assert m["loss_mw_mean"] == pytest.approx(frame["p_loss_kw"].mean() / 1000)
+    assert m["v_min"] == pytest.approx(vpu.min(), abs=1e-6)
+    taps = frame[["tap.reg1"]].to_numpy()
+    caps = _cols(frame, "cap", ["cap1", "cap2"])
+    assert (
+        m["switchings"] == np.abs(np.diff(taps, axis=0)).sum() + np.abs(np.diff(caps, axis=0)).sum()
+    )
