@@ -322,7 +322,8 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
 
     obs, next_obs, reward, done, info = jax.jit(jax.vmap(one))(state, scenario, summary)
     info = {k: v for k, v in info.items() if k != "final_obs"}
-    action = VVOAction(taps=jnp.asarray(taps), caps=jnp.asarray(caps), q=jnp.zeros((len(local), G)))
+    q = jnp.zeros((len(local), G), env.obs_dtype)
+    action = VVOAction(taps=jnp.asarray(taps), caps=jnp.asarray(caps), q=q)
     return HistoryBatch(obs, action, reward, next_obs, done), info
 
 

@@ -156,9 +156,10 @@ def time_features(time) -> np.ndarray:
     """[T, 4] ``sin, cos`` of the time of day and of the time of week (weeks start Monday 00:00).
 
     Args:
-      time: [T] ``datetime64`` (or anything ``np.asarray(..., 'datetime64[s]')`` accepts).
+      time: [T] ``datetime64`` or anything :class:`pandas.DatetimeIndex` takes; time-zone aware
+        times count in their local wall-clock time.
     """
-    seconds = np.asarray(time, dtype="datetime64[s]").astype(np.int64)
+    seconds = _wall_seconds(time)
     day = 86400
     of_day = (seconds % day) / day
     # 1970-01-01 was a Thursday: shift by three days so that phase 0 is Monday 00:00.
@@ -168,6 +169,19 @@ def time_features(time) -> np.ndarray:
         [np.sin(angles[:, 0]), np.cos(angles[:, 0]), np.sin(angles[:, 1]), np.cos(angles[:, 1])],
         axis=-1,
     )
+
+
+def _index(time):
+    import pandas as pd
+
+    return time if isinstance(time, pd.DatetimeIndex) else pd.DatetimeIndex(time)
+
+
+def _wall_seconds(time) -> np.ndarray:
+    index = _index(time)
+    if index.tz is not None:
+        index = index.tz_localize(None)
+    return index.to_numpy(dtype="datetime64[s]").astype(np.int64)
 
 
 def _to_bus(values: np.ndarray, index: np.ndarray, n_bus: int) -> np.ndarray:
@@ -261,7 +275,7 @@ def build_series(
         )
     else:
         bounds = np.zeros((n, 0, nb))
-    time = np.asarray(data.time)[sel]
+    time = _index(data.time)[sel]
     feats = time_features(time)
     r, c = layout.n_regulators, layout.n_capacitors
     if taps_prev is None:
@@ -273,7 +287,7 @@ def build_series(
     if taps_prev.shape != (n, r) or caps_prev.shape != (n, c):
         raise ValueError(f"{where}: taps_prev/caps_prev must be [T, {r}] / [T, {c}]")
 
-    seconds = np.asarray(time, dtype="datetime64[s]").astype(np.int64)
+    seconds = _wall_seconds(time)
     midnight = seconds % 86400 == 0
     local = np.arange(n)
     ok = midnight & (local >= 1) & (local + episode_length <= n - 1)

@@ -156,38 +156,105 @@ class Capacitor(NamedTuple):
     kvar: tuple[float, float, float]  # per phase a, b, c
 
 
-SOURCE = Source(bus="sourcebus", kv=115.0, pu=1.0001, angle_deg=30.0, mvasc3=20000.0,
-                mvasc1=21000.0)
+SOURCE = Source(
+    bus="sourcebus", kv=115.0, pu=1.0001, angle_deg=30.0, mvasc3=20000.0, mvasc1=21000.0
+)
 
-SUBSTATION = Transformer(name="Sub", bus_high="sourcebus", bus_low="650", kva=5000.0,
-                         kv_high=115.0, conn_high="D", kv_low=4.16, conn_low="Y",
-                         r_pct=1.0, x_pct=8.0)
-XFM1 = Transformer(name="XFM1", bus_high="633", bus_low="634", kva=500.0, kv_high=4.16,
-                   conn_high="Y", kv_low=0.48, conn_low="Y", r_pct=1.1, x_pct=2.0)
+SUBSTATION = Transformer(
+    name="Sub",
+    bus_high="sourcebus",
+    bus_low="650",
+    kva=5000.0,
+    kv_high=115.0,
+    conn_high="D",
+    kv_low=4.16,
+    conn_low="Y",
+    r_pct=1.0,
+    x_pct=8.0,
+)
+XFM1 = Transformer(
+    name="XFM1",
+    bus_high="633",
+    bus_low="634",
+    kva=500.0,
+    kv_high=4.16,
+    conn_high="Y",
+    kv_low=0.48,
+    conn_low="Y",
+    r_pct=1.1,
+    x_pct=2.0,
+)
 
-REGULATOR = Regulator(bus="650", out_bus="rg60", phases="abc", vreg=122.0, band_v=2.0,
-                      pt_ratio=20.0, ct_primary_a=700.0, r_setting=3.0, x_setting=9.0,
-                      kva=1666.0, kv=2.4, x_pct=0.01, load_loss_pct=0.01)
+REGULATOR = Regulator(
+    bus="650",
+    out_bus="rg60",
+    phases="abc",
+    vreg=122.0,
+    band_v=2.0,
+    pt_ratio=20.0,
+    ct_primary_a=700.0,
+    r_setting=3.0,
+    x_setting=9.0,
+    kva=1666.0,
+    kv=2.4,
+    x_pct=0.01,
+    load_loss_pct=0.01,
+)
 
 LINE_CONFIGS = (
-    LineConfig("601", "abc",
-               (0.3465+1.0179j, 0.1560+0.5017j, 0.3375+1.0478j,
-                0.1580+0.4236j, 0.1535+0.3849j, 0.3414+1.0348j),
-               (6.2998, -1.9958, 5.9597, -1.2595, -0.7417, 5.6386)),
-    LineConfig("602", "abc",
-               (0.7526+1.1814j, 0.1580+0.4236j, 0.7475+1.1983j,
-                0.1560+0.5017j, 0.1535+0.3849j, 0.7436+1.2112j),
-               (5.6990, -1.0817, 5.1795, -1.6905, -0.6588, 5.4246)),
-    LineConfig("603", "cb", (1.3294+1.3471j, 0.2066+0.4591j, 1.3238+1.3569j),
-               (4.7097, -0.8999, 4.6658)),
-    LineConfig("604", "ac", (1.3238+1.3569j, 0.2066+0.4591j, 1.3294+1.3471j),
-               (4.6658, -0.8999, 4.7097)),
-    LineConfig("605", "c", (1.3292+1.3475j,), (4.5193,)),
-    LineConfig("606", "abc",
-               (0.7982+0.4463j, 0.3192+0.0328j, 0.7891+0.4041j,
-                0.2849-0.0143j, 0.3192+0.0328j, 0.7982+0.4463j),
-               (96.8897, 0.0, 96.8897, 0.0, 0.0, 96.8897)),
-    LineConfig("607", "a", (1.3425+0.5124j,), (88.9912,)),
+    LineConfig(
+        "601",
+        "abc",
+        (
+            0.3465 + 1.0179j,
+            0.1560 + 0.5017j,
+            0.3375 + 1.0478j,
+            0.1580 + 0.4236j,
+            0.1535 + 0.3849j,
+            0.3414 + 1.0348j,
+        ),
+        (6.2998, -1.9958, 5.9597, -1.2595, -0.7417, 5.6386),
+    ),
+    LineConfig(
+        "602",
+        "abc",
+        (
+            0.7526 + 1.1814j,
+            0.1580 + 0.4236j,
+            0.7475 + 1.1983j,
+            0.1560 + 0.5017j,
+            0.1535 + 0.3849j,
+            0.7436 + 1.2112j,
+        ),
+        (5.6990, -1.0817, 5.1795, -1.6905, -0.6588, 5.4246),
+    ),
+    LineConfig(
+        "603",
+        "cb",
+        (1.3294 + 1.3471j, 0.2066 + 0.4591j, 1.3238 + 1.3569j),
+        (4.7097, -0.8999, 4.6658),
+    ),
+    LineConfig(
+        "604",
+        "ac",
+        (1.3238 + 1.3569j, 0.2066 + 0.4591j, 1.3294 + 1.3471j),
+        (4.6658, -0.8999, 4.7097),
+    ),
+    LineConfig("605", "c", (1.3292 + 1.3475j,), (4.5193,)),
+    LineConfig(
+        "606",
+        "abc",
+        (
+            0.7982 + 0.4463j,
+            0.3192 + 0.0328j,
+            0.7891 + 0.4041j,
+            0.2849 - 0.0143j,
+            0.3192 + 0.0328j,
+            0.7982 + 0.4463j,
+        ),
+        (96.8897, 0.0, 96.8897, 0.0, 0.0, 96.8897),
+    ),
+    LineConfig("607", "a", (1.3425 + 0.5124j,), (88.9912,)),
 )
 
 #: Configuration 606 recomputed by R. Dugan (2016) from the published CN cable data (250 kcmil
@@ -222,8 +289,9 @@ SPOT_LOADS = (
     SpotLoad("611", "Y", "I", (0.0, 0.0, 170.0), (0.0, 0.0, 80.0)),
     SpotLoad("652", "Y", "Z", (128.0, 0.0, 0.0), (86.0, 0.0, 0.0)),
 )
-DISTRIBUTED_LOAD = DistributedLoad("632", "671", "Y", "PQ", (17.0, 66.0, 117.0),
-                                   (10.0, 38.0, 68.0), node="670", fraction=1.0 / 3.0)
+DISTRIBUTED_LOAD = DistributedLoad(
+    "632", "671", "Y", "PQ", (17.0, 66.0, 117.0), (10.0, 38.0, 68.0), node="670", fraction=1.0 / 3.0
+)
 
 CAPACITORS = (
     Capacitor("675", (200.0, 200.0, 200.0)),
@@ -255,7 +323,7 @@ def _tri(values) -> str:
     """A lower-triangle matrix in OpenDSS's ``[a | b c | ...]`` syntax."""
     rows, i, n = [], 0, 1
     while i < len(values):
-        rows.append(" ".join(_f(v) for v in values[i:i + n]))
+        rows.append(" ".join(_f(v) for v in values[i : i + n]))
         i, n = i + n, n + 1
     return "[" + " | ".join(rows) + "]"
 
@@ -292,23 +360,29 @@ def _linecode(cfg: LineConfig) -> str:
 def _transformer(t: Transformer, divide: float = 1.0) -> str:
     conn = {"D": "delta", "Y": "wye"}
     r = _f(t.r_pct / 2.0 / divide)
-    return (f"New Transformer.{t.name} phases=3 windings=2 XHL={_f(t.x_pct / divide)}"
-            f" wdg=1 bus={t.bus_high} conn={conn[t.conn_high]} kV={_f(t.kv_high)}"
-            f" kVA={_f(t.kva)} %r={r}"
-            f" wdg=2 bus={t.bus_low} conn={conn[t.conn_low]} kV={_f(t.kv_low)}"
-            f" kVA={_f(t.kva)} %r={r}")
+    return (
+        f"New Transformer.{t.name} phases=3 windings=2 XHL={_f(t.x_pct / divide)}"
+        f" wdg=1 bus={t.bus_high} conn={conn[t.conn_high]} kV={_f(t.kv_high)}"
+        f" kVA={_f(t.kva)} %r={r}"
+        f" wdg=2 bus={t.bus_low} conn={conn[t.conn_low]} kV={_f(t.kv_low)}"
+        f" kVA={_f(t.kva)} %r={r}"
+    )
 
 
 def _regulators(g: Regulator) -> list[str]:
     out = []
     for k, p in enumerate(g.phases, start=1):
         n = _NODE[p]
-        out.append(f"New Transformer.Reg{k} phases=1 bank=reg1 XHL={_f(g.x_pct)}"
-                   f" kVAs=[{_f(g.kva)} {_f(g.kva)}] buses=[{g.bus}.{n} {g.out_bus}.{n}]"
-                   f" kVs=[{_f(g.kv)} {_f(g.kv)}] %LoadLoss={_f(g.load_loss_pct)}")
-        out.append(f"New RegControl.Reg{k} transformer=Reg{k} winding=2 vreg={_f(g.vreg)}"
-                   f" band={_f(g.band_v)} ptratio={_f(g.pt_ratio)}"
-                   f" CTprim={_f(g.ct_primary_a)} R={_f(g.r_setting)} X={_f(g.x_setting)}")
+        out.append(
+            f"New Transformer.Reg{k} phases=1 bank=reg1 XHL={_f(g.x_pct)}"
+            f" kVAs=[{_f(g.kva)} {_f(g.kva)}] buses=[{g.bus}.{n} {g.out_bus}.{n}]"
+            f" kVs=[{_f(g.kv)} {_f(g.kv)}] %LoadLoss={_f(g.load_loss_pct)}"
+        )
+        out.append(
+            f"New RegControl.Reg{k} transformer=Reg{k} winding=2 vreg={_f(g.vreg)}"
+            f" band={_f(g.band_v)} ptratio={_f(g.pt_ratio)}"
+            f" CTprim={_f(g.ct_primary_a)} R={_f(g.r_setting)} X={_f(g.x_setting)}"
+        )
     return out
 
 
@@ -321,8 +395,10 @@ def _loads(name: str, bus: str, conn: str, model: str, kw, kvar) -> list[str]:
     kv_ll = _bus_kv(bus)
     common = f"conn={_CONN[conn]} model={_MODEL[model]}"
     if len(set(kw)) == 1 and len(set(kvar)) == 1 and kw[0] > 0:
-        return [f"New Load.{name} bus1={bus}.1.2.3 phases=3 {common} kV={_f(kv_ll)}"
-                f" kW={_f(sum(kw))} kvar={_f(sum(kvar))}"]
+        return [
+            f"New Load.{name} bus1={bus}.1.2.3 phases=3 {common} kV={_f(kv_ll)}"
+            f" kW={_f(sum(kw))} kvar={_f(sum(kvar))}"
+        ]
     loaded = [i for i in range(3) if kw[i] or kvar[i]]
     out = []
     for i in loaded:
@@ -331,8 +407,10 @@ def _loads(name: str, bus: str, conn: str, model: str, kw, kvar) -> list[str]:
             nodes, kv = ".".join(map(str, _DELTA_NODES[i])), kv_ll
         else:
             nodes, kv = str(i + 1), _KV_LN[kv_ll]
-        out.append(f"New Load.{name}{suffix} bus1={bus}.{nodes} phases=1 {common} kV={_f(kv)}"
-                   f" kW={_f(kw[i])} kvar={_f(kvar[i])}")
+        out.append(
+            f"New Load.{name}{suffix} bus1={bus}.{nodes} phases=1 {common} kV={_f(kv)}"
+            f" kW={_f(kw[i])} kvar={_f(kvar[i])}"
+        )
     return out
 
 
@@ -342,12 +420,16 @@ def _capacitors() -> list[str]:
         kv_ll = _bus_kv(cap.bus)
         loaded = [i for i in range(3) if cap.kvar[i]]
         if len(set(cap.kvar)) == 1:
-            out.append(f"New Capacitor.Cap{k} bus1={cap.bus} phases=3"
-                       f" kvar={_f(sum(cap.kvar))} kV={_f(kv_ll)}")
+            out.append(
+                f"New Capacitor.Cap{k} bus1={cap.bus} phases=3"
+                f" kvar={_f(sum(cap.kvar))} kV={_f(kv_ll)}"
+            )
         elif len(loaded) == 1:
             i = loaded[0]
-            out.append(f"New Capacitor.Cap{k} bus1={cap.bus}.{i + 1} phases=1"
-                       f" kvar={_f(cap.kvar[i])} kV={_f(_KV_LN[kv_ll])}")
+            out.append(
+                f"New Capacitor.Cap{k} bus1={cap.bus}.{i + 1} phases=1"
+                f" kvar={_f(cap.kvar[i])} kV={_f(_KV_LN[kv_ll])}"
+            )
         else:
             raise ValueError(f"capacitor at {cap.bus}: unequal banks on several phases")
     return out
@@ -360,8 +442,10 @@ def _lines() -> list[str]:
     for s in SEGMENTS:
         if (s.bus_a, s.bus_b) == (d.bus_a, d.bus_b):
             first = float(round(s.length_ft * d.fraction))  # whole feet, as the reference
-            pieces += [(s.bus_a, d.node, first, s.config),
-                       (d.node, s.bus_b, s.length_ft - first, s.config)]
+            pieces += [
+                (s.bus_a, d.node, first, s.config),
+                (d.node, s.bus_b, s.length_ft - first, s.config),
+            ]
         else:
             pieces.append((s.bus_a, s.bus_b, s.length_ft, s.config))
     out = []
@@ -369,11 +453,15 @@ def _lines() -> list[str]:
         phases = configs[code].phases
         nodes = ".".join(str(_NODE[p]) for p in phases)
         start = REGULATOR.out_bus if a == REGULATOR.bus else a
-        out.append(f"New Line.{a}{b} phases={len(phases)} bus1={start}.{nodes} bus2={b}.{nodes}"
-                   f" LineCode=mtx{code} length={_f(length)} units=ft")
+        out.append(
+            f"New Line.{a}{b} phases={len(phases)} bus1={start}.{nodes} bus2={b}.{nodes}"
+            f" LineCode=mtx{code} length={_f(length)} units=ft"
+        )
     a, b = SWITCH
-    out.append(f"New Line.{a}{b} phases=3 bus1={a} bus2={b} switch=yes"
-               " r1=0.0001 r0=0.0001 x1=0 x0=0 c1=0 c0=0")
+    out.append(
+        f"New Line.{a}{b} phases=3 bus1={a} bus2={b} switch=yes"
+        " r1=0.0001 r0=0.0001 x1=0 x0=0 c1=0 c0=0"
+    )
     return out
 
 

@@ -2,6 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 from _series import synthetic_series
 
@@ -55,6 +56,8 @@ def test_time_features_at_known_times():
     np.testing.assert_allclose(f[1, :2], [1, 0], atol=1e-12)
     week = (3.5) / 7 * 2 * np.pi  # Thursday noon
     np.testing.assert_allclose(f[2], [0, -1, np.sin(week), np.cos(week)], atol=1e-12)
+    local = pd.DatetimeIndex(t).tz_localize("Europe/Berlin")  # wall-clock time counts
+    np.testing.assert_allclose(time_features(local), f, atol=1e-12)
 
 
 def test_observation_values_by_hand(engine, data):
