@@ -130,7 +130,7 @@ def historical_dataset(engine, data, *, rows=None, voltages: bool | None = None,
         chunk_v.append(np.asarray(s.ok))
     cols: dict[str, np.ndarray] = {
         "row": np.arange(a, b, dtype=np.int64),
-        "time": np.asarray(data.time)[a:b].astype("datetime64[ns]"),
+        "time": pd.DatetimeIndex(data.time)[a:b],
     }
     for j, name in enumerate(engine.loads):
         cols[f"load_kw.{name}"] = load_kw[a:b, j]
