@@ -355,15 +355,16 @@ def baseline_metrics(frame: pd.DataFrame) -> dict:
     }
 
 
-def _case_series(engine):
+def _case_series(engine, progress: bool):
     """The case's profile series from :mod:`jaxvvo.data` (issue 6)."""
     try:
-        from jaxvvo.data import case_series
+        from jaxvvo.data.scenario import build_case_series
     except ImportError as err:
         raise ValueError(
-            "the case series builder jaxvvo.data.case_series is not available in this checkout"
+            "the case series builder jaxvvo.data.scenario.build_case_series is not available "
+            "in this checkout"
         ) from err
-    return case_series(engine)
+    return build_case_series(engine, progress=progress)
 
 
 def _run(args) -> int:
@@ -374,7 +375,7 @@ def _run(args) -> int:
     from jaxvvo.opendss import OpenDSSCase
 
     engine = OpenDSSCase(args.case)
-    data = _case_series(engine)
+    data = _case_series(engine, progress=not args.quiet)
     rows = split_rows(data, args.split)
     out = Path(args.out or f"{engine.case.name}-history.parquet")
     start = time.perf_counter()

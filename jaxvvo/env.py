@@ -197,15 +197,22 @@ def _surrogate_cached(engine):
 
 
 def split_rows(data, split) -> tuple[int, int]:
-    """The half-open row range of ``split`` in a case series: a name (``"history"``,
-    ``"train"``, ``"test"``, ``"all"``) looked up on the series, or a ``(start, stop)`` pair,
-    ``range`` or ``slice``."""
+    """The half-open row range of ``split`` in a case series.
+
+    ``split`` is a name (``"history"``, ``"train"``, ``"test"``, ``"all"``) looked up on the
+    series (its ``split`` named tuple, as :class:`jaxvvo.data.CaseSeries` has, or a ``splits``
+    dict), or a ``(start, stop)`` pair, ``range`` or ``slice``.
+    """
     total = len(np.asarray(data.time))
     if isinstance(split, str):
         if split == "all":
             return 0, total
+        value = None
         ranges = getattr(data, "splits", None)
-        value = ranges.get(split) if isinstance(ranges, dict) else getattr(data, split, None)
+        if isinstance(ranges, dict):
+            value = ranges.get(split)
+        elif hasattr(getattr(data, "split", None), split):
+            value = getattr(data.split, split)
         if value is None:
             raise ValueError(f"the series has no split {split!r}")
         split = value
