@@ -116,16 +116,24 @@ class VVOEnv(EnvStatic):
         return obs, state, reward, terminated, truncated, info
 
 
-def surrogate_physics(engine) -> tuple[Physics, Any]:
+def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any]:
     """The JAX power flow of a compiled case: ``(physics, network)``.
 
     ``physics(network, scenario)`` solves one :class:`~jaxvvo.opendss.Scenario` with
     :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.cases.TapRange`).
+
+    Args:
+      tol: the solver's convergence tolerance (``max |dV| / Vbase``, pu); default 1e-10 for
+        float64 scenarios and 1e-5 for float32 ones (1e-10 is below float32's resolution: such
+        a solve would never report convergence).
     """
     import powerflow
 
-    network = powerflow.from_opendss(engine)
-    taps = engine.case.taps
+    return _surrogate(engine.case.taps, tol), powerflow.from_opendss(engine)
+
+
+def _surrogate(taps, tol) -> Physics:
+    import powerflow
 
     def physics(net, scenario) -> PhysicsResult:
         dtype = jnp.asarray(scenario.load_kw).dtype
@@ -139,7 +147,8 @@ def surrogate_physics(engine) -> tuple[Physics, Any]:
             tap_ratio=taps.ratio_min + jnp.asarray(scenario.taps, dtype) * taps.step,
             cap_on=jnp.asarray(scenario.caps, dtype),
         )
-        r = powerflow.solve(net, injections, controls)
+        f64 = jnp.dtype(dtype) == jnp.float64
+        r = powerflow.solve(net, injections, controls, tol=tol or (1e-10 if f64 else 1e-5))
         return PhysicsResult(
             vpu=r.vpu,
             p_loss_kw=r.p_loss_kw,
@@ -148,7 +157,20 @@ def surrogate_physics(engine) -> tuple[Physics, Any]:
             residual=r.residual,
         )
 
-    return physics, network
+    physics.jaxvvo_surrogate = True
+    return physics
+
+
+#: The surrogate network of each engine (by id), built once, found again by make_params.
+_NETWORKS: dict[int, Any] = {}
+
+
+def _network(engine):
+    if id(engine) not in _NETWORKS:
+        import powerflow
+
+        _NETWORKS[id(engine)] = powerflow.from_opendss(engine)
+    return _NETWORKS[id(engine)]
 
 
 def make_env(
@@ -159,6 +181,7 @@ def make_env(
     physics: Physics | str | None = "surrogate",
     terminate_on_failure: bool = False,
     obs_dtype=jnp.float32,
+    pf_tol: float | None = None,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.opendss.OpenDSSCase`).
 
@@ -170,11 +193,13 @@ def make_env(
         the OpenDSS twin, which brings its own).
       terminate_on_failure: end the episode where the power flow fails (it is always penalised).
       obs_dtype: dtype of observations and rewards (float32 for the agents).
+      pf_tol: the surrogate's convergence tolerance (see :func:`surrogate_physics`).
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
     if physics == "surrogate":
-        physics, _ = _surrogate_cached(engine)
+        _network(engine)
+        physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
         spec=ActionSpec.from_case(engine.case),
         layout=make_layout(engine, robust=robust),
@@ -184,16 +209,6 @@ def make_env(
         obs_dtype=obs_dtype,
         physics=physics,
     )
-
-
-_SURROGATES: dict[int, tuple[Physics, Any]] = {}
-
-
-def _surrogate_cached(engine):
-    key = id(engine)
-    if key not in _SURROGATES:
-        _SURROGATES[key] = surrogate_physics(engine)
-    return _SURROGATES[key]
 
 
 def split_rows(data, split) -> tuple[int, int]:
@@ -270,9 +285,7 @@ def make_params(
     case = engine.case
     if costs is None:
         costs = make_costs(v_min=case.v_min, v_max=case.v_max, dtype=dtype)
-    if network is None and env.physics is not None and id(engine) in _SURROGATES:
-        physics, net = _SURROGATES[id(engine)]
-        if physics is env.physics:
-            network = net
+    if network is None and getattr(env.physics, "jaxvvo_surrogate", False):
+        network = _network(engine)
     kva = jnp.asarray([pv.kva_rated for pv in case.pvs], dtype=series.pv_kw.dtype)
     return EnvParams(series=series, costs=costs, pv_kva=kva, network=network)
