@@ -32,15 +32,18 @@ def rollout(
     *,
     info_keys: Sequence[str] | None = None,
     explore: bool = False,
+    init=None,
 ):
     """Run the policy for ``n_steps`` (static) from a reset; returns a dict of ``[T, ...]`` arrays.
 
     Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action),
     ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for each ``info_keys`` entry
     (default: every scalar entry of ``info``; name array entries such as voltages to keep them).
+    ``init``: ``(obs, env_state)`` to start from instead of ``env.reset`` (e.g. the first row of
+    a test split, to sweep it in order).
     """
     k_reset, k_run = jax.random.split(key)
-    obs, env_state = env.reset(k_reset, env_params)
+    obs, env_state = env.reset(k_reset, env_params) if init is None else init
 
     def body(carry, k):
         obs, env_state, t = carry

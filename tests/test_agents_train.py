@@ -17,7 +17,8 @@ def _leaves_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "sac", "dqn"])
+# SAC's learning is checked on the probes in test_agents_sac (its compile is the longest here).
+@pytest.mark.parametrize("algo", ["ddpg", "dqn"])
 def test_short_training_improves_the_return(algo, tmp_path):
     env = TargetAction()
     cfg = get_config(algo, "ieee13")

@@ -1,42 +1,10 @@
-"""The hybrid action's unit form (DESIGN.md) and the Table II configs."""
+"""The Table II configs (the action maps are the environment's, tested in test_env_spaces)."""
 
 import dataclasses
 
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from agents.config import DDPGConfig, DQNConfig, SACConfig, get_config, table_column
-from agents.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
-
-SPEC = ActionSpec(n_regulators=2, n_capacitors=3, n_inverters=4)
-
-
-def test_action_from_unit_rounds_taps_and_thresholds_capacitors():
-    disc = jnp.array([0.0, 1.0, 0.49, 0.51, 0.5])
-    cont = jnp.array([-1.5, -0.25, 0.0, 2.0])
-    a = action_from_unit(SPEC, disc, cont)
-    np.testing.assert_array_equal(a.taps, [0, 32])
-    np.testing.assert_array_equal(a.caps, [0, 1, 0])  # x > 0.5 is on, 0.5 itself is off
-    np.testing.assert_allclose(a.q, [-1.0, -0.25, 0.0, 1.0])
-    assert a.taps.dtype == jnp.int32 and a.caps.dtype == jnp.int32
-    # tap = round(32 x): 16.4 -> 16, 16.6 -> 17
-    b = action_from_unit(SPEC, jnp.array([16.4 / 32, 16.6 / 32, 0, 0, 0]), jnp.zeros(4))
-    np.testing.assert_array_equal(b.taps, [16, 17])
-
-
-def test_action_to_unit_inverts_from_unit_on_the_grid():
-    taps = jnp.arange(33, dtype=jnp.int32)
-    for t in range(33):
-        a = VVOAction(
-            taps=taps[jnp.array([t, 32 - t])], caps=jnp.array([0, 1, 1]), q=jnp.linspace(-1, 1, 4)
-        )
-        disc, cont = action_to_unit(SPEC, a)
-        back = action_from_unit(SPEC, disc, cont)
-        np.testing.assert_array_equal(back.taps, a.taps)
-        np.testing.assert_array_equal(back.caps, a.caps)
-        np.testing.assert_allclose(back.q, a.q)
-    np.testing.assert_allclose(disc[:2], [32 / 32, 0.0])
 
 
 def test_table_two_values_per_feeder():

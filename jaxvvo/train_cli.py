@@ -1,0 +1,348 @@
+"""``jaxvvo train CASE`` and ``jaxvvo evaluate DIR``: Algorithm 1 on a case, then online testing.
+
+``jaxvvo train CASE --algo {robust_ddpg,ddpg,sac,dqn} --seeds N --steps S --out DIR`` builds the
+case's environment on the training split (actual values observed, the paper's AMI/SCADA
+assumption; the EnbPI bounds appended for robust DDPG), the historical dataset's pre-training
+transitions (``--history`` parquet from ``jaxvvo dataset CASE``, or computed from the history
+split), and trains ``N`` seeds vmapped, with Table II's hyperparameters for the case, checkpoints
+and per-step logs in ``DIR`` (see :mod:`agents.run`). Run again on the same ``DIR`` it resumes.
+It ends with ``DIR/training.png``: reward and maximum voltage deviation per step (Fig. 9).
+
+``jaxvvo evaluate DIR`` rebuilds the run's environment on the test split with forecasts in the
+state and sweeps it in order with each seed's deterministic policy: ``DIR/eval_<split>.npz`` and
+``.csv`` hold every step's actions, reward and ``info`` terms per seed, ``DIR/actions.png`` one day
+of control actions (Fig. 11). Metrics tables (loss, VVR Eq. 22, voltages) come from
+:mod:`jaxvvo.metrics` where it is available.
+
+Everything case-specific is built by a *setup* function (:func:`build_setup` by default: the
+profiles of :mod:`jaxvvo.data`, the JAX power flow), so tests and other feeders plug in their own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+__all__ = ["ALGORITHMS", "Setup", "build_setup", "evaluate_run", "register", "train_run"]
+
+
+class Setup(NamedTuple):
+    """What training and evaluation need of a case.
+
+    ``env`` and ``params``: the training environment and its split; ``history``: pre-training
+    transitions (an ``agents.Transition`` of ``[H]`` arrays) or ``None``; ``eval_env(split)``
+    returns ``(env, params)`` whose one episode sweeps the split in order from its first
+    midnight (``params.series.starts[0]``), forecasts observed.
+    """
+
+    case_name: str
+    env: Any
+    params: Any
+    history: Any
+    eval_env: Callable[[str], tuple[Any, Any]]
+
+
+def build_setup(case: str, *, algo: str, history_path=None, progress: bool = True) -> Setup:
+    """The default setup: the case's profiles (:mod:`jaxvvo.data`), the JAX power flow, the
+    historical controllers' transitions; costs with Table II's reward scale."""
+    from agents import get_config, uses_robust_obs
+    from jaxvvo.dataset import _case_series, historical_dataset, history_transitions, read_dataset
+    from jaxvvo.env import make_costs, make_env, make_params, split_rows
+    from jaxvvo.opendss import OpenDSSCase
+
+    engine = OpenDSSCase(case)
+    data = _case_series(engine, progress)
+    env = make_env(engine, robust=uses_robust_obs(algo))
+    cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
+    costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
+    params = make_params(env, engine, data, split="train", observe="actual", costs=costs)
+    if history_path is not None:
+        frame = read_dataset(history_path)
+    else:
+        frame = historical_dataset(
+            engine, data, rows=split_rows(data, "history"), progress=progress
+        )
+    batch, _ = history_transitions(env, engine, data, frame, split="history", costs=costs)
+
+    def eval_env(split: str):
+        a, b = split_rows(data, split)
+        # one episode over the whole split: the controller runs on, day after day
+        first = _first_midnight(data.time, a, b)
+        long_env = make_env(engine, robust=env.layout.robust, episode_length=b - first - 2)
+        p = make_params(long_env, engine, data, split=split, observe="forecast", costs=costs)
+        return long_env, p
+
+    return Setup(engine.case.name, env, params, _as_transition(batch), eval_env)
+
+
+def _first_midnight(time, a: int, b: int) -> int:
+    import pandas as pd
+
+    index = pd.DatetimeIndex(np.asarray(time)[a:b])
+    midnight = np.flatnonzero((index.hour == 0) & (index.minute == 0))
+    ok = midnight[midnight >= 1]
+    if ok.size == 0:
+        raise ValueError(f"rows [{a}, {b}) hold no midnight after their first half-hour")
+    return a + int(ok[0])
+
+
+def _as_transition(batch):
+    from agents import Transition
+
+    if batch is None:
+        return None
+    return Transition(batch.obs, batch.action, batch.reward, batch.next_obs, batch.done)
+
+
+def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
+    from agents import TrainConfig, get_config, make_agent, make_trainer
+
+    spec = setup.env.action_spec
+    cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices)
+    agent = make_agent(algo, spec, setup.env.obs_dim, cfg)
+    config = TrainConfig(
+        total_steps=steps, chunk_steps=min(chunk, steps), pretrain_steps=None if pretrain else 0
+    )
+    return make_trainer(setup.env, agent, cfg, config), agent, cfg
+
+
+def _keys(seed: int, n: int):
+    import jax
+
+    return jax.random.split(jax.random.PRNGKey(seed), n)
+
+
+def train_run(
+    case: str,
+    *,
+    algo: str,
+    seeds: int,
+    steps: int,
+    out,
+    chunk: int = 1000,
+    seed: int = 0,
+    history=None,
+    pretrain: bool = True,
+    progress: bool = True,
+    setup_fn: Callable[..., Setup] = build_setup,
+    max_chunks: int | None = None,
+) -> dict:
+    """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict."""
+    from dataclasses import asdict
+
+    from agents import fit
+
+    if seeds < 1 or steps < 1:
+        raise ValueError(f"--seeds and --steps must be >= 1, got {seeds} and {steps}")
+    setup = setup_fn(case, algo=algo, history_path=history, progress=progress)
+    trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
+    history_batch = setup.history if pretrain else None
+    run_info = {
+        "case": case,
+        "case_name": setup.case_name,
+        "algo": algo,
+        "seed": seed,
+        "history": None if history is None else str(history),
+        "pretrain": pretrain,
+        "agent_config": asdict(cfg),
+        "obs_dim": setup.env.obs_dim,
+    }
+    result = fit(
+        trainer,
+        _keys(seed, seeds),
+        setup.params,
+        out,
+        history=history_batch,
+        run_info=run_info,
+        progress=progress,
+        max_chunks=max_chunks,
+    )
+    if result.finished:
+        _plot_training(result.logs, Path(out) / "training.png", setup.case_name, algo)
+    reward = result.logs.get("reward")
+    return {
+        "finished": result.finished,
+        "steps_done": 0 if reward is None else int(reward.shape[1]),
+        "mean_reward_last_day": None if reward is None else float(reward[:, -48:].mean()),
+    }
+
+
+def evaluate_run(
+    out, *, split: str = "test", steps: int | None = None, progress: bool = True,
+    setup_fn: Callable[..., Setup] = build_setup,
+) -> dict:  # fmt: skip
+    """Sweep ``split`` with every seed's deterministic policy; write the per-step record."""
+    import jax
+
+    from agents import decision_time_ms, restore_state, rollout
+    from agents.checkpoint import load_json
+    from jaxvvo.env_core import observation, reset_state
+
+    out = Path(out)
+    if not (out / "run.json").exists():
+        raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
+    run = load_json(out / "run.json")
+    setup = setup_fn(run["case"], algo=run["algo"], history_path=run["history"], progress=progress)
+    tc = run["train_config"]
+    trainer, agent, _ = _trainer(
+        setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"]
+    )
+    keys = _keys(run["seed"], run["n_seeds"])
+    history = setup.history if run["pretrain"] else None
+    state = restore_state(trainer, keys, setup.params, out, history)
+    env, params = setup.eval_env(split)
+    n = steps or int(env.episode_length)
+    if n > env.episode_length:
+        raise ValueError(f"--steps {n}: the {split} split holds {env.episode_length} steps")
+    env_state = reset_state(env, None, params, start=params.series.starts[0])
+    init = (observation(env, params, env_state), env_state)
+    sweep = jax.jit(jax.vmap(lambda s, k: rollout(env, params, agent, s, k, n, init=init)))
+    record = jax.device_get(sweep(state.agent, keys))
+    record = {k: np.asarray(v) for k, v in record.items()}
+    first = jax.tree_util.tree_map(lambda x: x[0], state.agent)
+    ms = decision_time_ms(agent, first, init[0])
+    np.savez(out / f"eval_{split}.npz", **record)
+    _eval_frame(record).to_csv(out / f"eval_{split}.csv", index=False)
+    _plot_actions(record, out / "actions.png", setup.case_name, run["algo"])
+    summary = {"split": split, "steps": n, "seeds": run["n_seeds"], "ms_per_decision": ms}
+    summary.update(_metrics(record))
+    (out / f"eval_{split}.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _eval_frame(record: dict):
+    import pandas as pd
+
+    n_seeds, n_steps = record["reward"].shape
+    frame = {
+        "seed": np.repeat(np.arange(n_seeds), n_steps),
+        "step": np.tile(np.arange(n_steps), n_seeds),
+    }
+    for name, value in record.items():
+        if name == "obs":
+            continue
+        if value.ndim == 2:
+            frame[name] = value.reshape(-1)
+        else:
+            for j in range(value.shape[2]):
+                frame[f"{name}.{j}"] = value[:, :, j].reshape(-1)
+    return pd.DataFrame(frame)
+
+
+def _metrics(record: dict) -> dict:
+    """A first look (over every seed and step); the paper's table is :mod:`jaxvvo.metrics`'s."""
+    out = {}
+    for name, reduce in (("p_loss_kw", np.mean), ("n_violations", np.sum)):
+        if f"info/{name}" in record:
+            out[f"{name}_{reduce.__name__}"] = float(reduce(record[f"info/{name}"]))
+    if "info/v_min" in record and "info/v_max" in record:
+        out["v_min"] = float(record["info/v_min"].min())
+        out["v_max"] = float(record["info/v_max"].max())
+    return out
+
+
+def _smooth(x: np.ndarray, window: int) -> np.ndarray:
+    window = max(1, min(window, x.shape[-1]))
+    kernel = np.ones(window) / window
+    return np.stack([np.convolve(row, kernel, mode="valid") for row in x])
+
+
+def _plot_training(logs: dict, path: Path, case: str, algo: str) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 5.5), constrained_layout=True)
+    axes = fig.subplots(2, 1, sharex=True)
+    panels = [("reward", "reward per step")]
+    if "info/v_max" in logs and "info/v_min" in logs:
+        dev = np.maximum(np.abs(logs["info/v_max"] - 1.0), np.abs(logs["info/v_min"] - 1.0))
+        logs = {**logs, "max |v - 1| (pu)": dev}
+        panels.append(("max |v - 1| (pu)", "max voltage deviation (pu)"))
+    for ax, (name, label) in zip(axes, panels, strict=False):
+        y = _smooth(np.asarray(logs[name], float), 48)
+        mean, lo, hi = y.mean(0), y.min(0), y.max(0)
+        x = np.arange(mean.size) + 48 // 2
+        ax.plot(x, mean, lw=1.2)
+        ax.fill_between(x, lo, hi, alpha=0.25, lw=0)
+        ax.set_ylabel(label)
+    axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
+    fig.suptitle(f"{case}, {algo}: offline training ({logs['reward'].shape[0]} seeds)")
+    fig.savefig(path, dpi=120)
+
+
+def _plot_actions(record: dict, path: Path, case: str, algo: str) -> None:
+    from matplotlib.figure import Figure
+
+    day = slice(0, min(48, record["taps"].shape[1]))
+    hours = np.arange(day.stop) / 2
+    fig = Figure(figsize=(8, 6), constrained_layout=True)
+    axes = fig.subplots(3, 1, sharex=True)
+    for name, ax, label in (
+        ("taps", axes[0], "regulator tap"),
+        ("caps", axes[1], "capacitor on"),
+        ("q", axes[2], "inverter Q (fraction)"),
+    ):
+        values = record[name][0, day]
+        for j in range(values.shape[1]):
+            ax.step(hours, values[:, j], where="post", label=f"{name} {j}")
+        ax.set_ylabel(label)
+        if values.shape[1] > 1:
+            ax.legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("hour of the first day of the split (seed 0)")
+    fig.suptitle(f"{case}, {algo}: control actions over one day")
+    fig.savefig(path, dpi=120)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    summary = train_run(
+        args.case,
+        algo=args.algo,
+        seeds=args.seeds,
+        steps=args.steps,
+        out=args.out,
+        chunk=args.chunk,
+        seed=args.seed,
+        history=args.history,
+        pretrain=not args.no_pretrain,
+        progress=not args.quiet,
+    )
+    print(json.dumps(summary))
+    return 0
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    summary = evaluate_run(args.dir, split=args.split, steps=args.steps, progress=not args.quiet)
+    print(json.dumps(summary))
+    return 0
+
+
+#: ``agents.ALGORITHMS``, spelled out so that ``jaxvvo --help`` does not import JAX.
+ALGORITHMS = ("robust_ddpg", "ddpg", "sac", "dqn")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train an agent on a case (Algorithm 1), seeds vmapped")
+    p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
+    p.add_argument("--algo", choices=ALGORITHMS, default="robust_ddpg")
+    p.add_argument("--seeds", type=int, default=4, help="independent seeds, vmapped (default 4)")
+    p.add_argument(
+        "--steps", type=int, default=19354, help="training samples (default 19354, the paper's)"
+    )
+    p.add_argument("--out", required=True, help="run folder (resumed when it holds a run)")
+    p.add_argument("--chunk", type=int, default=1000, help="steps per jitted chunk/checkpoint")
+    p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument("--history", help="historical dataset parquet (jaxvvo dataset CASE)")
+    p.add_argument("--no-pretrain", action="store_true", help="skip pre-training on the history")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run_train)
+
+    e = sub.add_parser("evaluate", help="online testing of a trained run on the test split")
+    e.add_argument("dir", help="a folder written by `jaxvvo train`")
+    e.add_argument("--split", default="test", help="split to sweep (default test)")
+    e.add_argument("--steps", type=int, help="steps to run (default: the whole split)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_run_evaluate)
