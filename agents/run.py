@@ -43,7 +43,7 @@ class FitResult(NamedTuple):
     finished: bool
 
 
-@functools.cache
+@functools.lru_cache(maxsize=16)
 def _vmapped(trainer: Trainer):
     """The trainer's functions vmapped over seeds and jitted, once per trainer (cached)."""
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))

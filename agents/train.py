@@ -17,7 +17,9 @@
   ``n_active`` on leave the state as it was (masked), so the last, shorter chunk reuses the same
   compiled function: no retrace.
 - ``train(key, env_params, history) -> (state, logs[total_steps])``: all of it in one function, the
-  reference that ``jax.vmap(train)(keys)[i] == train(keys[i])`` is checked against.
+  reference that the vmapped run of each seed is checked against. They agree to rounding, not
+  bit for bit: XLA rounds batched and unbatched matmuls differently, and training amplifies
+  that (about tenfold per 100 steps) until a tap rounds the other way and the runs part.
 
 :func:`agents.run.fit` drives these chunk by chunk (vmapped over seeds) with progress, logs and
 checkpoints. Every step's randomness comes from the state's key, split once per step, so a run

@@ -32,7 +32,8 @@ def test_one_update_is_eqs_16_to_21():
     env = TwoStep()
     spec, nd = env.action_spec, env.action_spec.n_discrete
     state = INIT(jax.random.PRNGKey(0))
-    batch = random_transitions(env, jax.random.PRNGKey(1), CFG.batch_size)
+    data = random_transitions(env, jax.random.PRNGKey(1), 3000)  # the same compile as below
+    batch = jax.tree_util.tree_map(lambda x: x[: CFG.batch_size], data)
     new, metrics = jax.jit(AGENT.update)(jax.random.PRNGKey(2), state, batch)
 
     actor = MLP(CFG.hidden, CFG.hidden_activations, spec.n_devices)

@@ -56,7 +56,7 @@ def test_epsilon_is_linear_from_one_to_002_over_500_steps():
 def test_target_is_copied_every_30_updates():
     env = TwoStep()
     state0 = INIT(jax.random.PRNGKey(0))
-    data = random_transitions(env, jax.random.PRNGKey(1), 256)
+    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
 
     @jax.jit
     def run(state):

@@ -13,11 +13,12 @@ def test_mlp_layers_and_activations_match_the_config():
     params = jax.jit(net.init)(jax.random.PRNGKey(1), x)["params"]
     shapes = [params[f"Dense_{i}"]["kernel"].shape for i in range(4)]
     assert shapes == [(12, 30), (30, 40), (40, 80), (80, 7)]
-    # the forward pass by hand: tanh, relu, relu, linear
-    h = x
-    for i, act in enumerate((jnp.tanh, jax.nn.relu, jax.nn.relu)):
-        h = act(h @ params[f"Dense_{i}"]["kernel"] + params[f"Dense_{i}"]["bias"][None])
-    expected = h @ params["Dense_3"]["kernel"] + params["Dense_3"]["bias"][None]
+    # the forward pass by hand, in numpy: tanh, relu, relu, linear
+    p = jax.tree_util.tree_map(np.asarray, params)
+    h = np.asarray(x)
+    for i, act in enumerate((np.tanh, lambda z: np.maximum(z, 0), lambda z: np.maximum(z, 0))):
+        h = act(h @ p[f"Dense_{i}"]["kernel"] + p[f"Dense_{i}"]["bias"])
+    expected = h @ p["Dense_3"]["kernel"] + p["Dense_3"]["bias"]
     got = jax.jit(net.apply)({"params": params}, x)
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
 
@@ -25,21 +26,23 @@ def test_mlp_layers_and_activations_match_the_config():
 def test_small_output_scale_bounds_the_last_layer():
     net = MLP((8,), ("relu",), 3, out_scale=3e-3)
     params = jax.jit(net.init)(jax.random.PRNGKey(0), jnp.zeros(4))["params"]
-    assert float(jnp.abs(params["Dense_1"]["kernel"]).max()) <= 3e-3
-    assert float(jnp.abs(params["Dense_1"]["bias"]).max()) == 0.0
+    assert np.abs(np.asarray(params["Dense_1"]["kernel"])).max() <= 3e-3
+    assert np.abs(np.asarray(params["Dense_1"]["bias"])).max() == 0.0
 
 
 def test_branches_pad_flatten_and_one_hot():
     heads = Branches((3, 1, 2))
     flat = jnp.arange(6.0)[None]  # devices: [0 1 2] [3] [4 5]
-    padded = heads.pad(flat)
+    padded, back, oh = jax.jit(
+        lambda f: (heads.pad(f), heads.flatten(heads.pad(f)), heads.one_hot(jnp.array([2, 0, 1])))
+    )(flat)
+    padded = np.asarray(padded)
     assert padded.shape == (1, 3, 3)
     np.testing.assert_array_equal(padded[0, 0], [0, 1, 2])
     np.testing.assert_array_equal(padded[0, 2, :2], [4, 5])
     assert float(padded[0, 1, 1]) < -1e8 and float(padded[0, 2, 2]) < -1e8
-    np.testing.assert_array_equal(heads.flatten(padded), flat)
-    np.testing.assert_array_equal(jnp.argmax(padded, -1), [[2, 0, 1]])  # padding never wins
-    oh = heads.one_hot(jnp.array([2, 0, 1]))
+    np.testing.assert_array_equal(back, flat)
+    np.testing.assert_array_equal(padded.argmax(-1), [[2, 0, 1]])  # padding never wins
     np.testing.assert_array_equal(oh, [0, 0, 1, 1, 0, 1])
     assert heads.total == 6 and heads.width == 3 and heads.n == 3
 

@@ -7,6 +7,7 @@ from scipy import stats
 
 from agents.config import get_config
 from agents.losses import squashed_gaussian
+from agents.networks import MLP
 from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
 from agents.sac import make_sac
 from agents.train import offline_updates
@@ -53,20 +54,19 @@ def test_policy_samples_follow_its_own_distribution():
     @jax.jit
     def draws(state):
         keys = jax.random.split(jax.random.PRNGKey(1), 20_000)
-        return jax.vmap(lambda k: AGENT.act(k, state, obs))(keys).taps[:, 0]
+        taps = jax.vmap(lambda k: AGENT.act(k, state, obs))(keys).taps[:, 0]
+        return taps, _logits(state, obs)[:33]
 
-    taps = np.asarray(draws(state))
-    z = AGENT_LOGITS(state, obs)[:33]
+    taps, z = (np.asarray(x, np.float64) for x in draws(state))
+    taps = taps.astype(int)
     p = np.exp(z - z.max()) / np.exp(z - z.max()).sum()
     counts = np.bincount(taps, minlength=33)
     chi2 = ((counts - 20_000 * p) ** 2 / (20_000 * p)).sum()
     assert chi2 < stats.chi2.ppf(0.999, 32), chi2
 
 
-@jax.jit
-def AGENT_LOGITS(state, obs):
-    from agents.networks import MLP
-
+def _logits(state, obs):
+    """The actor's raw outputs: 33 + 2 + 2 logits, then 3 means and 3 log-stds."""
     return MLP(CFG.hidden, CFG.hidden_activations, 33 + 2 + 2 + 6).apply(state.actor, obs)
 
 
@@ -81,7 +81,7 @@ def test_soft_q_values_on_two_steps():
     @jax.jit
     def entropy_at_s1(state):
         # discrete heads exactly, inverter heads by Monte Carlo on -log pi
-        z = AGENT_LOGITS(state, jnp.array([0.0, 1.0]))
+        z = _logits(state, jnp.array([0.0, 1.0]))
         h = 0.0
         for lo, hi in ((0, 33), (33, 35), (35, 37)):
             lp = jax.nn.log_softmax(z[lo:hi])

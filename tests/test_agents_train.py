@@ -17,8 +17,9 @@ def _leaves_equal(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-# SAC's learning is checked on the probes in test_agents_sac (its compile is the longest here).
-@pytest.mark.parametrize("algo", ["ddpg", "dqn"])
+# DDPG's return is checked in the resume test below (same compile); SAC's learning on the probes
+# in test_agents_sac (its training compile is the longest of all).
+@pytest.mark.parametrize("algo", ["dqn"])
 def test_short_training_improves_the_return(algo, tmp_path):
     env = TargetAction()
     cfg = get_config(algo, "ieee13")
@@ -66,18 +67,22 @@ def test_truncation_bootstraps_and_termination_does_not():
 
 
 def _resume_setup():
+    # float64 parameters: see the vmap-over-seeds check below
     env = TargetAction()
-    cfg = get_config("ddpg", "ieee13")
+    cfg = get_config("ddpg", "ieee13", param_dtype="float64")
     agent = make_agent("ddpg", env.action_spec, env.obs_dim, cfg)
     config = TrainConfig(total_steps=1100, chunk_steps=250, pretrain_steps=40)
     history = random_transitions(env, jax.random.PRNGKey(9), 200)
-    return make_trainer(env, agent, cfg, config), history
+    return make_trainer(env, agent, cfg, config), history, agent
 
 
-def test_killed_run_resumes_to_the_same_result_without_retrace(tmp_path):
+def test_seeds_vmapped_killed_and_resumed_give_the_single_seed_result(tmp_path):
+    """One DDPG run on a probe, 2 seeds: it learns; vmapped over seeds (fit) it equals each
+    seed's own ``train``; killed after two chunks and resumed by a fresh trainer it equals the
+    uninterrupted run exactly; its chunks compile once."""
     keys = jax.random.split(jax.random.PRNGKey(1), 2)
-    trainer, history = _resume_setup()
-    traces, chunk = [], trainer.chunk
+    trainer, history, agent = _resume_setup()
+    traces, chunk, train = [], trainer.chunk, trainer.train
 
     def counted(*args):
         traces.append(1)
@@ -87,9 +92,27 @@ def test_killed_run_resumes_to_the_same_result_without_retrace(tmp_path):
     whole = fit(trainer, keys, None, tmp_path / "whole", history=history, progress=False)
     assert len(traces) == 1  # five chunks, the last one partial, one trace
     assert whole.finished and whole.logs["reward"].shape == (2, 1100)
+    # and DDPG learned: the optimum is 0, a random policy scores about -2.5
+    reward = whole.logs["reward"]
+    assert reward[:, -300:].mean() > reward[:, :100].mean() + 1.0, reward.mean(axis=0)
+    for seed in range(2):
+        state = jax.tree_util.tree_map(lambda x, s=seed: x[s], whole.state.agent)
+        assert float(greedy_score(TargetAction(), agent, state)["reward"]) > -1.0
     # pre-training ran its 40 updates on the history, then one update per step
     np.testing.assert_array_equal(whole.state.agent.step, 40 + 1100)
     assert load_logs(tmp_path / "whole" / "logs" / "pretrain.npz")["critic_loss"].shape == (2, 40)
+    assert not np.array_equal(reward[0], reward[1])  # the seeds' keys really differ
+
+    # vmapped over seeds (fit's init, pre-training and chunks) = each seed's train(key), up to
+    # rounding: XLA's batched and unbatched matmuls round differently (1e-16 in float64), and
+    # training amplifies that about tenfold per 100 steps until, near step 700, one tap rounds the
+    # other way and the runs part. So the rewards agree to 1e-7 over the first 400 steps (the
+    # difference there is 2e-9; in float32 the first flip comes within 300 steps).
+    one = jax.jit(train)
+    for i in range(2):
+        _, logs = one(keys[i], None, history)
+        np.testing.assert_allclose(whole.logs["reward"][i, :400], logs["reward"][:400], atol=1e-7)
+        np.testing.assert_allclose(whole.logs["reward"][i, :10], logs["reward"][:10], atol=1e-13)
 
     # the same run killed after two chunks (here: stopped), with a half-written log of the third
     part = tmp_path / "part"
@@ -106,23 +129,3 @@ def test_killed_run_resumes_to_the_same_result_without_retrace(tmp_path):
 
     with pytest.raises(ValueError, match="other settings"):
         fit(_resume_setup()[0], keys[:1], None, part, history=history, progress=False)
-
-
-def test_vmap_over_seeds_equals_one_seed_at_a_time():
-    # In float64 the batched and the single-seed programs agree to rounding over 300 steps. (In
-    # float32, XLA's batched and unbatched matmuls round differently, by 1e-7, until one of those
-    # differences flips a tap rounding, and the runs part: equality is a float64 property.)
-    env = TargetAction()
-    cfg = get_config("ddpg", "ieee13", param_dtype="float64")
-    agent = make_agent("ddpg", env.action_spec, env.obs_dim, cfg)
-    trainer = make_trainer(env, agent, cfg, TrainConfig(total_steps=300, chunk_steps=100))
-    keys = jax.random.split(jax.random.PRNGKey(2), 3)
-    many = jax.jit(jax.vmap(trainer.train, in_axes=(0, None)))(keys, None)
-    one = jax.jit(trainer.train)
-    for i in range(3):
-        single = one(keys[i], None)
-        picked = jax.tree_util.tree_map(lambda x, i=i: x[i], many)
-        for x, y in zip(jax.tree_util.tree_leaves(picked), jax.tree_util.tree_leaves(single)):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-10)
-    rewards = np.asarray(many[1]["reward"])
-    assert not np.array_equal(rewards[0], rewards[1]) and not np.array_equal(rewards[1], rewards[2])
