@@ -55,6 +55,12 @@ def build_setup(case: str, *, algo: str, history_path=None, progress: bool = Tru
     from jaxvvo.env import make_costs, make_env, make_params, split_rows
     from jaxvvo.opendss import OpenDSSCase
 
+    try:
+        import powerflow  # noqa: F401
+    except ImportError as err:
+        raise ValueError(
+            "the JAX power flow (package powerflow) is not available in this checkout"
+        ) from err
     engine = OpenDSSCase(case)
     data = _case_series(engine, progress)
     env = make_env(engine, robust=uses_robust_obs(algo))
