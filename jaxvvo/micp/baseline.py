@@ -1,0 +1,153 @@
+"""The MICP baseline over a series of half-hours: decide on forecasts, judge on actuals.
+
+:func:`run_baseline` walks the chosen steps of a :class:`~jaxvvo.micp.series.HalfHourSeries`:
+each step's MICP is built from the forecast loads and PV (linearised at balanced angles, or
+calibrated at the previous step's settings in OpenDSS), solved by :func:`solve_step`, and its
+decision judged with the actual injections by an exact power flow (:mod:`jaxvvo.micp.judge`).
+:func:`metrics_row` turns the records into the shared metrics table row
+(:mod:`jaxvvo.metrics`) plus the MICP's own columns (gap, fallbacks, model error).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from jaxvvo.metrics import MetricsRow, summarize
+from jaxvvo.micp.judge import Judgement, exact_squared_voltages, judge, scenario_of
+from jaxvvo.micp.linearize import linearize, reference_from_opendss
+from jaxvvo.micp.model import MICPConfig, StepInput
+from jaxvvo.micp.network import from_opendss
+from jaxvvo.micp.step import Decision, SolverOptions, StepResult, solve_step
+
+__all__ = ["BaselineConfig", "StepRecord", "metrics_row", "run_baseline"]
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """Everything that shapes a baseline run.
+
+    Attributes:
+      micp: costs, margin and guards of the model.
+      options: solver choice, time limit per step, corrections.
+      linearization: ``"balanced"`` (LinDist3Flow) or ``"calibrated"`` (phase ratios from
+        OpenDSS at the previous step's settings and this step's forecast).
+      coupling: ``"effective"`` or ``"self"`` impedance in loss and quadratic terms.
+      secondaries: split-phase secondaries as ``"equivalent"`` nodes or lumped on the ``"primary"``.
+      judge: exact power flow for the verdict (:data:`jaxvvo.micp.judge.BACKENDS`).
+    """
+
+    micp: MICPConfig = field(default_factory=MICPConfig)
+    options: SolverOptions = field(default_factory=SolverOptions)
+    linearization: str = "balanced"
+    coupling: str = "effective"
+    secondaries: str = "equivalent"
+    judge: str = "opendss"
+
+
+class StepRecord(NamedTuple):
+    """One step: its index and time (h), the MICP's answer and the exact verdict."""
+
+    index: int
+    time: float
+    result: StepResult
+    judgement: Judgement
+
+
+def run_baseline(
+    engine,
+    series,
+    steps: Iterable[int],
+    config: BaselineConfig | None = None,
+    *,
+    progress: bool = False,
+) -> list[StepRecord]:
+    """Run the baseline on ``steps`` (indices into ``series``); see the module docstring."""
+    config = BaselineConfig() if config is None else config
+    if config.linearization not in ("balanced", "calibrated"):
+        raise ValueError(
+            f"linearization must be 'balanced' or 'calibrated', not {config.linearization!r}"
+        )
+    case = engine.case
+    net = from_opendss(engine, secondaries=config.secondaries)
+    lin = linearize(net, coupling=config.coupling)
+    default = engine.default_scenario()
+    prev = Decision(default.taps, default.caps, np.zeros(len(case.pvs)))
+    steps = list(steps)
+    it = steps
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(steps, desc=f"micp {case.name}", unit="step")
+    records = []
+    for t in it:
+        fc = (series.load_kw_hat[t], series.load_kvar_hat[t], series.pv_kw_hat[t])
+        step = StepInput(*fc)
+        if config.linearization == "calibrated":
+            ref, _ = reference_from_opendss(net, engine, scenario_of(prev, *fc))
+            lin = linearize(net, ref, coupling=config.coupling)
+
+        def exact(decision, fc=fc):
+            r = engine.solve(scenario_of(decision, *fc))
+            return exact_squared_voltages(net, r.vpu)
+
+        res = solve_step(
+            net,
+            lin,
+            step,
+            config.micp,
+            config.options,
+            v_min=case.v_min,
+            v_max=case.v_max,
+            exact=exact if config.options.corrections else None,
+        )
+        verdict = judge(
+            engine,
+            net,
+            res,
+            series.load_kw[t],
+            series.load_kvar[t],
+            series.pv_kw[t],
+            backend=config.judge,
+            v_min=case.v_min,
+            v_max=case.v_max,
+        )
+        if not verdict.converged:
+            raise RuntimeError(
+                f"case {case.name!r} step {t}: the exact power flow did not "
+                "converge at the MICP's decision"
+            )
+        records.append(StepRecord(int(t), float(series.time[t]), res, verdict))
+        prev = res.decision
+    return records
+
+
+def metrics_row(name: str, records: list[StepRecord], engine) -> MetricsRow:
+    """The shared metrics row of a run, with the MICP's columns appended."""
+    if not records:
+        raise ValueError("no steps to summarise")
+    j = [r.judgement for r in records]
+    s = [r.result for r in records]
+    gaps = np.array([x.gap for x in s])
+    fallback = [r.index for r in records if r.result.mode != "hard"]
+    return summarize(
+        name,
+        [x.loss_kw for x in j],
+        np.stack([x.vpu for x in j]),
+        engine.monitored,
+        [x.seconds for x in s],
+        v_min=engine.case.v_min,
+        v_max=engine.case.v_max,
+        gap_mean_pct=100 * float(np.mean(gaps)),
+        gap_max_pct=100 * float(np.max(gaps)),
+        scip_steps=sum(1 for x in s if x.method == "scip"),
+        fallback_steps=len(fallback),
+        corrected_steps=sum(1 for x in s if x.corrections),
+        model_loss_err_pct=float(np.mean([x.loss_error_pct for x in j])),
+        model_v_err_max_pu=float(np.max([x.v_error_max for x in j])),
+        model_v_err_mean_pu=float(np.mean([x.v_error_mean for x in j])),
+        cone_gap_max=float(np.max([x.cone_gap for x in s])),
+    )

@@ -1,0 +1,194 @@
+"""``jaxvvo micp CASE``: the MICP baseline over a case's test half-hours, judged by OpenDSS.
+
+Prints the shared metrics table (loss mean/std, VVR, voltage min/max/mean, seconds per step)
+with the MICP's columns (gap, fallbacks to violation binaries, model error against the exact
+power flow), says where the half-hours came from, and names every step that needed the
+violation binaries. ``--out DIR`` writes ``metrics.csv``, ``steps.csv`` and a plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["register"]
+
+
+def _run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from jaxvvo.metrics import write_table
+    from jaxvvo.micp.baseline import BaselineConfig, metrics_row, run_baseline
+    from jaxvvo.micp.model import MICPConfig
+    from jaxvvo.micp.series import half_hour_series
+    from jaxvvo.micp.step import SolverOptions
+    from jaxvvo.opendss import OpenDSSCase
+
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, not {args.steps}")
+    if args.time_limit <= 0:
+        raise ValueError(f"--time-limit must be positive, not {args.time_limit}")
+    engine = OpenDSSCase(args.case)
+    series = half_hour_series(engine, days=args.days)
+    chosen = series.splits[args.split]
+    if len(chosen) == 0:
+        raise ValueError(f"split {args.split!r} of the series is empty")
+    steps = list(chosen)[: args.steps] if args.steps else list(chosen)
+    config = BaselineConfig(
+        micp=MICPConfig(margin=args.margin),
+        options=SolverOptions(
+            method=args.method, time_limit=args.time_limit, corrections=args.corrections
+        ),
+        linearization=args.linearization,
+        secondaries=args.secondaries,
+        judge=args.judge,
+    )
+    records = run_baseline(engine, series, steps, config, progress=not args.json)
+    row = metrics_row("MICP", records, engine)
+    per_step = [
+        dict(
+            step=r.index,
+            hour=r.time,
+            mode=r.result.mode,
+            method=r.result.method,
+            status=r.result.status,
+            seconds=r.result.seconds,
+            objective=r.result.objective,
+            bound=r.result.bound,
+            gap=r.result.gap,
+            taps=r.result.decision.taps.tolist(),
+            caps=r.result.decision.caps.tolist(),
+            q_kvar=np.round(r.result.decision.q_kvar, 3).tolist(),
+            model_loss_kw=r.judgement.model_loss_kw,
+            exact_loss_kw=r.judgement.loss_kw,
+            loss_error_pct=r.judgement.loss_error_pct,
+            v_error_max=r.judgement.v_error_max,
+            violations=r.judgement.violations,
+            cone_gap=r.result.cone_gap,
+            corrections=r.result.corrections,
+            message=r.result.message,
+        )
+        for r in records
+    ]
+    fallbacks = [p["step"] for p in per_step if p["mode"] != "hard"]
+    if args.out:
+        _write(args.out, engine.case.name, row, per_step, records, engine)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "case": engine.case.name,
+                    "source": series.source,
+                    "split": args.split,
+                    "metrics": row.as_dict(),
+                    "steps": per_step,
+                    "fallback_steps": fallbacks,
+                },
+                default=float,
+            )
+        )
+        return 0
+    print(
+        f"case {engine.case.name}: {len(steps)} half-hours of split {args.split!r} "
+        f"({series.source})"
+    )
+    print(write_table([row]))
+    if fallbacks:
+        print(f"hard voltage limits infeasible at steps {fallbacks}: violation binaries used")
+    for p in per_step:
+        if p["message"]:
+            print(f"  step {p['step']}: {p['message']}")
+    return 0
+
+
+def _write(out, name, row, per_step, records, engine) -> None:
+    from pathlib import Path
+
+    import numpy as np
+    import pandas as pd
+
+    from jaxvvo.metrics import write_table
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_table([row], folder / "metrics.csv")
+    pd.DataFrame(per_step).to_csv(folder / "steps.csv", index=False)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    hours = [r.time for r in records]
+    mon = engine.monitored
+    v = np.stack([r.judgement.vpu[mon] for r in records])
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    a.plot(hours, [r.judgement.loss_kw for r in records], label="exact (OpenDSS)")
+    a.plot(hours, [r.judgement.model_loss_kw for r in records], "--", label="DistFlow model")
+    a.set_ylabel("loss (kW)")
+    a.legend()
+    b.fill_between(hours, v.min(axis=1), v.max(axis=1), alpha=0.3, label="min-max")
+    b.plot(hours, v.mean(axis=1), label="mean")
+    for lim in (engine.case.v_min, engine.case.v_max):
+        b.axhline(lim, color="k", lw=0.8, ls=":")
+    b.set_xlabel("hour of the series")
+    b.set_ylabel("voltage (pu)")
+    b.legend()
+    fig.suptitle(f"MICP baseline, {name}")
+    fig.tight_layout()
+    fig.savefig(folder / f"micp_{name}.png", dpi=120)
+    plt.close(fig)
+    print(f"wrote {folder}/metrics.csv, steps.csv, micp_{name}.png", file=sys.stderr)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("micp", help="run the MICP (DistFlow) baseline on a case's test steps")
+    p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
+    p.add_argument("--steps", type=int, default=None, help="first N half-hours of the split")
+    p.add_argument(
+        "--split",
+        choices=("test", "train", "history"),
+        default="test",
+        help="which half-hours (default: the online-test split)",
+    )
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=60.0,
+        help="seconds per step for local search and SCIP (default 60)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("auto", "rrf", "scip"),
+        default="auto",
+        help="relax-round-fix alone, SCIP warm-started by it, or auto (SCIP on small networks)",
+    )
+    p.add_argument(
+        "--linearization",
+        choices=("balanced", "calibrated"),
+        default="balanced",
+        help="LinDist3Flow phase ratios: balanced, or from OpenDSS at the previous step's settings",
+    )
+    p.add_argument(
+        "--corrections",
+        type=int,
+        default=1,
+        help="exact-power-flow voltage corrections per step (0: the model alone)",
+    )
+    p.add_argument("--margin", type=float, default=0.003, help="pu kept inside the limits")
+    p.add_argument(
+        "--secondaries",
+        choices=("equivalent", "primary"),
+        default="equivalent",
+        help="split-phase secondaries as single-phase equivalents or lumped",
+    )
+    p.add_argument(
+        "--judge",
+        choices=("opendss", "surrogate"),
+        default="opendss",
+        help="exact power flow for the verdict",
+    )
+    p.add_argument("--days", type=int, default=7, help="length of the synthetic series")
+    p.add_argument("--out", default=None, help="folder for metrics.csv, steps.csv and a plot")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_run)

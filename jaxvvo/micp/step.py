@@ -1,0 +1,264 @@
+"""One MICP time step: hard limits first, violation binaries only if that is infeasible.
+
+:func:`solve_step` runs, for one half-hour's forecast injections:
+
+1. the MICP with hard voltage limits ``[v_min + margin, v_max - margin]``: relax-round-fix
+   (Clarabel), then, for ``method`` ``"scip"`` or ``"auto"`` on small networks, SCIP warm-started
+   with the relax-round-fix point (``addSol``) under the step's time limit;
+2. if no hard-limit solution exists (the relaxation or SCIP proves it infeasible, or neither finds
+   a point), the same with one violation binary per monitored bus, costed ``c_v`` each; the
+   result says so (``mode="violations"`` and a message).
+
+Optionally (``corrections > 0``) the decision is checked against an exact power flow of the same
+forecast (``exact(decision) -> per-node squared voltages``); if an exact voltage leaves the
+limits, the model's voltages are shifted by the exact-minus-model difference and the step is
+solved again (a fixed-point correction of the DistFlow approximation).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from jaxvvo.micp.linearize import Linearization
+from jaxvvo.micp.model import MICPConfig, StepInput
+from jaxvvo.micp.network import BranchNetwork
+from jaxvvo.micp.rrf import micp_point, relax_round_fix
+from jaxvvo.micp.solvers import cone_gap, solve_scip
+
+__all__ = ["Decision", "SolverOptions", "StepResult", "solve_step"]
+
+
+class Decision(NamedTuple):
+    """Settings for one step: ``taps`` [R] int positions, ``caps`` [C] 0/1, ``q_kvar`` [G]."""
+
+    taps: np.ndarray
+    caps: np.ndarray
+    q_kvar: np.ndarray
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """How a step is solved.
+
+    Attributes:
+      method: ``"rrf"`` (relax-round-fix alone), ``"scip"`` (SCIP warm-started by
+        relax-round-fix), or ``"auto"`` (SCIP on networks up to ``scip_max_nodes`` nodes).
+      time_limit: wall-clock seconds per step for the local search and SCIP together.
+      mip_gap: SCIP's relative gap target.
+      radius: largest tap move of the local search.
+      scip_max_nodes: ``"auto"`` uses SCIP up to this many model nodes (SCIP found no feasible
+        point at 1000 buses in 300 s in the project's measurements).
+      corrections: exact-power-flow voltage corrections (re-solves) per step.
+    """
+
+    method: str = "auto"
+    time_limit: float = 60.0
+    mip_gap: float = 1e-4
+    radius: int = 2
+    scip_max_nodes: int = 600
+    corrections: int = 1
+
+
+class StepResult(NamedTuple):
+    """The MICP's answer for one step.
+
+    Attributes:
+      decision: the settings.
+      mode: ``"hard"`` or ``"violations"`` (hard limits were infeasible).
+      message: what happened, for the output (fallbacks and corrections named).
+      method: which solver produced the decision (``"rrf"`` or ``"scip"``).
+      status: that solver's status.
+      objective: objective of the decision in the model ($ for the step's hour).
+      bound: best lower bound (SCIP's dual bound, else the relaxation's).
+      gap: ``(objective - bound) / objective``.
+      model_loss_kw: the model's loss at the decision (kW).
+      model_v: [N] the model's voltage magnitudes (pu), network node order.
+      cone_gap: largest relative cone gap at the decision; fake_loss_kw: loss the slack cones add.
+      seconds: wall time of the whole step (models, solvers, corrections).
+      rrf: relax-round-fix summary; scip: SCIP summary or None.
+      corrections: exact-power-flow corrections applied.
+    """
+
+    decision: Decision
+    mode: str
+    message: str
+    method: str
+    status: str
+    objective: float
+    bound: float
+    gap: float
+    model_loss_kw: float
+    model_v: np.ndarray
+    cone_gap: float
+    fake_loss_kw: float
+    seconds: float
+    rrf: dict
+    scip: dict | None
+    corrections: int
+
+
+def _solve_mode(net, lin, step, config, options, hard, v_min, v_max, deadline, v_shift):
+    rrf = relax_round_fix(
+        net,
+        lin,
+        step,
+        config,
+        hard=hard,
+        v_min=v_min,
+        v_max=v_max,
+        radius=options.radius,
+        deadline=deadline,
+        v_shift=v_shift,
+    )
+    rrf_info = dict(
+        objective=rrf.objective,
+        bound=rrf.bound,
+        evaluations=rrf.evaluations,
+        seconds=rrf.seconds,
+        timed_out=rrf.timed_out,
+        relaxation_status=rrf.relaxation[1].status,
+    )
+    use_scip = options.method == "scip" or (
+        options.method == "auto" and net.n_nodes <= options.scip_max_nodes
+    )
+    relaxation_infeasible = "infeasible" in rrf.relaxation[1].status
+    if not use_scip or relaxation_infeasible:
+        if rrf.taps is None:
+            return None, rrf_info, None
+        prog, sol = rrf.program, rrf.solution
+        return (prog, sol.x, "rrf", sol.status, rrf.objective, rrf.bound), rrf_info, None
+    micp = rrf.relaxation[0]
+    warm = None if rrf.taps is None else micp_point(net, micp, rrf.program, rrf.solution.x)
+    left = max(deadline - time.perf_counter(), 1.0)
+    sc = solve_scip(micp, time_limit=left, warm=warm, mip_gap=options.mip_gap)
+    scip_info = dict(
+        status=sc.status,
+        objective=sc.objective,
+        bound=sc.bound,
+        gap=sc.gap,
+        seconds=sc.seconds,
+        nodes=sc.iterations,
+        warm_start=sc.warm_start,
+    )
+    bound = max(sc.bound, rrf.bound) if np.isfinite(sc.bound) else rrf.bound
+    if sc.feasible and sc.objective <= rrf.objective + 1e-9 * max(1, abs(rrf.objective)):
+        return (micp, sc.x, "scip", sc.status, sc.objective, bound), rrf_info, scip_info
+    if rrf.taps is not None:
+        prog, sol = rrf.program, rrf.solution
+        return (prog, sol.x, "rrf", sol.status, rrf.objective, bound), rrf_info, scip_info
+    return None, rrf_info, scip_info
+
+
+def _decision(net, prog, x) -> Decision:
+    R, K = len(net.group_names), len(net.tap_ratios)
+    if prog.fixed is not None:
+        taps, caps = prog.fixed
+    else:
+        taps = prog.var("lam", x).reshape(R, K).argmax(axis=1)
+        caps = np.rint(prog.var("u", x))
+    q = prog.var("q_pv", x) * net.s_base_kva
+    return Decision(np.asarray(taps, dtype=np.int64), np.asarray(caps, dtype=np.int64), q)
+
+
+def solve_step(
+    net: BranchNetwork,
+    lin: Linearization,
+    step: StepInput,
+    config: MICPConfig | None = None,
+    options: SolverOptions | None = None,
+    *,
+    v_min: float = 0.95,
+    v_max: float = 1.05,
+    exact: Callable[[Decision], np.ndarray] | None = None,
+) -> StepResult:
+    """Solve one step (see the module docstring).
+
+    Args:
+      exact: maps a decision to ``[N, 2]`` exact squared voltages (lowest and highest over the
+        OpenDSS nodes each model node stands for) at the step's forecast; needed for
+        ``options.corrections``.
+
+    Raises:
+      RuntimeError: neither the hard-limit nor the violation model gave a feasible point.
+    """
+    config = MICPConfig() if config is None else config
+    options = SolverOptions() if options is None else options
+    if options.method not in ("auto", "rrf", "scip"):
+        raise ValueError(f"method must be 'auto', 'rrf' or 'scip', not {options.method!r}")
+    t0 = time.perf_counter()
+    deadline = t0 + options.time_limit
+    v_shift = None
+    messages: list[str] = []
+    done = 0
+    while True:
+        mode = "hard"
+        out, rrf_info, scip_info = _solve_mode(
+            net, lin, step, config, options, True, v_min, v_max, deadline, v_shift
+        )
+        if out is None:
+            mode = "violations"
+            messages.append(
+                "hard voltage limits infeasible: solved with one violation binary "
+                f"per monitored bus ({len(np.unique(net.node_bus[net.monitored]))}"
+                " buses)"
+            )
+            out, rrf_info, scip_info = _solve_mode(
+                net,
+                lin,
+                step,
+                config,
+                options,
+                False,
+                v_min,
+                v_max,
+                max(deadline, time.perf_counter() + 5),
+                v_shift,
+            )
+            if out is None:
+                raise RuntimeError(
+                    f"case {net.name!r}: no feasible point even with violation "
+                    "binaries (check the voltage range v_physical)"
+                )
+        prog, x, method, status, obj, bound = out
+        decision = _decision(net, prog, x)
+        if exact is None or done >= options.corrections:
+            break
+        v_exact = exact(decision)
+        v_model = prog.var("v", x)
+        mon = net.monitored
+        bad = mon & ((v_exact[:, 0] < (v_min**2)) | (v_exact[:, 1] > (v_max**2)))
+        if not bad.any():
+            break
+        shift = np.stack([v_exact[:, 0] - v_model, v_exact[:, 1] - v_model], axis=1)
+        shift[~mon] = 0.0
+        v_shift = shift  # the model's own v stays uncorrected: the shift is always fresh
+        done += 1
+        messages.append(
+            f"correction {done}: {int(bad.sum())} model nodes outside the limits in "
+            "the exact power flow; re-solved with exact-minus-model voltage shifts"
+        )
+    v = prog.var("v", x)
+    gap_rel, fake = cone_gap(prog, x)
+    return StepResult(
+        decision=decision,
+        mode=mode,
+        message="; ".join(messages),
+        method=method,
+        status=status,
+        objective=float(obj),
+        bound=float(bound),
+        gap=float(max(obj - bound, 0.0) / max(abs(obj), 1e-12)),
+        model_loss_kw=float(prog.loss @ x) * 1000.0,
+        model_v=np.sqrt(np.maximum(v, 0.0)),
+        cone_gap=gap_rel,
+        fake_loss_kw=fake,
+        seconds=time.perf_counter() - t0,
+        rrf=rrf_info,
+        scip=scip_info,
+        corrections=done,
+    )
