@@ -1,0 +1,46 @@
+"""``jaxvvo micp`` and its half-hour source, on the built-in IEEE 13-node case."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxvvo.cli import main
+from jaxvvo.micp.series import half_hour_series, load_shape, pv_shape
+from jaxvvo.opendss import OpenDSSCase
+
+
+def test_synthetic_series_shapes_and_splits():
+    engine = OpenDSSCase("builtin:ieee13")
+    s = half_hour_series(engine, days=7)
+    assert s.load_kw.shape == (336, len(engine.loads)) and s.pv_kw.shape == (336, 3)
+    assert s.splits["train"] == range(0, 235) and s.splits["test"] == range(235, 336)
+    assert load_shape(np.arange(48) / 2 + 0.25).max() == pytest.approx(1.0)
+    assert pv_shape(np.array([3.0, 12.0, 20.0])) == pytest.approx([0.0, 1.0, 0.0])
+    np.testing.assert_allclose(s.load_kw[0] / engine.load_kw0, s.load_kw[0, 0] / engine.load_kw0[0])
+    assert np.all(s.pv_kw <= 500.0) and np.all(s.pv_kw[s.time % 24 < 6] == 0)
+    with pytest.raises(ValueError, match="not available"):
+        half_hour_series(engine, source="london")
+
+
+def test_cli_json_on_the_test_split(capsys, tmp_path):
+    rc = main(["micp", "builtin:ieee13", "--steps", "3", "--method", "rrf", "--json",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["split"] == "test" and "synthetic" in out["source"]
+    assert [p["step"] for p in out["steps"]] == [235, 236, 237]
+    m = out["metrics"]
+    assert m["steps"] == 3 and m["vvr_pct"] == 0.0 and m["fallback_steps"] == 0
+    assert 0.95 <= m["v_min_pu"] <= m["v_mean_pu"] <= m["v_max_pu"] <= 1.05
+    for p in out["steps"]:
+        assert p["mode"] == "hard" and 0 <= min(p["taps"]) and max(p["taps"]) <= 32
+        assert p["exact_loss_kw"] > 0 and abs(p["loss_error_pct"]) < 25
+    assert {f.name for f in tmp_path.iterdir()} == {"metrics.csv", "steps.csv",
+                                                    "micp_ieee13.png"}
+
+
+def test_cli_rejects_bad_input(capsys):
+    assert main(["micp", "builtin:ieee13", "--steps", "0"]) == 2
+    assert "--steps" in capsys.readouterr().err
+    assert main(["micp", "no_such_feeder_xyz"]) == 2
