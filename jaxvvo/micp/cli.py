@@ -34,7 +34,10 @@ def _run(args: argparse.Namespace) -> int:
     chosen = series.splits[args.split]
     if len(chosen) == 0:
         raise ValueError(f"split {args.split!r} of the series is empty")
-    steps = list(chosen)[: args.steps] if args.steps else list(chosen)
+    if args.stride < 1:
+        raise ValueError(f"--stride must be >= 1, not {args.stride}")
+    steps = list(chosen)[:: args.stride]
+    steps = steps[: args.steps] if args.steps else steps
     config = BaselineConfig(
         micp=MICPConfig(margin=args.margin),
         options=SolverOptions(

@@ -45,6 +45,7 @@ class RRFResult(NamedTuple):
       bound: the relaxation's objective (a lower bound; ``inf`` if the relaxation is infeasible).
       relaxation: the relaxation's programme and solution.
       evaluations: fixed-integer SOCPs solved.
+      rounded: objective of the rounded point before the local search.
       seconds: wall time.
       timed_out: the local search stopped at the deadline.
     """
@@ -57,6 +58,7 @@ class RRFResult(NamedTuple):
     bound: float
     relaxation: tuple[Program, Solution]
     evaluations: int
+    rounded: float
     seconds: float
     timed_out: bool
 
@@ -106,7 +108,7 @@ def relax_round_fix(
 
     Args:
       deadline: ``time.perf_counter()`` value after which no new move is tried.
-      v_shift: [N] per-node correction of the model's squared voltage (see
+      v_shift: [N, 2] corrections of the model's squared voltage (see
         :func:`~jaxvvo.micp.model.build_program`).
     """
     t0 = time.perf_counter()
@@ -118,16 +120,17 @@ def relax_round_fix(
     R, K = len(net.group_names), len(net.tap_ratios)
     if not relax.feasible:
         return RRFResult(
-            None,
-            None,
-            None,
-            None,
-            float("inf"),
-            relax.bound,
-            (prog, relax),
-            0,
-            time.perf_counter() - t0,
-            False,
+            taps=None,
+            caps=None,
+            program=None,
+            solution=None,
+            objective=float("inf"),
+            bound=relax.bound,
+            relaxation=(prog, relax),
+            evaluations=0,
+            rounded=float("inf"),
+            seconds=time.perf_counter() - t0,
+            timed_out=False,
         )
     lam = prog.var("lam", relax.x).reshape(R, K)
     tapped = np.flatnonzero(net.bp_group >= 0)
@@ -156,26 +159,38 @@ def relax_round_fix(
         if value(alt, caps) < best:
             taps, best = alt, value(alt, caps)
 
-    def moves(t0, c0, step_size):
-        for g in range(R):
-            for d in (step_size, -step_size):
-                if 0 <= t0[g] + d < K:
-                    t = t0.copy()
-                    t[g] += d
-                    yield t, c0
-        if step_size == 1:
-            for c in range(len(c0)):
-                cc = c0.copy()
-                cc[c] = 1 - cc[c]
-                yield t0, cc
+    # Moves in order of promise: a tap towards the other side of its relaxed ratio (most
+    # fractional first), capacitor flips (relaxed u nearest 1/2 first), then the other single
+    # steps; longer tap moves only when no single move improves. First improvement wins.
+    u = prog.var("u", relax.x)
+    frac = (eff - net.tap_ratios[taps]) / (net.tap_ratios[1] - net.tap_ratios[0])
 
-    # First-improvement search: single tap steps and capacitor flips, then longer tap moves
-    # only when no short move improves.
+    def moves(t0, c0, size):
+        if size == 1:
+            toward = [(g, 1 if frac[g] > 0 else -1) for g in np.argsort(-np.abs(frac))]
+            flips = [("cap", c) for c in np.argsort(np.abs(u - 0.5))]
+            away = [(g, -d) for g, d in toward]
+            order = toward[:1] + flips[:1] + toward[1:] + flips[1:] + away
+        else:
+            order = [(g, d * size) for g in range(R) for d in (1, -1)]
+        for g, d in order:
+            if g == "cap":
+                cc = c0.copy()
+                cc[d] = 1 - cc[d]
+                yield t0, cc
+            elif 0 <= t0[g] + d < K:
+                t = t0.copy()
+                t[g] += d
+                yield t, c0
+
+    rounded = best
     timed_out = False
     size = 1
     while size <= radius and not timed_out:
         improved = False
         for t, c in moves(taps, caps, size):
+            if (tuple(t), tuple(c)) in cache:
+                continue
             if deadline is not None and time.perf_counter() > deadline:
                 timed_out = True
                 break
@@ -196,6 +211,7 @@ def relax_round_fix(
         bound=relax.objective,
         relaxation=(prog, relax),
         evaluations=len(cache),
+        rounded=rounded,
         seconds=time.perf_counter() - t0,
         timed_out=timed_out,
     )

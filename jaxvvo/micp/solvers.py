@@ -62,19 +62,19 @@ def cone_gap(prog: Program, x: np.ndarray) -> tuple[float, float]:
     """Tightness of the relaxed cones at ``x``.
 
     Returns:
-      (max relative gap ``(kappa l s - P^2 - Q^2) / (kappa l s)`` over the cones carrying at
-      least 1e-6 of the largest flow (idle branches excluded), the "fake" loss
-      ``sum r (l - (P^2 + Q^2) / (kappa s))`` in kW that slack cones add).
+      (the largest relative excess of the current, ``1 - |I_flow| / sqrt(l)`` with
+      ``|I_flow|^2 = (P^2 + Q^2) / (kappa s)``, over branch phases carrying at least 1e-3 of the
+      largest current (idle branches excluded); the "fake" loss
+      ``sum r (l - |I_flow|^2)`` in kW that slack cones add).
     """
     if len(prog.cones) == 0:
         return 0.0, 0.0
     p, q, l, s = (x[prog.cones[:, k]] for k in range(4))
-    ls = prog.kappa * l * s
-    flow = p * p + q * q
-    big = flow >= 1e-6 * max(float(flow.max()), 1e-30)
-    rel = float(np.max((ls[big] - flow[big]) / ls[big])) if big.any() else 0.0
+    i2 = (p * p + q * q) / np.maximum(prog.kappa * s, 1e-12)
+    big = l >= 1e-6 * max(float(l.max()), 1e-30)
+    rel = float(np.max(1 - np.sqrt(i2[big] / l[big]))) if big.any() else 0.0
     r = prog.loss[prog.cones[:, 2]]  # MW per unit of l
-    fake = float(np.sum(r * (l - flow / np.maximum(prog.kappa * s, 1e-12)))) * 1000.0
+    fake = float(np.sum(r * (l - i2))) * 1000.0
     return max(rel, 0.0), fake
 
 
