@@ -148,6 +148,7 @@ def register(sub) -> None:
     p = sub.add_parser("micp", help="run the MICP (DistFlow) baseline on a case's test steps")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
     p.add_argument("--steps", type=int, default=None, help="first N half-hours of the split")
+    p.add_argument("--stride", type=int, default=1, help="every K-th half-hour of the split")
     p.add_argument(
         "--split",
         choices=("test", "train", "history"),
