@@ -24,8 +24,19 @@ def test_synthetic_series_shapes_and_splits():
 
 
 def test_cli_json_on_the_test_split(capsys, tmp_path):
-    rc = main(["micp", "builtin:ieee13", "--steps", "3", "--method", "rrf", "--json",
-               "--out", str(tmp_path)])
+    rc = main(
+        [
+            "micp",
+            "builtin:ieee13",
+            "--steps",
+            "3",
+            "--method",
+            "rrf",
+            "--json",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["split"] == "test" and "synthetic" in out["source"]
@@ -36,8 +47,7 @@ def test_cli_json_on_the_test_split(capsys, tmp_path):
     for p in out["steps"]:
         assert p["mode"] == "hard" and 0 <= min(p["taps"]) and max(p["taps"]) <= 32
         assert p["exact_loss_kw"] > 0 and abs(p["loss_error_pct"]) < 25
-    assert {f.name for f in tmp_path.iterdir()} == {"metrics.csv", "steps.csv",
-                                                    "micp_ieee13.png"}
+    assert {f.name for f in tmp_path.iterdir()} == {"metrics.csv", "steps.csv", "micp_ieee13.png"}
 
 
 def test_cli_rejects_bad_input(capsys):

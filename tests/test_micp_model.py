@@ -96,8 +96,14 @@ def _by_hand(t, u, p_pv, q_pv):
 def test_fixed_integer_socp_equals_the_branch_flow_equations(tap, cap):
     net = _tiny()
     step = StepInput(np.array([P_KW]), np.array([Q_KVAR]), np.array([200.0]))
-    prog = build_program(net, linearize(net), step, MICPConfig(l_reg=0.0), hard=False,
-                         fixed=(np.array([tap]), np.array([cap])))
+    prog = build_program(
+        net,
+        linearize(net),
+        step,
+        MICPConfig(l_reg=0.0),
+        hard=False,
+        fixed=(np.array([tap]), np.array([cap])),
+    )
     # hold the inverter at 50 kvar and allow any voltage: a pure power flow
     lb, ub = prog.lb.copy(), prog.ub.copy()
     lb[prog.blocks["q_pv"]] = ub[prog.blocks["q_pv"]] = 0.05
@@ -124,8 +130,13 @@ def test_micp_relaxation_bounds_and_integer_optimum():
     cfg = MICPConfig()
     lin = linearize(net)
     best = min(
-        (solve_conic(build_program(net, lin, step, cfg, fixed=(np.array([t]), np.array([c]))))
-         .objective, t, c)
+        (
+            solve_conic(
+                build_program(net, lin, step, cfg, fixed=(np.array([t]), np.array([c])))
+            ).objective,
+            t,
+            c,
+        )
         for t in range(33)
         for c in (0, 1)
     )

@@ -60,13 +60,13 @@ def balanced(tmp_path_factory):
     return engine, from_opendss(engine)
 
 
-def _power_flow(net, lin, engine, taps, caps, pv_kw, q_kvar):
-    """The fixed-integer SOCP with the inverters held and no voltage limit: a power flow."""
-    s = engine.default_scenario()
-    step = StepInput(s.load_kw, s.load_kvar, np.asarray(pv_kw, dtype=float))
-    prog = build_program(net, lin, step, MICPConfig(l_reg=0.0), hard=False, fixed=(taps, caps))
+def _power_flow(net, lin, s):
+    """The fixed-integer SOCP of OpenDSS scenario ``s`` with the inverters held and no voltage
+    limit: the model's power flow."""
+    step = StepInput(s.load_kw, s.load_kvar, np.asarray(s.pv_kw, dtype=float))
+    prog = build_program(net, lin, step, MICPConfig(l_reg=0.0), hard=False, fixed=(s.taps, s.caps))
     lb, ub = prog.lb.copy(), prog.ub.copy()
-    lb[prog.blocks["q_pv"]] = ub[prog.blocks["q_pv"]] = np.asarray(q_kvar) / 1000
+    lb[prog.blocks["q_pv"]] = ub[prog.blocks["q_pv"]] = np.asarray(s.pv_kvar) / 1000
     lb[prog.blocks["y"]] = ub[prog.blocks["y"]] = 1.0
     prog = dataclasses.replace(prog, lb=lb, ub=ub)
     return prog, solve_conic(prog)
@@ -74,7 +74,7 @@ def _power_flow(net, lin, engine, taps, caps, pv_kw, q_kvar):
 
 def test_positive_sequence_coupling_of_a_symmetric_line(balanced):
     """z_eff of a transposed line is its positive-sequence impedance (balanced ratios)."""
-    engine, net = balanced
+    _engine, net = balanced
     lin = linearize(net)
     e = net.elem_names.index("Line.l2")
     f = np.flatnonzero(net.bp_elem == e)
@@ -86,11 +86,12 @@ def test_positive_sequence_coupling_of_a_symmetric_line(balanced):
 @pytest.mark.parametrize("tap,cap,pv,q", [(16, 0, 0.0, 0.0), (21, 1, 400.0, 150.0)])
 def test_balanced_model_equals_opendss(balanced, tap, cap, pv, q):
     engine, net = balanced
-    taps, caps = np.array([tap]), np.array([cap])
-    prog, sol = _power_flow(net, linearize(net), engine, taps, caps, [pv], [q])
     s = engine.default_scenario()
-    exact = engine.solve(s._replace(pv_kw=np.array([pv]), pv_kvar=np.array([q]), taps=taps,
-                                    caps=caps))
+    s = s._replace(
+        pv_kw=np.array([pv]), pv_kvar=np.array([q]), taps=np.array([tap]), caps=np.array([cap])
+    )
+    prog, sol = _power_flow(net, linearize(net), s)
+    exact = engine.solve(s)
     v = np.sqrt(prog.var("v", sol.x))
     dv = max(abs(v[i] - exact.vpu[k]) for i in range(net.n_nodes) for k in net.node_dss[i])
     assert dv < 1e-5  # pu; regulator impedance scaling with tap^2 is the residual
@@ -104,8 +105,12 @@ def test_balanced_sanity_micp_is_tight_and_exact(balanced, load, pv):
     engine, net = balanced
     s = engine.default_scenario()
     step = StepInput(s.load_kw * load, s.load_kvar * load, np.array([pv]))
-    res = solve_step(net, linearize(net), step,
-                     options=SolverOptions(method="scip", time_limit=30, corrections=0))
+    res = solve_step(
+        net,
+        linearize(net),
+        step,
+        options=SolverOptions(method="scip", time_limit=30, corrections=0),
+    )
     assert res.mode == "hard" and res.method in ("scip", "rrf")
     assert res.gap <= 1e-4 + 1e-9
     assert res.cone_gap < 1e-6 and abs(res.fake_loss_kw) < 1e-4
@@ -140,16 +145,16 @@ def test_unbalanced_model_error_is_bounded_and_calibration_is_exact_at_its_point
     engine = OpenDSSCase(get_case("builtin:ieee13"))
     net = from_opendss(engine)
     s = engine.default_scenario()
-    taps, caps = s.taps, s.caps
-    g = len(engine.pvs)
-    exact = engine.solve(s._replace(pv_kw=np.full(g, 300.0)))
+    s = s._replace(pv_kw=np.full(len(engine.pvs), 300.0))
+    exact = engine.solve(s)
     errors = {}
     for label in ("balanced", "calibrated"):
-        d = Decision(taps, caps, np.zeros(g))
-        ref = reference_from_opendss(net, engine, scenario_of(d, s.load_kw, s.load_kvar,
-                                                              np.full(g, 300.0)))[0]
+        d = Decision(s.taps, s.caps, s.pv_kvar)
+        ref = reference_from_opendss(net, engine, scenario_of(d, s.load_kw, s.load_kvar, s.pv_kw))[
+            0
+        ]
         lin = linearize(net) if label == "balanced" else linearize(net, ref)
-        prog, sol = _power_flow(net, lin, engine, taps, caps, np.full(g, 300.0), np.zeros(g))
+        prog, sol = _power_flow(net, lin, s)
         v = np.sqrt(prog.var("v", sol.x))
         mon = np.flatnonzero(net.monitored)
         errors[label] = max(abs(v[i] - exact.vpu[k]) for i in mon for k in net.node_dss[i])

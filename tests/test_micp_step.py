@@ -6,7 +6,6 @@ import pytest
 
 from jaxvvo.cases import get_case
 from jaxvvo.micp import (
-    MICPConfig,
     SolverOptions,
     StepInput,
     from_opendss,
@@ -37,15 +36,18 @@ def test_scip_certifies_relax_round_fix(ieee13):
     s = engine.default_scenario()
     pv = np.array([300.0, 450.0, 100.0])
     step = StepInput(s.load_kw * 0.8, s.load_kvar * 0.8, pv)
-    scip = solve_step(net, lin, step, options=SolverOptions(method="scip", time_limit=60,
-                                                            corrections=0))
+    scip = solve_step(
+        net, lin, step, options=SolverOptions(method="scip", time_limit=60, corrections=0)
+    )
     rrf = solve_step(net, lin, step, options=SolverOptions(method="rrf", corrections=0))
     for res in (scip, rrf):
         assert res.mode == "hard" and res.message == ""
         _check_ranges(engine, res, pv)
         assert res.cone_gap < 1e-5 and abs(res.fake_loss_kw) < 1e-3
-        assert np.all((res.model_v[net.monitored] >= 0.953 - 1e-7)
-                      & (res.model_v[net.monitored] <= 1.047 + 1e-7))
+        assert np.all(
+            (res.model_v[net.monitored] >= 0.953 - 1e-7)
+            & (res.model_v[net.monitored] <= 1.047 + 1e-7)
+        )
     assert scip.method == "scip" and scip.scip["warm_start"] is True
     assert scip.gap <= 1e-4 + 1e-9
     # relax-round-fix is feasible for the same MICP: never below SCIP's bound, and its own
@@ -83,7 +85,8 @@ def test_corrections_shift_the_model_onto_the_exact_voltages(ieee13):
     opts = SolverOptions(method="rrf", corrections=0)
     plain = solve_step(net, lin, step, options=opts, exact=biased)
     assert np.nanmax(biased(plain.decision)[net.monitored, 1]) > 1.05**2
-    res = solve_step(net, lin, step, options=SolverOptions(method="rrf", corrections=3),
-                     exact=biased)
+    res = solve_step(
+        net, lin, step, options=SolverOptions(method="rrf", corrections=3), exact=biased
+    )
     assert 1 <= res.corrections <= 3 and "correction 1" in res.message
     assert np.nanmax(biased(res.decision)[net.monitored, 1]) <= 1.05**2

@@ -15,7 +15,19 @@ import sys
 __all__ = ["register"]
 
 
+def _require_solvers() -> None:
+    missing = []
+    for module in ("clarabel", "pyscipopt"):
+        try:
+            __import__(module)
+        except ImportError:
+            missing.append(module)
+    if missing:
+        raise ValueError(f"jaxvvo micp needs {', '.join(missing)}: pip install 'jaxvvo[micp]'")
+
+
 def _run(args: argparse.Namespace) -> int:
+    _require_solvers()
     import numpy as np
 
     from jaxvvo.metrics import write_table

@@ -25,7 +25,8 @@ Equations (node ``j``, branch phase ``f`` into it, ``g`` out of it):
 ``sum_f (P_f - r_f l_f) - sum_g P_g = p_load(v) - p_pv + g_j v_j`` (same for Q with ``x``,
 ``-b_j v_j``, capacitors and ``q_pv``), ``v_j = kappa_f s_f - 2 sum (cp_p P + cp_q Q) + z2_f l_f``.
 Objective: ``c_p`` ($/MWh) times the loss (``sum r l + sum g v``, MW) plus ``c_v`` per violating
-bus, plus ``l_reg`` per unit of ``sum l`` so that cones of ideal branches are tight too.
+bus; every squared current also costs at least ``c_p r_floor |z|`` plus ``l_reg``, so that the
+relaxation stays tight on branches with little or no resistance.
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ class MICPConfig:
       l_reg: cost ($) per unit of squared current (pu), so that the cones of near-ideal branches
         (regulators, switches) are tight to solver tolerance; ~0.05 % of a typical line's
         loss weight.
+      r_floor: the objective costs every branch phase's squared current at no less than
+        ``c_p r_floor |z|`` (losses are still reported with the true ``r``), so that branches
+        with little resistance (reactors, the source, regulators) cannot carry slack cones.
       i_max: bound on branch current magnitudes (pu), a guard for ideal branches.
     """
 
@@ -62,6 +66,7 @@ class MICPConfig:
     margin: float = 0.003
     v_physical: tuple[float, float] = (0.8, 1.2)
     l_reg: float = 1e-4
+    r_floor: float = 0.05
     i_max: float = 100.0
 
 
@@ -348,7 +353,11 @@ def build_program(
     loss[ix["v"]] += lin.node_g
     loss *= net.s_base_kva / 1000.0
     c = config.c_p * loss
-    c[ix["l"]] += config.l_reg
+    # A branch phase with little resistance (reactor, source, regulator) could carry a slack
+    # cone for free, its x^2 l term raising the voltage downstream: cost its current as if it
+    # had at least r_floor |z|.
+    floor = config.r_floor * np.sqrt(lin.bp_z2) * net.s_base_kva / 1000.0
+    c[ix["l"]] = np.maximum(c[ix["l"]], config.c_p * floor) + config.l_reg
     if not hard:
         c[ix["y"]] = config.c_v
     return Program(
