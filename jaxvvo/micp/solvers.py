@@ -15,6 +15,9 @@ Both return a :class:`Solution` whose ``x`` is laid out as the programme's varia
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from typing import NamedTuple
 
@@ -135,6 +138,26 @@ def solve_conic(prog: Program, *, settings: dict | None = None) -> Solution:
     )
 
 
+@contextlib.contextmanager
+def _c_stdout_silenced():
+    """SoPlex prints tolerance warnings straight to file descriptor 1 (not through SCIP's
+    message handler, so ``hideOutput`` misses them); they would corrupt ``--json`` output."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no real stdout (embedded interpreters): nothing to protect
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def solve_scip(
     prog: Program,
     *,
@@ -179,7 +202,8 @@ def solve_scip(
         for i in range(n):
             m.setSolVal(sol, xs[i], float(warm[i]))
         accepted = bool(m.addSol(sol))
-    m.optimize()
+    with _c_stdout_silenced():
+        m.optimize()
     status = m.getStatus().lower()
     seconds = time.perf_counter() - t0
     if m.getNSols() > 0:
