@@ -82,6 +82,13 @@ def _run(args: argparse.Namespace) -> int:
             violations=r.judgement.violations,
             cone_gap=r.result.cone_gap,
             corrections=r.result.corrections,
+            rrf_evaluations=r.result.rrf["evaluations"],
+            rrf_rounded=r.result.rrf["rounded"],
+            rrf_seconds=r.result.rrf["seconds"],
+            relaxation_seconds=r.result.rrf["relaxation_seconds"],
+            scip_seconds=r.result.scip["seconds"] if r.result.scip else None,
+            scip_bound=r.result.scip["bound"] if r.result.scip else None,
+            scip_status=r.result.scip["status"] if r.result.scip else None,
             message=r.result.message,
         )
         for r in records

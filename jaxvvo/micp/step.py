@@ -119,6 +119,8 @@ def _solve_mode(net, lin, step, config, options, hard, v_min, v_max, deadline, v
         objective=rrf.objective,
         bound=rrf.bound,
         evaluations=rrf.evaluations,
+        rounded=rrf.rounded,
+        relaxation_seconds=rrf.relaxation[1].seconds,
         seconds=rrf.seconds,
         timed_out=rrf.timed_out,
         relaxation_status=rrf.relaxation[1].status,
