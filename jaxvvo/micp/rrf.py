@@ -5,11 +5,17 @@
    exact at integral points, so the relaxation contains every MICP solution).
 2. **Round**: each regulator group to the tap nearest its relaxed effective ratio
    ``sqrt(s / v_from)`` (mean over the group's phases), each capacitor to ``u >= 1/2``.
+   If that point breaks the hard limits, **dive**: fix one group at a time (the one whose
+   relaxed ratio is nearest a tap first) and re-solve the relaxation for the rest.
 3. **Fix**: the fixed-integer SOCP at those settings (Clarabel): the best inverter set points
    and the model's flows for them.
 4. **Local search**: first-improvement moves of one group by one tap or one capacitor flip,
    each a fixed-integer SOCP; moves of ``+-2 .. +-radius`` taps only when no single move
    improves; until no move improves or the deadline passes.
+
+Under hard limits a rounded point may be infeasible: such points are ranked by the same
+settings' violation model (loss plus ``c_v`` per violating bus), below every feasible point, so
+that the search walks to feasibility first.
 
 With violation binaries (``hard=False``) the fixed step solves the SOCP with the binaries
 relaxed, then marks every bus whose relaxed binary is positive as violating and solves again
@@ -33,6 +39,8 @@ from jaxvvo.micp.network import BranchNetwork
 from jaxvvo.micp.solvers import Solution, solve_conic
 
 __all__ = ["RRFResult", "evaluate_fixed", "micp_point", "relax_round_fix"]
+
+_INFEASIBLE = 1e9  # merit offset of settings that break the hard limits
 
 
 class RRFResult(NamedTuple):
@@ -132,15 +140,8 @@ def relax_round_fix(
             seconds=time.perf_counter() - t0,
             timed_out=False,
         )
-    lam = prog.var("lam", relax.x).reshape(R, K)
-    tapped = np.flatnonzero(net.bp_group >= 0)
-    ratio2 = prog.var("s", relax.x) / np.maximum(
-        relax.x[prog.blocks["v"]][net.bp_from[tapped]], 1e-9
-    )
-    eff = np.zeros(R)
-    np.add.at(eff, net.bp_group[tapped], ratio2)
-    eff = np.sqrt(eff / np.maximum(np.bincount(net.bp_group[tapped], minlength=R), 1))
-    taps = np.abs(eff[:, None] - net.tap_ratios[None, :]).argmin(axis=1).astype(np.int64)
+    eff = _effective_ratios(net, prog, relax.x)
+    taps = _nearest_taps(net, eff)
     caps = (prog.var("u", relax.x) >= 0.5).astype(np.int64)
 
     cache: dict[tuple, tuple[Program, Solution]] = {}
@@ -151,44 +152,71 @@ def relax_round_fix(
             cache[key] = evaluate_fixed(
                 net, lin, step, config, t, c, hard=hard, v_min=v_min, v_max=v_max, v_shift=v_shift
             )
-        return cache[key][1].objective if cache[key][1].feasible else float("inf")
+        sol = cache[key][1]
+        if sol.feasible:
+            return sol.objective
+        if not hard:
+            return float("inf")
+        # Infeasible under hard limits: rank by the elastic (violation) model so that the
+        # search walks towards feasibility; every such point ranks below any feasible one.
+        if key not in elastic:
+            elastic[key] = evaluate_fixed(
+                net,
+                lin,
+                step,
+                config,
+                t,
+                c,
+                hard=False,
+                v_min=v_min,
+                v_max=v_max,
+                v_shift=v_shift,
+            )[1]
+        e = elastic[key]
+        return _INFEASIBLE + (e.objective if e.feasible else _INFEASIBLE)
 
+    elastic: dict[tuple, Solution] = {}
     best = value(taps, caps)
-    if not np.isfinite(best):  # the rounded point is infeasible: try the most likely taps
-        alt = lam.argmax(axis=1)
-        if value(alt, caps) < best:
-            taps, best = alt, value(alt, caps)
+    if best >= _INFEASIBLE and (deadline is None or time.perf_counter() < deadline):
+        # Rounding all groups at once broke the limits: dive instead, fixing one group at a
+        # time (the surest first) and re-solving the relaxation for the others.
+        dived = _dive(prog, net, eff, relax.x, deadline)
+        if dived is not None and value(*dived) < best:
+            taps, caps = dived
+            best = value(taps, caps)
 
-    # Moves in order of promise: a tap towards the other side of its relaxed ratio (most
-    # fractional first), capacitor flips (relaxed u nearest 1/2 first), then the other single
+    # Moves in order of promise: the last improving move again, a tap towards its relaxed
+    # ratio (farthest first), capacitor flips (relaxed u nearest 1/2 first), the other single
     # steps; longer tap moves only when no single move improves. First improvement wins.
     u = prog.var("u", relax.x)
-    frac = (eff - net.tap_ratios[taps]) / (net.tap_ratios[1] - net.tap_ratios[0])
 
-    def moves(t0, c0, size):
+    def moves(t0, c0, size, last):
         if size == 1:
+            frac = (eff - net.tap_ratios[t0]) / (net.tap_ratios[1] - net.tap_ratios[0])
             toward = [(g, 1 if frac[g] > 0 else -1) for g in np.argsort(-np.abs(frac))]
             flips = [("cap", c) for c in np.argsort(np.abs(u - 0.5))]
             away = [(g, -d) for g, d in toward]
             order = toward[:1] + flips[:1] + toward[1:] + flips[1:] + away
         else:
             order = [(g, d * size) for g in range(R) for d in (1, -1)]
+        if last is not None and last[0] != "cap":
+            order = [last, *order]  # keep walking the way that just paid off
         for g, d in order:
             if g == "cap":
                 cc = c0.copy()
                 cc[d] = 1 - cc[d]
-                yield t0, cc
+                yield (g, d), t0, cc
             elif 0 <= t0[g] + d < K:
                 t = t0.copy()
                 t[g] += d
-                yield t, c0
+                yield (g, d), t, c0
 
-    rounded = best
+    rounded = best if best < _INFEASIBLE else float("inf")
     timed_out = False
-    size = 1
+    size, last = 1, None
     while size <= radius and not timed_out:
         improved = False
-        for t, c in moves(taps, caps, size):
+        for move, t, c in moves(taps, caps, size, last):
             if (tuple(t), tuple(c)) in cache:
                 continue
             if deadline is not None and time.perf_counter() > deadline:
@@ -196,12 +224,16 @@ def relax_round_fix(
                 break
             val = value(t, c)
             if val < best - 1e-9 * max(1.0, abs(best)):
-                best, taps, caps, improved = val, t, c, True
+                best, taps, caps, improved, last = val, t, c, True, move
                 break
         size = 1 if improved else size + 1
+        if not improved:
+            last = None
     key = (tuple(taps), tuple(caps))
     fixed_prog, fixed_sol = cache[key] if key in cache else (None, None)
     feasible = fixed_sol is not None and fixed_sol.feasible
+    if not feasible:
+        best = float("inf")
     return RRFResult(
         taps=taps if feasible else None,
         caps=caps if feasible else None,
@@ -215,6 +247,54 @@ def relax_round_fix(
         seconds=time.perf_counter() - t0,
         timed_out=timed_out,
     )
+
+
+def _effective_ratios(net, prog, x) -> np.ndarray:
+    """[R] relaxed effective turns ratio of each group, sqrt(mean over its phases of s / v)."""
+    R = len(net.group_names)
+    tapped = np.flatnonzero(net.bp_group >= 0)
+    ratio2 = prog.var("s", x) / np.maximum(x[prog.blocks["v"]][net.bp_from[tapped]], 1e-9)
+    eff = np.zeros(R)
+    np.add.at(eff, net.bp_group[tapped], ratio2)
+    return np.sqrt(eff / np.maximum(np.bincount(net.bp_group[tapped], minlength=R), 1))
+
+
+def _nearest_taps(net, eff) -> np.ndarray:
+    return np.abs(eff[:, None] - net.tap_ratios[None, :]).argmin(axis=1).astype(np.int64)
+
+
+def _dive(prog: Program, net, eff, x, deadline):
+    """Fix the groups one by one (the one nearest a tap first) at their nearest tap, or the
+    neighbour across the relaxed ratio when the nearest makes the relaxation infeasible;
+    re-solve the relaxation in between."""
+    R, K = len(net.group_names), len(net.tap_ratios)
+    lam = prog.blocks["lam"]
+    lb, ub = prog.lb.copy(), prog.ub.copy()
+    free = list(range(R))
+    while free:
+        near = _nearest_taps(net, eff)
+        g = min(free, key=lambda k: abs(eff[k] - net.tap_ratios[near[k]]))
+        other = near[g] + (1 if eff[g] > net.tap_ratios[near[g]] else -1)
+        sol = None
+        for k in (near[g], other):  # the nearest tap, else the one across the relaxed ratio
+            if not 0 <= k < K or (deadline is not None and time.perf_counter() > deadline):
+                continue
+            one = np.zeros(K)
+            one[k] = 1.0
+            lo, hi = lb.copy(), ub.copy()
+            lo[lam.start + g * K : lam.start + (g + 1) * K] = one
+            hi[lam.start + g * K : lam.start + (g + 1) * K] = one
+            sol = solve_conic(dataclasses.replace(prog, lb=lo, ub=hi))
+            if sol.feasible:
+                lb, ub = lo, hi
+                break
+        if sol is None or not sol.feasible:
+            return None
+        free.remove(g)
+        x = sol.x
+        eff = _effective_ratios(net, prog, x)
+    taps = prog.var("lam", x).reshape(R, K).argmax(axis=1).astype(np.int64)
+    return taps, (prog.var("u", x) >= 0.5).astype(np.int64)
 
 
 def micp_point(net: BranchNetwork, micp: Program, fixed: Program, x: np.ndarray) -> np.ndarray:
