@@ -51,8 +51,10 @@ class SolverOptions:
       time_limit: wall-clock seconds per step for the local search and SCIP together.
       mip_gap: SCIP's relative gap target.
       radius: largest tap move of the local search.
-      scip_max_nodes: ``"auto"`` uses SCIP up to this many model nodes (SCIP found no feasible
-        point at 1000 buses in 300 s in the project's measurements).
+      scip_max_nodes: ``"auto"`` uses SCIP up to this many model nodes: the 13-bus case (44)
+        but not the 123-bus one (281), where SCIP takes 1-2 minutes a step and relax-round-fix
+        lands within 1 % of its bound in seconds (SCIP found no feasible point at 1000 buses in
+        300 s in the project's measurements).
       corrections: exact-power-flow voltage corrections (re-solves) per step.
     """
 
@@ -60,7 +62,7 @@ class SolverOptions:
     time_limit: float = 60.0
     mip_gap: float = 1e-4
     radius: int = 2
-    scip_max_nodes: int = 600
+    scip_max_nodes: int = 100
     corrections: int = 1
 
 
@@ -163,7 +165,9 @@ def _decision(net, prog, x) -> Decision:
     else:
         taps = prog.var("lam", x).reshape(R, K).argmax(axis=1)
         caps = np.rint(prog.var("u", x))
-    q = prog.var("q_pv", x) * net.s_base_kva
+    sl = prog.blocks["q_pv"]
+    # solver tolerance can leave |q| a hair above sqrt(s^2 - p^2): clip onto Eq. (5)
+    q = np.clip(x[sl], prog.lb[sl], prog.ub[sl]) * net.s_base_kva
     return Decision(np.asarray(taps, dtype=np.int64), np.asarray(caps, dtype=np.int64), q)
 
 
