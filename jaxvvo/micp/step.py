@@ -12,7 +12,9 @@
 Optionally (``corrections > 0``) the decision is checked against an exact power flow of the same
 forecast (``exact(decision) -> per-node squared voltages``); if an exact voltage leaves the
 limits, the model's voltages are shifted by the exact-minus-model difference and the step is
-solved again (a fixed-point correction of the DistFlow approximation).
+solved again (a fixed-point correction of the DistFlow approximation). Every answer is checked
+the same way and the one with the fewest exact violations (then the lowest objective) is kept,
+so a correction never makes a step worse in the exact power flow.
 """
 
 from __future__ import annotations
@@ -201,6 +203,7 @@ def solve_step(
     v_shift = None
     messages: list[str] = []
     done = 0
+    best = None
     while True:
         mode = "hard"
         out, rrf_info, scip_info = _solve_mode(
@@ -232,13 +235,20 @@ def solve_step(
                 )
         prog, x, method, status, obj, bound = out
         decision = _decision(net, prog, x)
-        if exact is None or done >= options.corrections:
+        if exact is None or options.corrections == 0:
             break
         v_exact = exact(decision)
         v_model = prog.var("v", x)
         mon = net.monitored
         bad = mon & ((v_exact[:, 0] < (v_min**2)) | (v_exact[:, 1] > (v_max**2)))
-        if not bad.any():
+        # A re-solve can move the settings so far that the shift no longer holds: keep the
+        # answer with the fewest exact violations (then the lowest objective).
+        rank = (int(bad.sum()), float(obj))
+        if best is None or rank < best[0]:
+            best = (rank, out, decision, mode, rrf_info, scip_info)
+        elif done:
+            messages.append(f"correction {done} did not help: kept the previous settings")
+        if not bad.any() or done >= options.corrections:
             break
         shift = np.stack([v_exact[:, 0] - v_model, v_exact[:, 1] - v_model], axis=1)
         shift[~mon] = 0.0
@@ -248,6 +258,9 @@ def solve_step(
             f"correction {done}: {int(bad.sum())} model nodes outside the limits in "
             "the exact power flow; re-solved with exact-minus-model voltage shifts"
         )
+    if best is not None:
+        _, out, decision, mode, rrf_info, scip_info = best
+        prog, x, method, status, obj, bound = out
     v = prog.var("v", x)
     gap_rel, fake = cone_gap(prog, x)
     return StepResult(
