@@ -139,14 +139,19 @@ def test_builtin_ieee13_extraction():
     assert lin.ld_pp[sel].sum() == pytest.approx(1 / 1000) and abs(lin.ld_pq[sel].sum()) < 1e-15
 
 
-def test_unbalanced_model_error_is_bounded_and_calibration_is_exact_at_its_point():
-    """IEEE 13 (built in): LinDist3Flow voltage error at the snapshot settings, and the model
-    with phase ratios from OpenDSS at the same point reproduces OpenDSS there."""
+def test_unbalanced_model_error_is_bounded_and_calibration_reduces_it():
+    """IEEE 13 (built in): the LinDist3Flow voltage error, and the smaller error of the model
+    with phase ratios taken from OpenDSS at the same point."""
     engine = OpenDSSCase(get_case("builtin:ieee13"))
     net = from_opendss(engine)
+    # Settings that keep OpenDSS above 0.95 pu, where its model-1 loads are constant PQ as in the
+    # model (below 0.95 OpenDSS switches them towards constant impedance)
     s = engine.default_scenario()
-    s = s._replace(pv_kw=np.full(len(engine.pvs), 300.0))
+    s = s._replace(
+        pv_kw=np.full(len(engine.pvs), 300.0), taps=np.array([22]), caps=np.array([1, 1])
+    )
     exact = engine.solve(s)
+    assert exact.vpu[engine.monitored].min() > 0.95
     errors = {}
     for label in ("balanced", "calibrated"):
         d = Decision(s.taps, s.caps, s.pv_kvar)
@@ -158,6 +163,6 @@ def test_unbalanced_model_error_is_bounded_and_calibration_is_exact_at_its_point
         v = np.sqrt(prog.var("v", sol.x))
         mon = np.flatnonzero(net.monitored)
         errors[label] = max(abs(v[i] - exact.vpu[k]) for i in mon for k in net.node_dss[i])
-    # measured: 2.6e-3 (balanced), 6.7e-4 (calibrated); a regression shows up well above these
+    # measured: 2.5e-3 (balanced), 6.1e-4 (calibrated); a regression shows up well above these
     assert errors["balanced"] < 4e-3
     assert errors["calibrated"] < 1.5e-3
