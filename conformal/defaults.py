@@ -1,0 +1,79 @@
+"""Default EnbPI models for loads and PV, chosen on the SimBench 2016 profiles.
+
+Measured by ``python benchmarks/conformal_sweep.py`` (SimBench grid
+``1-complete_data-mixed-all-0-sw`` at 30 minutes, each load series normalised to mean 1,
+the first 48 + 2000 half-hours of history then 70 % fitting / 30 % online test, alpha 0.05,
+ridge, B = 20, day-long blocks, online s = 1; see the README section "Data and conformal
+intervals" for the table):
+
+* With MAPIE's window (every training residual) the household profile H0-A covers 0.906: the
+  test months (September-December) drift away from the training months. Two weeks of
+  residuals (672) give 0.940.
+* Errors depend on the hour of day, so one window leaves some hours at 0.66-0.87 coverage.
+  One window per two-hour block of the day with the last 60 scores of each (15 days)
+  evens the hours out (worst hour 0.87-0.93) and narrows most load intervals (commercial
+  and agricultural by 5-20 %) while household H0-A still covers 0.936. This is
+  :func:`load_model`.
+* PV errors depend on the sun's position even more: one window covers 0.84-0.85 in daylight,
+  one window per half-hour slot with the last 60 scores of each (60 days) covers
+  0.948-0.961 for PV1..PV8 in daylight: :func:`pv_model`.
+* Loads also use the value one week before and the weekly phase (2-8 % narrower intervals
+  for commercial and agricultural loads at the same coverage); PV does not need them.
+* The ridge penalty (1 on the series normalised to mean |y| = 1) hardly matters for loads;
+  on unnormalised per-unit PV it widened intervals by 27 %, hence ``normalize=True``.
+"""
+
+from __future__ import annotations
+
+from conformal.enbpi import EnbPIConfig
+from conformal.features import FeatureSpec
+from conformal.regressors import ridge
+from conformal.series import SeriesModel
+
+__all__ = ["load_model", "pv_model"]
+
+
+def load_model(
+    *, alpha: float = 0.05, steps_per_day: int = 48, n_models: int = 20, update_every: int = 1
+) -> SeriesModel:
+    """Loads: 48 lags, the lag one week back, daily and weekly phase; 12 two-hour windows of
+    60 absolute residuals; intervals clipped at 0."""
+    spd = steps_per_day
+    return SeriesModel(
+        features=FeatureSpec(
+            lags=spd, seasonal_lags=(7 * spd,), daily=True, weekly=True, steps_per_day=spd
+        ),
+        enbpi=EnbPIConfig(
+            n_models=n_models,
+            block_length=spd,
+            alpha=alpha,
+            window=60,
+            n_slots=max(1, spd // 4),
+            steps_per_day=spd,
+            update_every=update_every,
+        ),
+        regressor=ridge(1.0),
+        clip=(0.0, None),
+    )
+
+
+def pv_model(
+    *, alpha: float = 0.05, steps_per_day: int = 48, n_models: int = 20, update_every: int = 1
+) -> SeriesModel:
+    """PV (per unit of capacity): 48 lags and daily phase; one window of 60 absolute
+    residuals per time-of-day step; intervals clipped to [0, 1]."""
+    spd = steps_per_day
+    return SeriesModel(
+        features=FeatureSpec(lags=spd, daily=True, steps_per_day=spd),
+        enbpi=EnbPIConfig(
+            n_models=n_models,
+            block_length=spd,
+            alpha=alpha,
+            window=60,
+            n_slots=spd,
+            steps_per_day=spd,
+            update_every=update_every,
+        ),
+        regressor=ridge(1.0),
+        clip=(0.0, 1.0),
+    )

@@ -1,0 +1,494 @@
+"""EnbPI: ensemble batch prediction intervals for time series (Xu and Xie, ICML 2021).
+
+The algorithm, as pure JAX functions over explicit state:
+
+1. **fit** (:func:`fit`): ``B`` bootstrap models of a base regressor (block bootstrap, carried as
+   row counts, see :mod:`conformal.bootstrap`), never refitted. Each training row ``i`` gets the
+   *leave-one-out* (LOO) prediction: the mean over the models whose resample left ``i`` out (NaN
+   when none did; MAPIE drops such rows from the quantiles, and so do we). The conformity score
+   is the LOO residual, absolute ``|y - f_{-i}|`` (``score="absolute"``, the paper's Eq. 14) or
+   signed ``y - f_{-i}`` (``score="signed"``, the journal version and MAPIE's default).
+2. **predict** (:func:`predict`): a new point's centre is the mean over training rows of their LOO
+   aggregates, which for mean aggregation is one fixed weight vector over the models:
+   ``f(x) = sum_b w_b f_b(x)`` (``w`` = mean over rows of the row's normalised out-of-bag mask).
+3. **intervals**: the centre plus a quantile of a sliding window of the last ``T`` scores
+   (:mod:`conformal.window`); symmetric ``f +- q_{1-alpha}(|r|)`` or asymmetric
+   ``[f + q_beta(r), f + q_{1-alpha+beta}(r)]`` with ``beta = alpha/2`` or optimised to minimise
+   the width (MAPIE's 100-value search). Levels carry MAPIE's finite-sample correction.
+4. **online** (:func:`online_step`, :func:`run_online`): one jitted function of an
+   :class:`OnlineState`; every ``s`` steps the ``s`` newest scores (against the ensemble centre,
+   MAPIE's ``update(..., ensemble=True)``) replace the oldest ones.
+
+Options beyond MAPIE: horizon ``H >= 1`` (one window per horizon), one window per time-of-day
+slot (``n_slots > 1`` equal blocks of the day: a target at time-of-day phase ``p``, ``0 <= p <
+steps_per_day``, belongs to slot ``p * n_slots // steps_per_day``; its score goes to that slot's
+window and its interval reads that window), and windows shorter than the training set. With
+``H = 1``, one slot, the whole training set as the window and the same resamples and base
+model, the intervals are MAPIE 1.6.0's
+``TimeSeriesRegressor(method="enbpi", agg_function="mean")`` with ``update(X, y,
+ensemble=True)`` (checked to 1e-9 in the tests).
+
+Shapes: ``n`` training rows, ``m`` rows, ``d`` features, ``H`` horizons, ``B`` models, ``S``
+slots, ``T`` window length. Functions are unbatched over series; vmap at the call site.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from conformal.regressors import Regressor
+from conformal.window import (
+    Window,
+    insert,
+    min_scores,
+    order_statistic,
+    order_table,
+    slot_positions,
+    window_from_history,
+)
+
+__all__ = [
+    "EnbPIConfig",
+    "EnbPIFit",
+    "OnlineState",
+    "fit",
+    "init_online",
+    "interval",
+    "loo_intervals",
+    "observe",
+    "online_step",
+    "predict",
+    "run_online",
+    "window_length",
+]
+
+
+@dataclass(frozen=True)
+class EnbPIConfig:
+    """EnbPI hyperparameters (static: hashable, fixes shapes).
+
+    Attributes:
+      n_models: bootstrap models ``B``.
+      block_length: bootstrap block length (rows).
+      alpha: miscoverage; intervals aim at ``1 - alpha`` coverage.
+      window: residual window length ``T`` (per slot when ``n_slots > 1``); ``None`` keeps every
+        training residual (MAPIE's choice).
+      n_slots: ``1`` for one window; ``S > 1`` for one window per block of the day.
+      steps_per_day: time-of-day phases per day (48 at 30 minutes); slots split them equally.
+      score: ``"absolute"`` (symmetric intervals) or ``"signed"`` (asymmetric).
+      beta: lower-tail mass of signed intervals; ``None`` means ``alpha / 2``.
+      optimize_beta: signed only: pick ``beta`` minimising the width at every step.
+      n_betas: size of the ``beta`` search grid (MAPIE: 100).
+      update_every: ``s``, steps between window updates.
+    """
+
+    n_models: int = 20
+    block_length: int = 48
+    alpha: float = 0.05
+    window: int | None = 672
+    n_slots: int = 1
+    steps_per_day: int = 48
+    score: str = "absolute"
+    beta: float | None = None
+    optimize_beta: bool = False
+    n_betas: int = 100
+    update_every: int = 1
+
+    def __post_init__(self):
+        if not 0.0 < self.alpha < 1.0:
+            raise ValueError(f"alpha must lie in (0, 1), got {self.alpha}")
+        if self.score not in ("absolute", "signed"):
+            raise ValueError(f"score must be 'absolute' or 'signed', got {self.score!r}")
+        if self.optimize_beta and self.score != "signed":
+            raise ValueError("optimize_beta needs score='signed' (symmetric scores have no beta)")
+        if self.beta is not None and not 0.0 <= self.beta <= self.alpha:
+            raise ValueError(f"beta must lie in [0, alpha], got {self.beta}")
+        for name in (
+            "n_models",
+            "block_length",
+            "n_slots",
+            "steps_per_day",
+            "update_every",
+            "n_betas",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.window is not None and self.window < 1:
+            raise ValueError(f"window must be >= 1 or None, got {self.window}")
+        if self.n_slots > self.steps_per_day:
+            raise ValueError(
+                f"n_slots ({self.n_slots}) cannot exceed steps_per_day ({self.steps_per_day})"
+            )
+
+    def slot_of(self, phase):
+        """Window index of time-of-day phase(s) ``phase`` (NumPy or JAX ints)."""
+        return (phase % self.steps_per_day) * self.n_slots // self.steps_per_day
+
+    @property
+    def min_window(self) -> int:
+        """Fewest scores a window needs for a finite interval at this ``alpha``."""
+        if self.score == "absolute":
+            return min_scores(1.0 - self.alpha)
+        beta = self.alpha / 2 if self.beta is None else self.beta
+        return max(min_scores(1.0 - self.alpha + beta), min_scores(1.0 - beta))
+
+
+class EnbPIFit(NamedTuple):
+    """A fitted ensemble.
+
+    Attributes:
+      params: the ``B`` models' parameters, stacked on a leading axis.
+      weights: [B] aggregation weights of a new point's centre.
+      loo: [n, H] LOO predictions of the training rows (NaN: no model left the row out).
+      scores: [n, H] conformity scores of the training rows (NaN where ``loo`` is).
+    """
+
+    params: Any
+    weights: jax.Array
+    loo: jax.Array
+    scores: jax.Array
+
+
+class OnlineState(NamedTuple):
+    """State of the online intervals of one series.
+
+    Attributes:
+      window: residual windows with a leading horizon axis (``ring`` [H, S, T], ...).
+      recent: [H, H] centres of the last ``H`` rows, ``recent[j]`` issued ``j`` steps ago.
+      issued: int32 rows issued so far.
+      pending: [H, s] scores waiting for the next update; ``pending_slot`` [H, s] their slots.
+      n_pending: [H] int32 pending scores per horizon.
+      k_lo, k_hi: [T + 1] int32 order tables of the fixed quantile levels (see
+        :func:`conformal.window.order_table`); unused with ``optimize_beta``.
+      betas: [n_betas] the ``beta`` search grid (``optimize_beta`` only).
+    """
+
+    window: Window
+    recent: jax.Array
+    issued: jax.Array
+    pending: jax.Array
+    pending_slot: jax.Array
+    n_pending: jax.Array
+    k_lo: jax.Array
+    k_hi: jax.Array
+    betas: jax.Array
+
+
+# ---------------------------------------------------------------------------- fitting
+def fit(regressor: Regressor, config: EnbPIConfig, key, X, Y, counts) -> EnbPIFit:
+    """Fit the ``B`` bootstrap models and the LOO predictions and scores (jittable).
+
+    Args:
+      regressor: the base model.
+      config: EnbPI settings (``score`` is used).
+      key: PRNG key (split over the models; ridge ignores it).
+      X: [n, d] training features; Y: [n, H] training targets.
+      counts: [B, n] bootstrap counts (:func:`conformal.bootstrap.block_bootstrap`).
+    """
+    keys = jax.random.split(key, counts.shape[0])
+    params = jax.vmap(regressor.fit, in_axes=(0, None, None, 0))(keys, X, Y, counts)
+    preds = jax.vmap(regressor.predict, in_axes=(0, None))(params, X)  # [B, n, H]
+    oob = (counts == 0).astype(X.dtype).T  # [n, B]
+    n_oob = oob.sum(axis=1)
+    has = n_oob > 0
+    loo = jnp.einsum("nb,bnh->nh", oob, preds) / jnp.where(has, n_oob, 1.0)[:, None]
+    loo = jnp.where(has[:, None], loo, jnp.nan)
+    row_w = oob / jnp.where(has, n_oob, 1.0)[:, None]
+    weights = row_w.sum(axis=0) / jnp.maximum(has.sum(), 1)
+    resid = Y - loo
+    scores = jnp.abs(resid) if config.score == "absolute" else resid
+    return EnbPIFit(params=params, weights=weights, loo=loo, scores=scores)
+
+
+def predict(regressor: Regressor, fitted: EnbPIFit, X) -> jax.Array:
+    """Ensemble centres of new rows: [m, d] -> [m, H] (a single row [d] -> [H])."""
+    single = X.ndim == 1
+    X = X[None] if single else X
+    preds = jax.vmap(regressor.predict, in_axes=(0, None))(fitted.params, X)
+    out = jnp.einsum("b,bmh->mh", fitted.weights.astype(preds.dtype), preds)
+    return out[0] if single else out
+
+
+# ---------------------------------------------------------------------------- intervals
+def _levels(config: EnbPIConfig) -> tuple[float, float]:
+    """MAPIE's reference levels of the lower and upper order statistics, float64 as MAPIE."""
+    if config.score == "absolute":
+        level = 1 - config.alpha
+        return level, level
+    beta = config.alpha / 2 if config.beta is None else config.beta
+    return (1 - 2 * beta) * True + beta, 1 - config.alpha + beta
+
+
+def _quantiles_fixed(config, srt, count, k_lo, k_hi):
+    """Offsets ``(q_lo, q_hi)`` added to the centre, fixed levels."""
+    if config.score == "absolute":
+        q = order_statistic(srt, count, k_hi[count])
+        return -q, q
+    q_lo = order_statistic(srt, count, k_lo[count], largest=True)
+    q_hi = order_statistic(srt, count, k_hi[count])
+    return q_lo, q_hi
+
+
+def _quantiles_beta(config, srt, count, betas):
+    """Offsets with ``beta`` chosen per step as MAPIE's ``_beta_optimize`` (in-jit levels: the
+    indices equal NumPy's when JAX runs in float64)."""
+    dtype = srt.dtype
+    n = count.astype(dtype)
+    alpha = jnp.asarray(config.alpha, dtype)
+    b = betas.astype(dtype)
+    length = srt.shape[0]
+    i_hi = jnp.ceil((n - 1) * ((1 - alpha) + b)).astype(jnp.int32)
+    i_lo = jnp.floor((n - 1) * b).astype(jnp.int32)
+    width = srt[jnp.clip(i_hi, 0, length - 1)] - srt[jnp.clip(i_lo, 0, length - 1)]
+    beta = b[jnp.argmin(width)]
+    k_lo = jnp.ceil(((1 - 2 * beta) + beta) * (n + 1)).astype(jnp.int32)
+    k_hi = jnp.ceil((1 - alpha + beta) * (n + 1)).astype(jnp.int32)
+    q_lo = order_statistic(srt, count, k_lo, largest=True)
+    q_hi = order_statistic(srt, count, k_hi)
+    return q_lo, q_hi
+
+
+def interval(config: EnbPIConfig, state: OnlineState, center, phase):
+    """Bounds of one row from the current windows.
+
+    Args:
+      center: [H] ensemble centres of the row.
+      phase: int time-of-day phase of the row's first target (horizon ``h`` is at
+        ``phase + h``).
+
+    Returns:
+      ``(lower, upper)``, each [H]; ``-inf/+inf`` where a window is too short for ``alpha``.
+    """
+    horizon = center.shape[0]
+    slots = config.slot_of(phase + jnp.arange(horizon))
+
+    def one(w_sorted, w_count, s):
+        srt, count = w_sorted[s], w_count[s]
+        if config.optimize_beta:
+            return _quantiles_beta(config, srt, count, state.betas)
+        return _quantiles_fixed(config, srt, count, state.k_lo, state.k_hi)
+
+    q_lo, q_hi = jax.vmap(one)(state.window.sorted, state.window.count, slots)
+    return center + q_lo, center + q_hi
+
+
+# ---------------------------------------------------------------------------- online
+def window_length(config: EnbPIConfig, n_train: int) -> int:
+    """The window length ``T`` used after fitting on ``n_train`` rows (per slot)."""
+    per_slot = -(-n_train // config.n_slots)
+    return per_slot if config.window is None else min(config.window, per_slot)
+
+
+def init_online(config: EnbPIConfig, fitted: EnbPIFit, phases_train, *, length: int | None = None):
+    """The online state after fitting: each window holds its slot's last ``T`` training scores.
+
+    Host-side (needs concrete scores). Leading axes of ``fitted.scores`` beyond [n, H] are batch
+    axes (many series on one time axis): the state then carries them on every field, ready for
+    ``jax.vmap``.
+
+    Args:
+      fitted: the fitted ensemble (``scores`` [..., n, H]).
+      phases_train: [n] int time-of-day phase of each training row's first target (ignored
+        with one slot).
+      length: window length ``T``; default :func:`window_length`.
+
+    Returns:
+      An :class:`OnlineState` of NumPy arrays.
+    """
+    scores = np.asarray(fitted.scores, dtype=float)
+    n, horizon = scores.shape[-2:]
+    length = window_length(config, n) if length is None else int(length)
+    window = _horizon_windows(config, scores, phases_train, length, last=True)
+    return _fresh_state(config, window, horizon, scores.shape[:-2])
+
+
+def _horizon_windows(config, scores, phases_train, length, *, last):
+    """Windows [..., H, S, T] of each horizon's scores; horizon ``h`` of a row targets the
+    phase ``phase + h``."""
+    phases_train = np.asarray(phases_train)
+    parts = [
+        window_from_history(
+            scores[..., h],
+            config.slot_of(phases_train + h),
+            n_slots=config.n_slots,
+            length=length,
+            last=last,
+        )
+        for h in range(scores.shape[-1])
+    ]
+    return Window(
+        ring=np.stack([w.ring for w in parts], axis=-3),
+        sorted=np.stack([w.sorted for w in parts], axis=-3),
+        head=np.stack([w.head for w in parts], axis=-2),
+        count=np.stack([w.count for w in parts], axis=-2),
+    )
+
+
+def _fresh_state(config, window, horizon, batch=()):
+    length = window.ring.shape[-1]
+    lo_level, hi_level = _levels(config)
+    grid = np.linspace(1 - (length / (length + 1)), config.alpha, num=config.n_betas)
+    s = config.update_every
+
+    def full(shape, value, dtype):
+        return np.full((*batch, *shape), value, dtype=dtype)
+
+    def tile(a):
+        return np.broadcast_to(a, (*batch, *a.shape)).copy()
+
+    return OnlineState(
+        window=window,
+        recent=full((horizon, horizon), 0.0, float),
+        issued=full((), 0, np.int32),
+        pending=full((horizon, s), 0.0, float),
+        pending_slot=full((horizon, s), 0, np.int32),
+        n_pending=full((horizon,), 0, np.int32),
+        k_lo=tile(order_table(lo_level, length)),
+        k_hi=tile(order_table(hi_level, length)),
+        betas=tile(grid),
+    )
+
+
+def _flush(window, values, slots, n_valid):
+    """Insert ``values[:n_valid]`` (one horizon) in order."""
+
+    def body(k, w):
+        new = insert(w, values[k], slots[k])
+        return jax.tree.map(lambda a, b: jnp.where(k < n_valid, a, b), new, w)
+
+    return jax.lax.fori_loop(0, values.shape[0], body, window)
+
+
+def observe(config: EnbPIConfig, state: OnlineState, center, y, phase) -> OnlineState:
+    """Record a row's centres and the value ``y`` just revealed at its first target.
+
+    The row's own centre goes to ``recent``; ``y`` closes the horizon-``h`` forecast issued
+    ``h`` rows ago, whose score joins the pending scores; every ``s`` rows the pending scores
+    replace the oldest ones of their windows.
+    """
+    horizon = center.shape[0]
+    recent = jnp.roll(state.recent, 1, axis=0).at[0].set(center)
+    h = jnp.arange(horizon)
+    made = recent[h, h]  # horizon-h centre of the row issued h steps ago
+    resid = y - made
+    score = jnp.abs(resid) if config.score == "absolute" else resid
+    valid = h <= state.issued
+    score_slot = jnp.full((horizon,), config.slot_of(phase), dtype=jnp.int32)
+    pos = state.n_pending
+    pending = state.pending.at[h, jnp.clip(pos, 0, config.update_every - 1)].set(
+        jnp.where(valid, score, state.pending[h, jnp.clip(pos, 0, config.update_every - 1)])
+    )
+    pending_slot = state.pending_slot.at[h, jnp.clip(pos, 0, config.update_every - 1)].set(
+        score_slot
+    )
+    n_pending = pos + valid.astype(jnp.int32)
+    issued = state.issued + 1
+    due = (issued % config.update_every) == 0
+    flushed = jax.vmap(_flush)(state.window, pending, pending_slot, n_pending)
+    window = jax.tree.map(lambda a, b: jnp.where(due, a, b), flushed, state.window)
+    n_pending = jnp.where(due, 0, n_pending)
+    return state._replace(
+        window=window,
+        recent=recent,
+        issued=issued,
+        pending=pending,
+        pending_slot=pending_slot,
+        n_pending=n_pending,
+    )
+
+
+def online_step(config, regressor, fitted, state, x, y, phase):
+    """One online step: the row's centres and bounds from the current windows, then the
+    value ``y`` of its first target updates the windows (jittable).
+
+    Args:
+      x: [d] features of the row; y: scalar value at the row's first target (revealed after
+        the forecast); phase: int time-of-day phase of that target.
+
+    Returns:
+      ``(state, (center, lower, upper))``, each [H].
+    """
+    center = predict(regressor, fitted, x)
+    lower, upper = interval(config, state, center, phase)
+    return observe(config, state, center, y, phase), (center, lower, upper)
+
+
+def run_online(config: EnbPIConfig, state: OnlineState, centers, ys, phases):
+    """Online intervals over a stream of rows with precomputed centres (one ``lax.scan``).
+
+    Args:
+      centers: [m, H] ensemble centres; ys: [m] first-target values; phases: [m] their
+        time-of-day phases.
+
+    Returns:
+      ``(state, (lower, upper))``, each [m, H].
+    """
+
+    def body(st, inp):
+        c, y, s = inp
+        lo, hi = interval(config, st, c, s)
+        return observe(config, st, c, y, s), (lo, hi)
+
+    return jax.lax.scan(body, state, (centers, ys, phases))
+
+
+def loo_intervals(
+    config: EnbPIConfig,
+    fitted: EnbPIFit,
+    phases_train,
+    *,
+    centers=None,
+    length: int | None = None,
+):
+    """Intervals of the training rows around their LOO predictions.
+
+    Row ``i`` uses the window of the last ``T`` scores of its slot before ``i`` (Eq. 13); rows
+    that come before their slot has ``T`` scores use the slot's first ``T`` scores (which then
+    include their own: the price of giving every training row an interval). ``centers``
+    defaults to the LOO predictions (NaN, and so NaN bounds, where a row has none); pass
+    them with a fallback filled in to bound every row. Leading axes of ``fitted.loo`` and
+    ``fitted.scores`` beyond [n, H] are batch axes.
+
+    Returns:
+      ``(lower, upper)``, each [..., n, H].
+    """
+    scores = np.asarray(fitted.scores, dtype=float)
+    n, horizon = scores.shape[-2:]
+    batch = scores.shape[:-2]
+    length = window_length(config, n) if length is None else int(length)
+    phases_train = np.asarray(phases_train)
+    seed = _horizon_windows(config, scores, phases_train, length, last=False)
+    state = _fresh_state(config, seed, horizon, batch)
+    push = np.ones((n, horizon), dtype=bool)
+    slot_h = np.stack([config.slot_of(phases_train + h) for h in range(horizon)], axis=1)
+    for h in range(horizon):
+        first = slot_positions(slot_h[:, h], n_slots=config.n_slots, length=length, last=False)
+        push[first[first >= 0], h] = False
+    scan = partial(_loo_scan, config)
+    for _ in batch:
+        scan = jax.vmap(scan, in_axes=(0, 0, 0, None, None, None))
+    centers = fitted.loo if centers is None else centers
+    return scan(state, jnp.asarray(centers), jnp.asarray(scores), phases_train, slot_h, push)
+
+
+@partial(jax.jit, static_argnums=0)
+def _loo_scan(config, state, centers, scores, phases, slots, push):
+    """Scan over training rows: bound each row, then push its scores where ``push``."""
+
+    def body(st, inp):
+        c, r, ph, s, p = inp
+        lo, hi = interval(config, st, c, ph)
+        new = jax.vmap(insert)(st.window, r, s)
+        window = jax.tree.map(
+            lambda a, b: jnp.where(p.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, st.window
+        )
+        return st._replace(window=window), (lo, hi)
+
+    _, (lo, hi) = jax.lax.scan(body, state, (centers, scores, phases, slots, push))
+    return lo, hi

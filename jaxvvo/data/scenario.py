@@ -1,0 +1,506 @@
+"""Scenario builder: profiles mapped onto a case's loads and PV units, with EnbPI intervals.
+
+How a case gets its time series (seeded, reproducible):
+
+* **Loads.** Each load element draws a customer class from ``mix`` (default 60 % household,
+  30 % commercial, 10 % agricultural; classes absent from the profiles are dropped and the
+  rest renormalised), then a customer series of that class: the loads of a class take the
+  class's series in a seeded random order, cycling when there are more loads than series, so
+  no series repeats while unused ones remain (with thousands of smart-meter customers every
+  load gets its own). Each series is normalised to mean 1 over the whole data; the load's kW
+  and kvar are ``load_scale`` times its snapshot kW and kvar times that series (constant power
+  factor, as the paper builds its loads). ``load_scale`` defaults to 0.5 on ``ieee13`` and
+  ``ieee8500`` and 1.0 elsewhere (the 13-node snapshot is heavily loaded).
+* **PV.** The PV units take the PV profiles (per unit of installed capacity) in a seeded
+  random order, cycling; a unit's kW is its ``kw_rated`` times its profile.
+* **Split.** The time axis starts after the longest lag of the forecasting models; then
+  ``history_hours`` (1000 h = 2000 half-hours) of history for pre-training, then the rest
+  split chronologically ``train_frac`` (70 %) offline training / 30 % online test.
+* **Forecasts and intervals.** EnbPI (:func:`conformal.enbpi_series`) is fitted once per
+  distinct series on history + training; those parts carry the LOO forecasts and intervals,
+  the test part the online ones (window updated every step). A load's forecast and bounds
+  are its series' times its scale (kvar bounds swap where a snapshot kvar is negative), so
+  1177 loads sharing 18 series cost 18 EnbPI runs. Results per series are cached on disk
+  (``cache_dir``, :func:`default_cache_dir`), keyed by the series values, the model, the
+  split and the seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import zlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import flax.struct
+import jax
+import numpy as np
+
+from conformal import SeriesModel, enbpi_series
+from conformal.defaults import load_model as default_load_model
+from conformal.defaults import pv_model as default_pv_model
+from jaxvvo.data.profiles import DataError, Profiles
+
+__all__ = [
+    "DEFAULT_LOAD_SCALE",
+    "DEFAULT_MIX",
+    "CaseSeries",
+    "Split",
+    "assign_profiles",
+    "build_case_series",
+    "build_series",
+    "default_cache_dir",
+    "series_intervals",
+]
+
+DEFAULT_MIX: tuple[tuple[str, float], ...] = (
+    ("household", 0.6),
+    ("commercial", 0.3),
+    ("agricultural", 0.1),
+)
+DEFAULT_LOAD_SCALE = {"ieee13": 0.5, "ieee8500": 0.5, "ieee123": 1.0}
+_LOAD_KINDS = ("household", "commercial", "agricultural", "load")
+_CACHE_VERSION = "case-series-1"
+
+
+class Split(NamedTuple):
+    """``[start, stop)`` index ranges on a :class:`CaseSeries` time axis."""
+
+    history: tuple[int, int]
+    train: tuple[int, int]
+    test: tuple[int, int]
+
+
+@flax.struct.dataclass
+class CaseSeries:
+    """A case's load and PV series with forecasts and EnbPI bounds (a JAX pytree).
+
+    Stored factorised: ``K`` distinct load series and ``P`` distinct PV series, each load and PV
+    unit an index into them plus a scale. The arrays of the contract (DESIGN.md) are
+    properties, ``[T, L]`` for loads and ``[T, G]`` for PV: ``load_kw``, ``load_kvar``,
+    ``pv_kw`` (actual) and ``*_hat`` (forecast, issued before the step), ``*_lo``, ``*_hi``
+    (EnbPI bounds at ``1 - alpha``), in ``OpenDSSCase.loads`` and case PV order. History and
+    training steps carry leave-one-out forecasts and intervals, test steps the online ones.
+    Static metadata (names, split, time axis) is not a pytree leaf, so the whole object can be
+    passed to ``jax.jit``.
+
+    Attributes:
+      profile, profile_hat, profile_lo, profile_hi: [T, K] load series (mean 1).
+      load_profile: [L] int index of each load's series.
+      load_kw_base, load_kvar_base: [L] kW and kvar at series value 1.
+      pv, pv_hat, pv_lo, pv_hi: [T, P] PV series (per unit of capacity).
+      pv_profile: [G] int index of each PV unit's series.
+      pv_kw_rated: [G] installed kW.
+      split: index ranges of history, training and test.
+      time0: first timestamp (ISO, UTC); step_minutes: sampling step.
+      load_names, load_buses, pv_names: element names; profile_names, pv_profile_names: the
+        series' names; source: the data; models: the load and PV model keys.
+    """
+
+    profile: np.ndarray
+    profile_hat: np.ndarray
+    profile_lo: np.ndarray
+    profile_hi: np.ndarray
+    load_profile: np.ndarray
+    load_kw_base: np.ndarray
+    load_kvar_base: np.ndarray
+    pv: np.ndarray
+    pv_hat: np.ndarray
+    pv_lo: np.ndarray
+    pv_hi: np.ndarray
+    pv_profile: np.ndarray
+    pv_kw_rated: np.ndarray
+    split: Split = flax.struct.field(pytree_node=False)
+    time0: str = flax.struct.field(pytree_node=False)
+    step_minutes: int = flax.struct.field(pytree_node=False)
+    load_names: tuple[str, ...] = flax.struct.field(pytree_node=False)
+    load_buses: tuple[str, ...] = flax.struct.field(pytree_node=False)
+    pv_names: tuple[str, ...] = flax.struct.field(pytree_node=False)
+    profile_names: tuple[str, ...] = flax.struct.field(pytree_node=False)
+    pv_profile_names: tuple[str, ...] = flax.struct.field(pytree_node=False)
+    source: str = flax.struct.field(pytree_node=False)
+    models: tuple[str, str] = flax.struct.field(pytree_node=False)
+
+    # ---- time
+    @property
+    def n_steps(self) -> int:
+        return int(self.profile.shape[0])
+
+    @property
+    def time(self) -> np.ndarray:
+        """[T] ``datetime64[ns]`` UTC."""
+        step = np.timedelta64(self.step_minutes, "m")
+        return (np.datetime64(self.time0) + step * np.arange(self.n_steps)).astype("datetime64[ns]")
+
+    @property
+    def step_of_week(self) -> np.ndarray:
+        """[T] index of each step within its UTC, Monday-based week."""
+        week0 = np.datetime64("1970-01-05T00:00", "ns")
+        step = np.timedelta64(self.step_minutes, "m")
+        per_week = int(np.timedelta64(7, "D") / step)
+        return (((self.time - week0) // step) % per_week).astype(np.int64)
+
+    # ---- loads
+    def _load(self, series, base):
+        return series[:, self.load_profile] * base
+
+    def _load_bounds(self, lo, hi, base):
+        pos = base * (base >= 0)
+        neg = base * (base < 0)
+        low = lo[:, self.load_profile] * pos + hi[:, self.load_profile] * neg
+        high = hi[:, self.load_profile] * pos + lo[:, self.load_profile] * neg
+        return low, high
+
+    @property
+    def load_kw(self):
+        return self._load(self.profile, self.load_kw_base)
+
+    @property
+    def load_kw_hat(self):
+        return self._load(self.profile_hat, self.load_kw_base)
+
+    @property
+    def load_kw_lo(self):
+        return self._load_bounds(self.profile_lo, self.profile_hi, self.load_kw_base)[0]
+
+    @property
+    def load_kw_hi(self):
+        return self._load_bounds(self.profile_lo, self.profile_hi, self.load_kw_base)[1]
+
+    @property
+    def load_kvar(self):
+        return self._load(self.profile, self.load_kvar_base)
+
+    @property
+    def load_kvar_hat(self):
+        return self._load(self.profile_hat, self.load_kvar_base)
+
+    @property
+    def load_kvar_lo(self):
+        return self._load_bounds(self.profile_lo, self.profile_hi, self.load_kvar_base)[0]
+
+    @property
+    def load_kvar_hi(self):
+        return self._load_bounds(self.profile_lo, self.profile_hi, self.load_kvar_base)[1]
+
+    # ---- PV
+    def _pv(self, series):
+        return series[:, self.pv_profile] * self.pv_kw_rated
+
+    @property
+    def pv_kw(self):
+        return self._pv(self.pv)
+
+    @property
+    def pv_kw_hat(self):
+        return self._pv(self.pv_hat)
+
+    @property
+    def pv_kw_lo(self):
+        return self._pv(self.pv_lo)
+
+    @property
+    def pv_kw_hi(self):
+        return self._pv(self.pv_hi)
+
+    def split_slice(self, part: str) -> slice:
+        """``slice`` of ``"history"``, ``"train"`` or ``"test"``."""
+        a, b = getattr(self.split, part)
+        return slice(a, b)
+
+
+# ---------------------------------------------------------------------------- assignment
+def _pools(profiles: Profiles) -> dict[str, list[str]]:
+    pools: dict[str, list[str]] = {}
+    for name, kind in zip(profiles.names, profiles.kinds, strict=True):
+        pools.setdefault(kind, []).append(name)
+    return pools
+
+
+def assign_profiles(
+    n_loads: int,
+    profiles: Profiles,
+    *,
+    seed: int = 0,
+    mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
+) -> list[str]:
+    """Seeded customer series for ``n_loads`` loads (see the module docstring).
+
+    Classes of ``mix`` with no series in ``profiles`` are dropped; if none is left, every
+    non-PV column of kind ``load`` (user data) is one pool.
+    """
+    pools = _pools(profiles)
+    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
+    if not classes:
+        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
+    if not classes:
+        raise DataError(
+            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
+            f"{list(_LOAD_KINDS)})"
+        )
+    rng = np.random.default_rng(seed)
+    kinds = [k for k, _ in classes]
+    weights = np.array([w for _, w in classes], dtype=float)
+    drawn = rng.choice(len(kinds), size=n_loads, p=weights / weights.sum())
+    out = [""] * n_loads
+    for ci, kind in enumerate(kinds):
+        members = np.flatnonzero(drawn == ci)
+        pool = list(pools[kind])
+        order = [pool[i] for i in rng.permutation(len(pool))]
+        for j, load in enumerate(members):
+            out[load] = order[j % len(order)]
+    return out
+
+
+def assign_pv(n_units: int, profiles: Profiles, *, seed: int = 0) -> list[str]:
+    """Seeded PV profile of each of ``n_units`` units (a random order of the PV series,
+    cycling)."""
+    pool = _pools(profiles).get("pv", [])
+    if n_units and not pool:
+        raise DataError(f"{profiles.source}: no PV series (kind 'pv') for {n_units} PV units")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    order = [pool[i] for i in rng.permutation(len(pool))] if pool else []
+    return [order[g % len(order)] for g in range(n_units)]
+
+
+# ---------------------------------------------------------------------------- intervals
+def default_cache_dir() -> Path:
+    """``$JAXVVO_CACHE``, else ``$XDG_CACHE_HOME/jaxvvo``, else ``~/.cache/jaxvvo``."""
+    if os.environ.get("JAXVVO_CACHE"):
+        return Path(os.environ["JAXVVO_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jaxvvo"
+
+
+def _series_key(values: np.ndarray, sow: np.ndarray, model: SeriesModel, n_fit: int, seed: int):
+    h = hashlib.sha256()
+    for part in (_CACHE_VERSION, model.key, str(n_fit), str(seed), str(values.dtype)):
+        h.update(part.encode())
+    h.update(np.ascontiguousarray(values).tobytes())
+    h.update(np.ascontiguousarray(sow).tobytes())
+    return h.hexdigest()[:32]
+
+
+def series_intervals(
+    profiles: Profiles,
+    names: Sequence[str],
+    model: SeriesModel,
+    n_fit: int,
+    *,
+    seed: int = 0,
+    normalize_mean: bool = False,
+    cache_dir: str | Path | bool | None = None,
+    progress: bool = False,
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """EnbPI of some columns: ``name -> (y, center, lower, upper)``, each [n] (``H = 1``).
+
+    Each series gets the PRNG key ``fold_in(key(seed), crc32(name))``, so a series' result does
+    not depend on which others are computed with it, and is cached on its own.
+
+    Args:
+      normalize_mean: divide each series by its mean over the whole data first.
+      cache_dir: cache folder; ``None`` uses :func:`default_cache_dir`, ``False`` disables.
+    """
+    sow = profiles.step_of_week
+    use_cache = cache_dir is not False
+    folder = default_cache_dir() if cache_dir in (None, True) else Path(cache_dir or ".")
+    out, todo = {}, []
+    for name in dict.fromkeys(names):
+        y = profiles.column(name).astype(float)
+        if normalize_mean:
+            m = y.mean()
+            if not m > 0:
+                raise DataError(f"{profiles.source}: column {name!r} has mean {m:g}, not > 0")
+            y = y / m
+        key = _series_key(y, sow, model, n_fit, seed) if use_cache else ""
+        path = folder / f"enbpi-{key}.npz"
+        if use_cache and path.is_file():
+            try:
+                with np.load(path) as z:
+                    out[name] = (y, z["center"], z["lower"], z["upper"])
+                continue
+            except (OSError, ValueError, KeyError):
+                pass  # a broken cache file is recomputed and overwritten
+        todo.append((name, y, path))
+    if todo:
+        base = jax.random.key(seed)
+        keys = jax.numpy.stack(
+            [jax.random.fold_in(base, zlib.crc32(n.encode())) for n, _, _ in todo]
+        )
+        ys = np.stack([y for _, y, _ in todo])
+        res = _run_keys(ys, sow, n_fit, keys, model, progress)
+        for i, (name, y, path) in enumerate(todo):
+            c, lo, hi = res.center[i, :, 0], res.lower[i, :, 0], res.upper[i, :, 0]
+            out[name] = (y, c, lo, hi)
+            if use_cache:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                np.savez(tmp, center=c, lower=lo, upper=hi)
+                os.replace(tmp, path)
+    return out
+
+
+def _run_keys(ys, sow, n_fit, keys, model, progress):
+    return enbpi_series(ys, sow, n_fit, keys, model, progress=progress)
+
+
+# ---------------------------------------------------------------------------- builders
+def _split(n_steps: int, steps_per_hour: float, history_hours: float, train_frac: float):
+    history = round(history_hours * steps_per_hour)
+    rest = n_steps - history
+    if history < 0 or rest < 2:
+        raise DataError(
+            f"{n_steps} steps cannot hold {history_hours} h of history plus training and test"
+        )
+    if not 0.0 < train_frac < 1.0:
+        raise ValueError(f"train_frac must lie in (0, 1), got {train_frac}")
+    n_train = round(train_frac * rest)
+    return Split(
+        history=(0, history),
+        train=(history, history + n_train),
+        test=(history + n_train, n_steps),
+    )
+
+
+def build_series(
+    profiles: Profiles,
+    *,
+    load_kw0,
+    load_kvar0,
+    pv_kw_rated=(),
+    load_names: Sequence[str] | None = None,
+    load_buses: Sequence[str] | None = None,
+    pv_names: Sequence[str] | None = None,
+    seed: int = 0,
+    load_scale: float = 1.0,
+    mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
+    history_hours: float = 1000.0,
+    train_frac: float = 0.7,
+    load_model: SeriesModel | None = None,
+    pv_model: SeriesModel | None = None,
+    cache_dir: str | Path | bool | None = None,
+    progress: bool = False,
+) -> CaseSeries:
+    """A :class:`CaseSeries` from profiles and a case's snapshot loads and PV ratings.
+
+    Args:
+      profiles: the data (30-minute SimBench by default upstream), with kinds.
+      load_kw0, load_kvar0: [L] snapshot kW and kvar of the loads.
+      pv_kw_rated: [G] installed kW of the PV units.
+      seed: assignment and EnbPI seed.
+      load_scale: loads average ``load_scale`` times their snapshot.
+      mix: customer class weights.
+      history_hours, train_frac: the split (see the module docstring).
+      load_model, pv_model: EnbPI models (:mod:`conformal.defaults` by default, at the data's
+        steps per day).
+      cache_dir: EnbPI cache folder; ``False`` disables caching.
+      progress: show progress.
+    """
+    load_kw0 = np.asarray(load_kw0, dtype=float)
+    load_kvar0 = np.asarray(load_kvar0, dtype=float)
+    pv_kw_rated = np.asarray(pv_kw_rated, dtype=float).reshape(-1)
+    if load_kw0.shape != load_kvar0.shape or load_kw0.ndim != 1:
+        raise ValueError(f"load_kw0 {load_kw0.shape} and load_kvar0 {load_kvar0.shape} differ")
+    spd = profiles.steps_per_day
+    load_model = default_load_model(steps_per_day=spd) if load_model is None else load_model
+    pv_model = default_pv_model(steps_per_day=spd) if pv_model is None else pv_model
+    n_loads, n_pv = load_kw0.shape[0], pv_kw_rated.shape[0]
+
+    load_names = tuple(load_names or (f"load{i}" for i in range(n_loads)))
+    pv_names = tuple(pv_names or (f"pv{i}" for i in range(n_pv)))
+    load_of = assign_profiles(n_loads, profiles, seed=seed, mix=mix)
+    pv_of = assign_pv(n_pv, profiles, seed=seed)
+    k_names = tuple(dict.fromkeys(load_of))
+    p_names = tuple(dict.fromkeys(pv_of))
+
+    start = max(load_model.features.max_lag, pv_model.features.max_lag if n_pv else 0)
+    n_raw = profiles.values.shape[0]
+    steps_per_hour = spd / 24.0
+    split = _split(n_raw - start, steps_per_hour, history_hours, train_frac)
+    n_fit = start + split.test[0]
+
+    loads = series_intervals(
+        profiles,
+        k_names,
+        load_model,
+        n_fit,
+        seed=seed,
+        normalize_mean=True,
+        cache_dir=cache_dir,
+        progress=progress,
+    )
+    pvs = series_intervals(
+        profiles, p_names, pv_model, n_fit, seed=seed, cache_dir=cache_dir, progress=progress
+    )
+
+    def stack(results, names, i):
+        if not names:
+            return np.zeros((n_raw - start, 0))
+        return np.stack([results[n][i][start:] for n in names], axis=1)
+
+    step = profiles.step.astype("timedelta64[m]").astype(int)
+    return CaseSeries(
+        profile=stack(loads, k_names, 0),
+        profile_hat=stack(loads, k_names, 1),
+        profile_lo=stack(loads, k_names, 2),
+        profile_hi=stack(loads, k_names, 3),
+        load_profile=np.array([k_names.index(n) for n in load_of], dtype=np.int32),
+        load_kw_base=load_scale * load_kw0,
+        load_kvar_base=load_scale * load_kvar0,
+        pv=stack(pvs, p_names, 0),
+        pv_hat=stack(pvs, p_names, 1),
+        pv_lo=stack(pvs, p_names, 2),
+        pv_hi=stack(pvs, p_names, 3),
+        pv_profile=np.array([p_names.index(n) for n in pv_of], dtype=np.int32),
+        pv_kw_rated=pv_kw_rated,
+        split=split,
+        time0=str(profiles.time[start].astype("datetime64[s]")),
+        step_minutes=int(step),
+        load_names=load_names,
+        load_buses=tuple(load_buses or ("",) * n_loads),
+        pv_names=pv_names,
+        profile_names=k_names,
+        pv_profile_names=p_names,
+        source=profiles.source,
+        models=(load_model.key, pv_model.key),
+    )
+
+
+def build_case_series(
+    case,
+    profiles: Profiles | None = None,
+    *,
+    load_scale: float | None = None,
+    **kwargs,
+) -> CaseSeries:
+    """:func:`build_series` for a case: its loads (OpenDSS order) and PV units.
+
+    Args:
+      case: a case name (``ieee13``, ``ieee123``, ``ieee8500``, ...), a
+        :class:`~jaxvvo.cases.VVOCase` or an :class:`~jaxvvo.opendss.OpenDSSCase`.
+      profiles: default :func:`jaxvvo.data.read_simbench` (30 minutes).
+      load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case, else 1.
+      kwargs: passed to :func:`build_series`.
+    """
+    from jaxvvo.opendss import OpenDSSCase
+
+    engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)
+    if profiles is None:
+        from jaxvvo.data.simbench import read_simbench
+
+        profiles = read_simbench()
+    name = engine.case.name.lower()
+    scale = DEFAULT_LOAD_SCALE.get(name, 1.0) if load_scale is None else load_scale
+    return build_series(
+        profiles,
+        load_kw0=engine.load_kw0,
+        load_kvar0=engine.load_kvar0,
+        pv_kw_rated=[pv.kw_rated for pv in engine.case.pvs],
+        load_names=engine.loads,
+        load_buses=engine.load_buses,
+        pv_names=engine.pvs,
+        load_scale=scale,
+        **kwargs,
+    )
