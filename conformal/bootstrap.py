@@ -16,6 +16,8 @@ implementations the same resamples.
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,6 +25,7 @@ import numpy as np
 __all__ = ["block_bootstrap", "counts_from_indices"]
 
 
+@partial(jax.jit, static_argnames=("n", "n_models", "block_length"))
 def block_bootstrap(key, n: int, *, n_models: int, block_length: int) -> jax.Array:
     """Bootstrap counts of ``n_models`` block resamples of ``n`` rows.
 
@@ -41,9 +44,10 @@ def block_bootstrap(key, n: int, *, n_models: int, block_length: int) -> jax.Arr
         raise ValueError(f"n_models must be >= 1, got {n_models}")
     n_full = n // block_length
     draws = jax.random.randint(key, (n_models, n_full + 1), 0, n_full)
-    per_block = jax.vmap(lambda d: jnp.bincount(d, length=n_full))(draws).astype(jnp.int32)
-    counts = jnp.repeat(per_block, block_length, axis=1, total_repeat_length=n_full * block_length)
-    return jnp.pad(counts, ((0, 0), (0, n - n_full * block_length)))
+    rows = jnp.arange(n_models)[:, None]
+    per_block = jnp.zeros((n_models, n_full), jnp.int32).at[rows, draws].add(1)
+    block = jnp.arange(n) // block_length
+    return jnp.where(block[None, :] < n_full, per_block[:, jnp.minimum(block, n_full - 1)], 0)
 
 
 def counts_from_indices(indices, n: int) -> np.ndarray:

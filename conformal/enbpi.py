@@ -181,15 +181,16 @@ class OnlineState(NamedTuple):
 
 
 # ---------------------------------------------------------------------------- fitting
-def fit(regressor: Regressor, config: EnbPIConfig, key, X, Y, counts) -> EnbPIFit:
-    """Fit the ``B`` bootstrap models and the LOO predictions and scores (jittable).
+@partial(jax.jit, static_argnums=0, static_argnames="score")
+def fit(regressor: Regressor, key, X, Y, counts, *, score: str = "absolute") -> EnbPIFit:
+    """Fit the ``B`` bootstrap models and the LOO predictions and scores (jitted).
 
     Args:
       regressor: the base model.
-      config: EnbPI settings (``score`` is used).
       key: PRNG key (split over the models; ridge ignores it).
       X: [n, d] training features; Y: [n, H] training targets.
       counts: [B, n] bootstrap counts (:func:`conformal.bootstrap.block_bootstrap`).
+      score: ``"absolute"`` or ``"signed"`` residuals (``EnbPIConfig.score``).
     """
     keys = jax.random.split(key, counts.shape[0])
     params = jax.vmap(regressor.fit, in_axes=(0, None, None, 0))(keys, X, Y, counts)
@@ -202,10 +203,13 @@ def fit(regressor: Regressor, config: EnbPIConfig, key, X, Y, counts) -> EnbPIFi
     row_w = oob / jnp.where(has, n_oob, 1.0)[:, None]
     weights = row_w.sum(axis=0) / jnp.maximum(has.sum(), 1)
     resid = Y - loo
-    scores = jnp.abs(resid) if config.score == "absolute" else resid
+    if score not in ("absolute", "signed"):
+        raise ValueError(f"score must be 'absolute' or 'signed', got {score!r}")
+    scores = jnp.abs(resid) if score == "absolute" else resid
     return EnbPIFit(params=params, weights=weights, loo=loo, scores=scores)
 
 
+@partial(jax.jit, static_argnums=0)
 def predict(regressor: Regressor, fitted: EnbPIFit, X) -> jax.Array:
     """Ensemble centres of new rows: [m, d] -> [m, H] (a single row [d] -> [H])."""
     single = X.ndim == 1
@@ -310,18 +314,23 @@ def init_online(config: EnbPIConfig, fitted: EnbPIFit, phases_train, *, length: 
 
 def _horizon_windows(config, scores, phases_train, length, *, last):
     """Windows [..., H, S, T] of each horizon's scores; horizon ``h`` of a row targets the
-    phase ``phase + h``."""
+    phase ``phase + h``. With a set window length the windows take the last (first) ``T``
+    *valid* scores of each slot; with ``window=None`` (MAPIE's) missing scores keep their
+    places among all training rows."""
     phases_train = np.asarray(phases_train)
-    parts = [
-        window_from_history(
-            scores[..., h],
-            config.slot_of(phases_train + h),
-            n_slots=config.n_slots,
-            length=length,
-            last=last,
-        )
-        for h in range(scores.shape[-1])
-    ]
+    skip = config.window is not None
+    batch = scores.shape[:-2]
+    flat = scores.reshape((-1, *scores.shape[-2:])) if skip else scores
+
+    def one_horizon(sc, h):
+        kw = dict(n_slots=config.n_slots, length=length, last=last)
+        slots = config.slot_of(phases_train + h)
+        if not skip:
+            return window_from_history(sc[..., h], slots, **kw)
+        per = [window_from_history(x[:, h], slots, skip_missing=True, **kw) for x in sc]
+        return Window(*(np.stack(f).reshape((*batch, *f[0].shape)) for f in zip(*per, strict=True)))
+
+    parts = [one_horizon(flat, h) for h in range(scores.shape[-1])]
     return Window(
         ring=np.stack([w.ring for w in parts], axis=-3),
         sorted=np.stack([w.sorted for w in parts], axis=-3),
@@ -448,9 +457,10 @@ def loo_intervals(
 ):
     """Intervals of the training rows around their LOO predictions.
 
-    Row ``i`` uses the window of the last ``T`` scores of its slot before ``i`` (Eq. 13); rows
-    that come before their slot has ``T`` scores use the slot's first ``T`` scores (which then
-    include their own: the price of giving every training row an interval). ``centers``
+    Row ``i`` uses the window of the last ``T`` valid scores of its slot before ``i``
+    (Eq. 13); rows that come before their slot has ``T`` scores use the slot's first ``T``
+    scores (which then include their own: the price of giving every training row an interval).
+    Rows without a LOO prediction add no score. ``centers``
     defaults to the LOO predictions (NaN, and so NaN bounds, where a row has none); pass
     them with a fallback filled in to bound every row. Leading axes of ``fitted.loo`` and
     ``fitted.scores`` beyond [n, H] are batch axes.
@@ -465,14 +475,22 @@ def loo_intervals(
     phases_train = np.asarray(phases_train)
     seed = _horizon_windows(config, scores, phases_train, length, last=False)
     state = _fresh_state(config, seed, horizon, batch)
-    push = np.ones((n, horizon), dtype=bool)
     slot_h = np.stack([config.slot_of(phases_train + h) for h in range(horizon)], axis=1)
-    for h in range(horizon):
-        first = slot_positions(slot_h[:, h], n_slots=config.n_slots, length=length, last=False)
-        push[first[first >= 0], h] = False
+    # Push every later valid score; the seeding rows (a slot's first T valid ones, or its
+    # first T rows with window=None) are in the window already; missing scores never enter.
+    flat = scores.reshape(-1, n, horizon)
+    push = np.isfinite(flat)
+    for b, sc in enumerate(flat):
+        for h in range(horizon):
+            valid = np.isfinite(sc[:, h]) if config.window is not None else None
+            first = slot_positions(
+                slot_h[:, h], n_slots=config.n_slots, length=length, last=False, valid=valid
+            )
+            push[b, first[first >= 0], h] = False
+    push = push.reshape(scores.shape)
     scan = partial(_loo_scan, config)
     for _ in batch:
-        scan = jax.vmap(scan, in_axes=(0, 0, 0, None, None, None))
+        scan = jax.vmap(scan, in_axes=(0, 0, 0, None, None, 0))
     centers = fitted.loo if centers is None else centers
     return scan(state, jnp.asarray(centers), jnp.asarray(scores), phases_train, slot_h, push)
 

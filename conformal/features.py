@@ -12,6 +12,7 @@ All functions are jittable (``lags`` and friends are static) and unbatched; vmap
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -49,6 +50,7 @@ def n_features(spec: FeatureSpec) -> int:
     return spec.lags + len(spec.seasonal_lags) + 2 * spec.daily + 2 * spec.weekly
 
 
+@partial(jax.jit, static_argnums=0)
 def lag_features(spec: FeatureSpec, y, step_of_week) -> tuple[jax.Array, jax.Array]:
     """Design matrix and targets of a series.
 

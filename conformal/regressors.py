@@ -13,6 +13,7 @@ bootstrap counts (the row weights). Shapes: ``n`` rows, ``d`` features, ``H`` ho
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -41,6 +42,7 @@ def _weighted_moments(X, Y, w):
     return w, mu_x, mu_y
 
 
+@functools.cache  # equal settings give the same object, so jit caches hit across calls
 def ridge(l2: float = 1.0) -> Regressor:
     """Ridge regression ``min_w sum_i w_i |y_i - b - x_i W|^2 + l2 |W|^2``, intercept ``b`` not
     penalised, solved from the normal equations (Cholesky).
@@ -54,15 +56,15 @@ def ridge(l2: float = 1.0) -> Regressor:
     def fit(key, X, Y, weights):
         del key
         w, mu_x, mu_y = _weighted_moments(X, Y, weights)
-        Xc = X - mu_x
+        Xc = X - mu_x[None, :]
         gram = Xc.T @ (w[:, None] * Xc) + l2 * jnp.eye(X.shape[1], dtype=X.dtype)
-        rhs = Xc.T @ (w[:, None] * (Y - mu_y))
+        rhs = Xc.T @ (w[:, None] * (Y - mu_y[None, :]))
         factor = jax.scipy.linalg.cho_factor(gram)
         coef = jax.scipy.linalg.cho_solve(factor, rhs)
         return {"coef": coef, "intercept": mu_y - mu_x @ coef}
 
     def predict(params, X):
-        return X @ params["coef"] + params["intercept"]
+        return X @ params["coef"] + params["intercept"][None, :]
 
     return Regressor(fit=fit, predict=predict, name=f"ridge(l2={l2:g})")
 
@@ -78,6 +80,7 @@ class _MLP(nn.Module):
         return nn.Dense(self.outputs)(x)
 
 
+@functools.cache
 def mlp(
     hidden: tuple[int, ...] = (64, 64),
     *,
@@ -101,9 +104,10 @@ def mlp(
     def fit(key, X, Y, weights):
         w, mu_x, mu_y = _weighted_moments(X, Y, weights)
         total = jnp.sum(w)
-        sd_x = jnp.sqrt((w @ (X - mu_x) ** 2) / total) + 1e-8
-        sd_y = jnp.sqrt((w @ (Y - mu_y) ** 2) / total) + 1e-8
-        xs, ys = (X - mu_x) / sd_x, (Y - mu_y) / sd_y
+        sd_x = jnp.sqrt((w @ (X - mu_x[None, :]) ** 2) / total) + 1e-8
+        sd_y = jnp.sqrt((w @ (Y - mu_y[None, :]) ** 2) / total) + 1e-8
+        xs = (X - mu_x[None, :]) / sd_x[None, :]
+        ys = (Y - mu_y[None, :]) / sd_y[None, :]
         net = _MLP(hidden, Y.shape[1])
         params = net.init(key, xs[:1])
         opt_state = tx.init(params)
@@ -123,7 +127,7 @@ def mlp(
 
     def predict(params, X):
         net = _MLP(hidden, params["mu_y"].shape[0])
-        out = net.apply(params["net"], (X - params["mu_x"]) / params["sd_x"])
-        return out * params["sd_y"] + params["mu_y"]
+        out = net.apply(params["net"], (X - params["mu_x"][None, :]) / params["sd_x"][None, :])
+        return out * params["sd_y"][None, :] + params["mu_y"][None, :]
 
     return Regressor(fit=fit, predict=predict, name=f"mlp(hidden={hidden}, steps={steps})")

@@ -88,26 +88,37 @@ class SeriesIntervals(NamedTuple):
     n_fit: int
 
 
-@partial(jax.jit, static_argnums=(0, 4))
-def _fit_chunk(model: SeriesModel, keys, y, sow, n_rows_fit):
-    spec, cfg = model.features, model.enbpi
+class _FitKey(NamedTuple):
+    """What the fit depends on (static), so models differing only in their windows share
+    one compiled fit."""
 
+    features: FeatureSpec
+    regressor: Regressor
+    n_models: int
+    block_length: int
+    score: str
+
+
+@partial(jax.jit, static_argnums=(0, 4))
+def _fit_chunk(fk: _FitKey, keys, y, sow, n_rows_fit):
     def one(key, ys):
-        X, Y = lag_features(spec, ys, sow)
+        X, Y = lag_features(fk.features, ys, sow)
         k_boot, k_fit = jax.random.split(key)
         counts = block_bootstrap(
-            k_boot, n_rows_fit, n_models=cfg.n_models, block_length=cfg.block_length
+            k_boot, n_rows_fit, n_models=fk.n_models, block_length=fk.block_length
         )
-        fitted = enbpi.fit(model.regressor, cfg, k_fit, X[:n_rows_fit], Y[:n_rows_fit], counts)
-        centers = enbpi.predict(model.regressor, fitted, X)
+        fitted = enbpi.fit(
+            fk.regressor, k_fit, X[:n_rows_fit], Y[:n_rows_fit], counts, score=fk.score
+        )
+        centers = enbpi.predict(fk.regressor, fitted, X)
         return fitted, centers, Y[:, 0]
 
     return jax.vmap(one)(keys, y)
 
 
 @partial(jax.jit, static_argnums=(0,))
-def _online_chunk(model: SeriesModel, state, centers, ys, slots):
-    run = partial(enbpi.run_online, model.enbpi)
+def _online_chunk(cfg: enbpi.EnbPIConfig, state, centers, ys, slots):
+    run = partial(enbpi.run_online, cfg)
     return jax.vmap(run, in_axes=(0, 0, 0, None))(state, centers, ys, slots)
 
 
@@ -188,6 +199,7 @@ def enbpi_series(
     length = enbpi.window_length(cfg, rows_fit)
 
     keys = _series_keys(key, flat.shape[0])
+    fit_key = _FitKey(spec, model.regressor, cfg.n_models, cfg.block_length, cfg.score)
     h = spec.horizon
     center = np.full((flat.shape[0], n, h), np.nan)
     lower, upper = center.copy(), center.copy()
@@ -199,7 +211,7 @@ def enbpi_series(
     for a in starts:
         b = min(a + chunk, flat.shape[0])
         fitted, centers, first = _fit_chunk(
-            model, keys[a:b], jnp.asarray(flat[a:b]), jnp.asarray(sow), rows_fit
+            fit_key, keys[a:b], jnp.asarray(flat[a:b]), jnp.asarray(sow), rows_fit
         )
         fitted = jax.tree.map(np.asarray, fitted)
         centers = np.asarray(centers)
@@ -209,7 +221,7 @@ def enbpi_series(
         )
         state = enbpi.init_online(cfg, fitted, phase_rows[:rows_fit], length=length)
         _, (lo_on, hi_on) = _online_chunk(
-            model,
+            cfg,
             jax.tree.map(jnp.asarray, state),
             jnp.asarray(centers[:, rows_fit:]),
             jnp.asarray(np.asarray(first)[:, rows_fit:]),

@@ -59,12 +59,16 @@ class Window(NamedTuple):
     count: jax.Array
 
 
-def slot_positions(slots, *, n_slots: int, length: int, last: bool = True) -> np.ndarray:
+def slot_positions(
+    slots, *, n_slots: int, length: int, last: bool = True, valid=None
+) -> np.ndarray:
     """Row indices filling each slot's window, oldest first: the last (or first) ``length``
-    rows of each slot, padded with ``-1`` (missing) at the oldest end (resp. the newest end).
+    rows of each slot (only rows where ``valid``, if given), padded with ``-1`` (missing) at
+    the oldest end (resp. the newest end).
 
     Args:
       slots: [n] int slot of each row in ``0..n_slots-1``.
+      valid: [n] bool rows that may enter (default all).
 
     Returns:
       [S, T] int indices into the rows, ``-1`` for missing.
@@ -72,9 +76,10 @@ def slot_positions(slots, *, n_slots: int, length: int, last: bool = True) -> np
     slots = np.asarray(slots)
     if length < 1:
         raise ValueError(f"window length must be >= 1, got {length}")
+    ok = np.ones(slots.shape, bool) if valid is None else np.asarray(valid, bool)
     idx = np.full((n_slots, length), -1, dtype=np.int64)
     for s in range(n_slots):
-        rows = np.flatnonzero(slots == s)
+        rows = np.flatnonzero((slots == s) & ok)
         if last:
             rows = rows[-length:]
             idx[s, length - rows.shape[0] :] = rows
@@ -84,13 +89,23 @@ def slot_positions(slots, *, n_slots: int, length: int, last: bool = True) -> np
     return idx
 
 
-def window_from_history(scores, slots=None, *, n_slots: int = 1, length: int, last: bool = True):
+def window_from_history(
+    scores,
+    slots=None,
+    *,
+    n_slots: int = 1,
+    length: int,
+    last: bool = True,
+    skip_missing: bool = False,
+):
     """The windows holding the last (or, with ``last=False``, the first) ``length`` scores of
     each slot, in arrival order.
 
     Host-side (NumPy) construction; leading axes of ``scores`` are batch axes (many series
     sharing the same time axis). A slot with fewer than ``length`` scores is padded with
-    missing values, placed so that new scores replace them first.
+    missing values, placed so that new scores replace them first. By default missing (NaN)
+    scores keep their places (MAPIE's window of the last ``n`` rows); with ``skip_missing``
+    the window takes the last ``length`` valid scores (then ``scores`` must be 1-D).
 
     Args:
       scores: [..., n] scores in time order (NaN = missing).
@@ -107,7 +122,12 @@ def window_from_history(scores, slots=None, *, n_slots: int = 1, length: int, la
     slots = np.zeros(n, dtype=int) if slots is None else np.asarray(slots)
     if slots.shape != (n,):
         raise ValueError(f"slots must be [n={n}], got {slots.shape}")
-    idx = slot_positions(slots, n_slots=n_slots, length=length, last=last)
+    valid = None
+    if skip_missing:
+        if scores.ndim != 1:
+            raise ValueError("skip_missing needs one series of scores")
+        valid = np.isfinite(scores)
+    idx = slot_positions(slots, n_slots=n_slots, length=length, last=last, valid=valid)
     ring = np.where(idx >= 0, scores[..., np.maximum(idx, 0)], np.nan)
     valid = np.isfinite(ring)
     if last:

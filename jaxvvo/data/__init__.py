@@ -1,14 +1,44 @@
 """Load and PV profiles and the scenario builder (issue 6)."""
 
 from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
-from jaxvvo.data.simbench import DEFAULT_GRID, read_simbench, simbench_grids
+from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
+from jaxvvo.data.scenario import (
+    DEFAULT_LOAD_SCALE,
+    DEFAULT_MIX,
+    CaseSeries,
+    Split,
+    assign_profiles,
+    assign_pv,
+    build_case_series,
+    build_series,
+    default_cache_dir,
+    series_intervals,
+    total_load_intervals,
+)
+from jaxvvo.data.simbench import DEFAULT_GRID, profile_kind, read_simbench, simbench_grids
 
 __all__ = [
     "DEFAULT_GRID",
+    "DEFAULT_LOAD_SCALE",
+    "DEFAULT_MIX",
+    "CaseSeries",
     "DataError",
     "Profiles",
+    "Split",
+    "assign_profiles",
+    "assign_pv",
+    "build_case_series",
+    "build_series",
     "clean_frame",
+    "default_cache_dir",
+    "is_lcl",
+    "profile_kind",
+    "read_csv",
+    "read_lcl",
     "read_simbench",
+    "read_table",
     "resample_mean",
+    "series_intervals",
     "simbench_grids",
+    "total_load_intervals",
 ]

@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 import flax.struct
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from conformal import SeriesModel, enbpi_series
@@ -49,10 +50,12 @@ __all__ = [
     "CaseSeries",
     "Split",
     "assign_profiles",
+    "assign_pv",
     "build_case_series",
     "build_series",
     "default_cache_dir",
     "series_intervals",
+    "total_load_intervals",
 ]
 
 DEFAULT_MIX: tuple[tuple[str, float], ...] = (
@@ -144,13 +147,15 @@ class CaseSeries:
 
     # ---- loads
     def _load(self, series, base):
-        return series[:, self.load_profile] * base
+        return series[:, self.load_profile] * base[None, :]
 
     def _load_bounds(self, lo, hi, base):
-        pos = base * (base >= 0)
-        neg = base * (base < 0)
-        low = lo[:, self.load_profile] * pos + hi[:, self.load_profile] * neg
-        high = hi[:, self.load_profile] * pos + lo[:, self.load_profile] * neg
+        # A negative snapshot kvar (a capacitive load) swaps the bounds.
+        xp = jnp if isinstance(lo, jax.Array) or isinstance(base, jax.Array) else np
+        neg = (base < 0)[None, :]
+        lo, hi = lo[:, self.load_profile], hi[:, self.load_profile]
+        low = xp.where(neg, hi, lo) * base[None, :]
+        high = xp.where(neg, lo, hi) * base[None, :]
         return low, high
 
     @property
@@ -187,7 +192,7 @@ class CaseSeries:
 
     # ---- PV
     def _pv(self, series):
-        return series[:, self.pv_profile] * self.pv_kw_rated
+        return series[:, self.pv_profile] * self.pv_kw_rated[None, :]
 
     @property
     def pv_kw(self):
@@ -504,3 +509,22 @@ def build_case_series(
         load_scale=scale,
         **kwargs,
     )
+
+
+def total_load_intervals(
+    series: CaseSeries, model: SeriesModel | None = None, *, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """EnbPI of a case's total load kW (the paper's Fig. 8), fitted like the loads on history
+    + training and online over the test part.
+
+    The total's own series, not the sum of the loads' bounds (which would over-cover: errors
+    of different customers partly cancel). The first ``max_lag`` steps have no forecast (NaN).
+
+    Returns:
+      ``(y, center, lower, upper)``, each [T] kW.
+    """
+    spd = round(24 * 60 / series.step_minutes)
+    model = default_load_model(steps_per_day=spd) if model is None else model
+    y = np.asarray(series.load_kw).sum(axis=1)
+    res = enbpi_series(y, series.step_of_week, series.split.test[0], jax.random.key(seed), model)
+    return y, res.center[:, 0], res.lower[:, 0], res.upper[:, 0]

@@ -81,7 +81,8 @@ def profile_kind(name: str) -> str:
     """Kind of a SimBench profile name: ``household``, ``commercial``, ``agricultural`` (the
     measured customer profiles of :data:`HOUSEHOLD`, :data:`COMMERCIAL`, :data:`AGRICULTURAL`),
     ``standard`` (their smooth ``-H``/``-M`` variants), ``pv``, ``aggregate`` (grid-level
-    sums ``lv_*``, ``mv_*``, ``hv_*``), else ``other`` (heat pumps, EV charging, wind, ...)."""
+    load sums ``lv_*``, ``mv_*``, ``hv_*``), ``generation`` (their generation sums, ``*_res``),
+    else ``other`` (heat pumps, EV charging, wind, ...)."""
     if name in HOUSEHOLD:
         return "household"
     if name in COMMERCIAL:
@@ -93,7 +94,7 @@ def profile_kind(name: str) -> str:
     if name.startswith("PV"):
         return "pv"
     if name.split("_")[0] in ("lv", "mv", "hv"):
-        return "aggregate"
+        return "generation" if name.endswith("_res") else "aggregate"
     return "other"
 
 
@@ -132,9 +133,10 @@ def read_simbench(
 ) -> Profiles:
     """SimBench's active-power load profiles and RES profiles of one grid.
 
-    Load columns ``<profile>_pload`` become ``<profile>``; RES columns keep their names. Kinds
-    from :func:`profile_kind`. Values: per unit of the profile's peak (loads) or of installed
-    capacity (RES).
+    Load columns ``<profile>_pload`` become ``<profile>``; RES columns keep their names, except
+    the grid generation aggregates (``lv_*``, ``mv_*``, ``hv_*``, named like the load
+    aggregates), which become ``<name>_res``. Kinds from :func:`profile_kind`. Values: per
+    unit of the profile's peak (loads) or of installed capacity (RES).
 
     Args:
       grid: a name from :func:`simbench_grids`.
@@ -148,7 +150,13 @@ def read_simbench(
     loads, t_load = _read(folder / "LoadProfile.csv", load_cols)
     loads = loads[[c for c in loads.columns if c.endswith("_pload")]]
     loads.columns = [c[: -len("_pload")] for c in loads.columns]
-    res, t_res = _read(folder / "RESProfile.csv", names)
+    # RESProfile.csv names its grid aggregates like the load aggregates (``mv_urban`` ...);
+    # they become ``<name>_res`` so they cannot shadow them.
+    res_names = (
+        None if names is None else [n[: -len("_res")] if n.endswith("_res") else n for n in names]
+    )
+    res, t_res = _read(folder / "RESProfile.csv", res_names)
+    res.columns = [f"{c}_res" if c.split("_")[0] in ("lv", "mv", "hv") else c for c in res.columns]
     if not np.array_equal(t_load, t_res):
         raise DataError(f"{folder}: LoadProfile.csv and RESProfile.csv have different times")
     frame = pd.concat([loads, res], axis=1)
