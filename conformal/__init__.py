@@ -1,11 +1,17 @@
 """EnbPI conformal prediction intervals in JAX (Xu and Xie, ICML 2021)."""
 
-from conformal.bootstrap import block_bootstrap, counts_from_indices
+from conformal.bootstrap import (
+    block_bootstrap,
+    block_counts,
+    counts_from_indices,
+    expand_block_counts,
+)
 from conformal.enbpi import (
     EnbPIConfig,
     EnbPIFit,
     OnlineState,
     fit,
+    fit_blocks,
     init_online,
     interval,
     loo_intervals,
@@ -32,11 +38,14 @@ __all__ = [
     "SlotReport",
     "Window",
     "block_bootstrap",
+    "block_counts",
     "by_slot",
     "counts_from_indices",
     "coverage",
     "enbpi_series",
+    "expand_block_counts",
     "fit",
+    "fit_blocks",
     "init_online",
     "insert",
     "interval",

@@ -22,7 +22,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["block_bootstrap", "counts_from_indices"]
+__all__ = ["block_bootstrap", "block_counts", "counts_from_indices", "expand_block_counts"]
+
+
+@partial(jax.jit, static_argnames=("n", "n_models", "block_length"))
+def block_counts(key, n: int, *, n_models: int, block_length: int) -> jax.Array:
+    """How many times each of the ``n // l`` full blocks is drawn, per model.
+
+    Returns:
+      [B, n // l] int32; row sums ``n // l + 1``.
+    """
+    if not 1 <= block_length <= n:
+        raise ValueError(f"block_length must lie in [1, n={n}], got {block_length}")
+    if n_models < 1:
+        raise ValueError(f"n_models must be >= 1, got {n_models}")
+    n_full = n // block_length
+    draws = jax.random.randint(key, (n_models, n_full + 1), 0, n_full)
+    rows = jnp.arange(n_models)[:, None]
+    return jnp.zeros((n_models, n_full), jnp.int32).at[rows, draws].add(1)
+
+
+def expand_block_counts(per_block, n: int, block_length: int) -> jax.Array:
+    """Row counts [B, n] from block counts [B, n // l] (trailing rows: 0)."""
+    n_full = per_block.shape[1]
+    block = jnp.arange(n) // block_length
+    return jnp.where(block[None, :] < n_full, per_block[:, jnp.minimum(block, n_full - 1)], 0)
 
 
 @partial(jax.jit, static_argnames=("n", "n_models", "block_length"))
@@ -38,16 +62,8 @@ def block_bootstrap(key, n: int, *, n_models: int, block_length: int) -> jax.Arr
     Returns:
       [B, n] int32 counts; each row sums to ``(n // l + 1) * l``.
     """
-    if not 1 <= block_length <= n:
-        raise ValueError(f"block_length must lie in [1, n={n}], got {block_length}")
-    if n_models < 1:
-        raise ValueError(f"n_models must be >= 1, got {n_models}")
-    n_full = n // block_length
-    draws = jax.random.randint(key, (n_models, n_full + 1), 0, n_full)
-    rows = jnp.arange(n_models)[:, None]
-    per_block = jnp.zeros((n_models, n_full), jnp.int32).at[rows, draws].add(1)
-    block = jnp.arange(n) // block_length
-    return jnp.where(block[None, :] < n_full, per_block[:, jnp.minimum(block, n_full - 1)], 0)
+    per_block = block_counts(key, n, n_models=n_models, block_length=block_length)
+    return expand_block_counts(per_block, n, block_length)
 
 
 def counts_from_indices(indices, n: int) -> np.ndarray:

@@ -58,6 +58,7 @@ __all__ = [
     "EnbPIFit",
     "OnlineState",
     "fit",
+    "fit_blocks",
     "init_online",
     "interval",
     "loo_intervals",
@@ -164,9 +165,9 @@ class OnlineState(NamedTuple):
       issued: int32 rows issued so far.
       pending: [H, s] scores waiting for the next update; ``pending_slot`` [H, s] their slots.
       n_pending: [H] int32 pending scores per horizon.
-      k_lo, k_hi: [T + 1] int32 order tables of the fixed quantile levels (see
-        :func:`conformal.window.order_table`); unused with ``optimize_beta``.
-      betas: [n_betas] the ``beta`` search grid (``optimize_beta`` only).
+
+    The quantile order tables and the ``beta`` grid depend only on ``alpha`` and ``T`` and are
+    built as constants when a function is traced (:func:`_tables`).
     """
 
     window: Window
@@ -175,9 +176,6 @@ class OnlineState(NamedTuple):
     pending: jax.Array
     pending_slot: jax.Array
     n_pending: jax.Array
-    k_lo: jax.Array
-    k_hi: jax.Array
-    betas: jax.Array
 
 
 # ---------------------------------------------------------------------------- fitting
@@ -193,7 +191,47 @@ def fit(regressor: Regressor, key, X, Y, counts, *, score: str = "absolute") -> 
       score: ``"absolute"`` or ``"signed"`` residuals (``EnbPIConfig.score``).
     """
     keys = jax.random.split(key, counts.shape[0])
-    params = jax.vmap(regressor.fit, in_axes=(0, None, None, 0))(keys, X, Y, counts)
+    # One model after the other: a vmap over B would hold B weighted copies of X at once
+    # ([B, n, d]), which vmapping over many series multiplies again.
+    params = jax.lax.map(lambda kc: regressor.fit(kc[0], X, Y, kc[1]), (keys, counts))
+    return _loo(regressor, params, X, Y, counts, score)
+
+
+@partial(jax.jit, static_argnums=(0, 5), static_argnames="score")
+def fit_blocks(
+    regressor: Regressor, key, X, Y, block_counts, block_length: int, *, score: str = "absolute"
+) -> EnbPIFit:
+    """:func:`fit` for block-bootstrap counts given per block (jitted).
+
+    Rows ``[k l, (k + 1) l)`` form block ``k``; the trailing ``n % l`` rows are in no block
+    (out of bag for every model). With a regressor that has ``block_stats``/``fit_stats``
+    (ridge), each block's statistics are computed once and each model costs ``O(K d^2)``
+    instead of ``O(n d^2)``; otherwise this expands the counts to rows and calls
+    :func:`fit`.
+
+    Args:
+      block_counts: [B, K] times each block is drawn (:func:`conformal.bootstrap.block_counts`).
+      block_length: ``l``.
+    """
+    from conformal.bootstrap import expand_block_counts
+
+    n = X.shape[0]
+    counts = expand_block_counts(block_counts, n, block_length)
+    if regressor.block_stats is None or regressor.fit_stats is None:
+        return fit(regressor, key, X, Y, counts, score=score)
+    k = block_counts.shape[1]
+    rows = k * block_length
+    stats = regressor.block_stats(
+        X[:rows].reshape(k, block_length, X.shape[1]),
+        Y[:rows].reshape(k, block_length, Y.shape[1]),
+    )
+    keys = jax.random.split(key, block_counts.shape[0])
+    params = jax.vmap(regressor.fit_stats, in_axes=(0, None, 0))(keys, stats, block_counts)
+    return _loo(regressor, params, X, Y, counts, score)
+
+
+def _loo(regressor, params, X, Y, counts, score):
+    """LOO predictions, aggregation weights and scores of fitted models."""
     preds = jax.vmap(regressor.predict, in_axes=(0, None))(params, X)  # [B, n, H]
     oob = (counts == 0).astype(X.dtype).T  # [n, B]
     n_oob = oob.sum(axis=1)
@@ -227,6 +265,14 @@ def _levels(config: EnbPIConfig) -> tuple[float, float]:
         return level, level
     beta = config.alpha / 2 if config.beta is None else config.beta
     return (1 - 2 * beta) * True + beta, 1 - config.alpha + beta
+
+
+def _tables(config: EnbPIConfig, length: int):
+    """Order tables ``k_lo``, ``k_hi`` [T + 1] of the fixed levels and the ``beta`` grid
+    (MAPIE's ``linspace(1 - T / (T + 1), alpha, n_betas)``), host float64, trace-time constants."""
+    lo_level, hi_level = _levels(config)
+    grid = np.linspace(1 - (length / (length + 1)), config.alpha, num=config.n_betas)
+    return order_table(lo_level, length), order_table(hi_level, length), grid
 
 
 def _quantiles_fixed(config, srt, count, k_lo, k_hi):
@@ -271,12 +317,13 @@ def interval(config: EnbPIConfig, state: OnlineState, center, phase):
     """
     horizon = center.shape[0]
     slots = config.slot_of(phase + jnp.arange(horizon))
+    k_lo, k_hi, betas = _tables(config, state.window.sorted.shape[-1])
 
     def one(w_sorted, w_count, s):
         srt, count = w_sorted[s], w_count[s]
         if config.optimize_beta:
-            return _quantiles_beta(config, srt, count, state.betas)
-        return _quantiles_fixed(config, srt, count, state.k_lo, state.k_hi)
+            return _quantiles_beta(config, srt, count, jnp.asarray(betas))
+        return _quantiles_fixed(config, srt, count, jnp.asarray(k_lo), jnp.asarray(k_hi))
 
     q_lo, q_hi = jax.vmap(one)(state.window.sorted, state.window.count, slots)
     return center + q_lo, center + q_hi
@@ -340,16 +387,10 @@ def _horizon_windows(config, scores, phases_train, length, *, last):
 
 
 def _fresh_state(config, window, horizon, batch=()):
-    length = window.ring.shape[-1]
-    lo_level, hi_level = _levels(config)
-    grid = np.linspace(1 - (length / (length + 1)), config.alpha, num=config.n_betas)
     s = config.update_every
 
     def full(shape, value, dtype):
         return np.full((*batch, *shape), value, dtype=dtype)
-
-    def tile(a):
-        return np.broadcast_to(a, (*batch, *a.shape)).copy()
 
     return OnlineState(
         window=window,
@@ -358,9 +399,6 @@ def _fresh_state(config, window, horizon, batch=()):
         pending=full((horizon, s), 0.0, float),
         pending_slot=full((horizon, s), 0, np.int32),
         n_pending=full((horizon,), 0, np.int32),
-        k_lo=tile(order_table(lo_level, length)),
-        k_hi=tile(order_table(hi_level, length)),
-        betas=tile(grid),
     )
 
 
@@ -368,9 +406,10 @@ def _flush(window, values, slots, n_valid):
     """Insert ``values[:n_valid]`` (one horizon) in order."""
 
     def body(k, w):
-        new = insert(w, values[k], slots[k])
-        return jax.tree.map(lambda a, b: jnp.where(k < n_valid, a, b), new, w)
+        return jax.lax.cond(k < n_valid, lambda w: insert(w, values[k], slots[k]), lambda w: w, w)
 
+    if values.shape[0] == 1:  # s = 1: no loop
+        return body(0, window)
     return jax.lax.fori_loop(0, values.shape[0], body, window)
 
 
@@ -399,8 +438,13 @@ def observe(config: EnbPIConfig, state: OnlineState, center, y, phase) -> Online
     n_pending = pos + valid.astype(jnp.int32)
     issued = state.issued + 1
     due = (issued % config.update_every) == 0
-    flushed = jax.vmap(_flush)(state.window, pending, pending_slot, n_pending)
-    window = jax.tree.map(lambda a, b: jnp.where(due, a, b), flushed, state.window)
+    flush = jax.vmap(_flush)
+    if config.update_every == 1:
+        window = flush(state.window, pending, pending_slot, n_pending)
+    else:
+        window = jax.lax.cond(
+            due, lambda w: flush(w, pending, pending_slot, n_pending), lambda w: w, state.window
+        )
     n_pending = jnp.where(due, 0, n_pending)
     return state._replace(
         window=window,

@@ -27,11 +27,19 @@ __all__ = ["Regressor", "mlp", "ridge"]
 
 class Regressor(NamedTuple):
     """A base model: ``fit(key, X[n, d], Y[n, H], weights[n]) -> params`` and
-    ``predict(params, X[m, d]) -> [m, H]``. ``name`` identifies it in caches and reports."""
+    ``predict(params, X[m, d]) -> [m, H]``. ``name`` identifies it in caches and reports.
+
+    Optionally, for block-bootstrap ensembles: ``block_stats(Xb[K, l, d], Yb[K, l, H]) ->
+    stats`` (whatever the model needs from each block, computed once) and
+    ``fit_stats(key, stats, block_weights[K]) -> params``, the same fit as ``fit`` with row
+    weights constant within blocks, at a cost that does not grow with the rows per model.
+    """
 
     fit: Callable[..., Any]
     predict: Callable[..., jax.Array]
     name: str
+    block_stats: Callable[..., Any] | None = None
+    fit_stats: Callable[..., Any] | None = None
 
 
 def _weighted_moments(X, Y, w):
@@ -66,7 +74,43 @@ def ridge(l2: float = 1.0) -> Regressor:
     def predict(params, X):
         return X @ params["coef"] + params["intercept"][None, :]
 
-    return Regressor(fit=fit, predict=predict, name=f"ridge(l2={l2:g})")
+    def block_stats(Xb, Yb):
+        # Shift by the overall means first: the fit does not change (the intercept absorbs
+        # it) and the per-model centring below then cancels little.
+        x0 = Xb.mean(axis=(0, 1))
+        y0 = Yb.mean(axis=(0, 1))
+        Xs, Ys = Xb - x0[None, None, :], Yb - y0[None, None, :]
+        return {
+            "x0": x0,
+            "y0": y0,
+            "n": jnp.full(Xb.shape[0], Xb.shape[1], Xb.dtype),
+            "sx": Xs.sum(axis=1),
+            "sy": Ys.sum(axis=1),
+            "sxx": jnp.einsum("kld,kle->kde", Xs, Xs),
+            "sxy": jnp.einsum("kld,klh->kdh", Xs, Ys),
+        }
+
+    def fit_stats(key, stats, block_weights):
+        del key
+        w = block_weights.astype(stats["sx"].dtype)
+        total = w @ stats["n"]
+        mx = (w @ stats["sx"]) / total
+        my = (w @ stats["sy"]) / total
+        d = mx.shape[0]
+        gram = jnp.einsum("k,kde->de", w, stats["sxx"]) - total * jnp.outer(mx, mx)
+        gram = gram + l2 * jnp.eye(d, dtype=gram.dtype)
+        rhs = jnp.einsum("k,kdh->dh", w, stats["sxy"]) - total * jnp.outer(mx, my)
+        coef = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(gram), rhs)
+        intercept = (my + stats["y0"]) - (mx + stats["x0"]) @ coef
+        return {"coef": coef, "intercept": intercept}
+
+    return Regressor(
+        fit=fit,
+        predict=predict,
+        name=f"ridge(l2={l2:g})",
+        block_stats=block_stats,
+        fit_stats=fit_stats,
+    )
 
 
 class _MLP(nn.Module):

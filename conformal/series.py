@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from conformal import enbpi
-from conformal.bootstrap import block_bootstrap
+from conformal.bootstrap import block_counts
 from conformal.features import FeatureSpec, lag_features
 from conformal.regressors import Regressor, ridge
 
@@ -104,11 +104,17 @@ def _fit_chunk(fk: _FitKey, keys, y, sow, n_rows_fit):
     def one(key, ys):
         X, Y = lag_features(fk.features, ys, sow)
         k_boot, k_fit = jax.random.split(key)
-        counts = block_bootstrap(
+        per_block = block_counts(
             k_boot, n_rows_fit, n_models=fk.n_models, block_length=fk.block_length
         )
-        fitted = enbpi.fit(
-            fk.regressor, k_fit, X[:n_rows_fit], Y[:n_rows_fit], counts, score=fk.score
+        fitted = enbpi.fit_blocks(
+            fk.regressor,
+            k_fit,
+            X[:n_rows_fit],
+            Y[:n_rows_fit],
+            per_block,
+            fk.block_length,
+            score=fk.score,
         )
         centers = enbpi.predict(fk.regressor, fitted, X)
         return fitted, centers, Y[:, 0]
@@ -210,9 +216,12 @@ def enbpi_series(
         starts = tqdm(starts, desc="EnbPI", unit="chunk")
     for a in starts:
         b = min(a + chunk, flat.shape[0])
+        # Pad a short last chunk with copies of its last series: one compiled shape per run.
+        idx = np.minimum(np.arange(a, a + min(chunk, flat.shape[0])), b - 1)
         fitted, centers, first = _fit_chunk(
-            fit_key, keys[a:b], jnp.asarray(flat[a:b]), jnp.asarray(sow), rows_fit
+            fit_key, keys[idx], jnp.asarray(flat[idx]), jnp.asarray(sow), rows_fit
         )
+        keep = b - a
         fitted = jax.tree.map(np.asarray, fitted)
         centers = np.asarray(centers)
         loo_c = np.where(np.isnan(fitted.loo), centers[:, :rows_fit], fitted.loo)
@@ -227,9 +236,9 @@ def enbpi_series(
             jnp.asarray(np.asarray(first)[:, rows_fit:]),
             jnp.asarray(phase_rows[rows_fit:]),
         )
-        center[a:b, t_rows] = np.concatenate([loo_c, centers[:, rows_fit:]], axis=1)
-        lower[a:b, t_rows] = np.concatenate([np.asarray(lo_fit), np.asarray(lo_on)], axis=1)
-        upper[a:b, t_rows] = np.concatenate([np.asarray(hi_fit), np.asarray(hi_on)], axis=1)
+        center[a:b, t_rows] = np.concatenate([loo_c, centers[:, rows_fit:]], axis=1)[:keep]
+        lower[a:b, t_rows] = np.concatenate([np.asarray(lo_fit), np.asarray(lo_on)], 1)[:keep]
+        upper[a:b, t_rows] = np.concatenate([np.asarray(hi_fit), np.asarray(hi_on)], 1)[:keep]
 
     center, lower, upper = (v * scale[:, :, None] for v in (center, lower, upper))
     low, high = model.clip

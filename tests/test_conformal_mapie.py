@@ -20,6 +20,7 @@ from conformal import (  # noqa: E402
     EnbPIConfig,
     counts_from_indices,
     fit,
+    fit_blocks,
     init_online,
     online_step,
     ridge,
@@ -72,14 +73,12 @@ def test_intervals_equal_mapie(data, score, optimize_beta, update_every):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ref.fit(Xtr, ytr)
-    fitted = fit(
-        reg,
-        jax.random.key(0),
-        jnp.asarray(Xtr),
-        jnp.asarray(ytr)[:, None],
-        jnp.asarray(counts),
-        score=score,
-    )
+    Xj, yj = jnp.asarray(Xtr), jnp.asarray(ytr)[:, None]
+    if update_every == 1:
+        fitted = fit(reg, jax.random.key(0), Xj, yj, jnp.asarray(counts), score=score)
+    else:  # the library's block path: MAPIE's blocks are ours ([k l, (k+1) l), tail left out)
+        per_block = jnp.asarray(counts[:, : (n // 7) * 7 : 7])
+        fitted = fit_blocks(reg, jax.random.key(0), Xj, yj, per_block, 7, score=score)
     np.testing.assert_allclose(
         np.asarray(fitted.scores[:, 0]), ref.conformity_scores_, atol=TOL, equal_nan=True
     )
