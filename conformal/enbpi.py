@@ -287,7 +287,9 @@ def _quantiles_fixed(config, srt, count, k_lo, k_hi):
 
 def _quantiles_beta(config, srt, count, betas):
     """Offsets with ``beta`` chosen per step as MAPIE's ``_beta_optimize`` (in-jit levels: the
-    indices equal NumPy's when JAX runs in float64)."""
+    indices equal NumPy's when JAX runs in float64). Unlike MAPIE, which raises when the
+    chosen ``beta``'s corrected levels need more scores than the window has, such ``beta``
+    are left out of the search (short windows); where MAPIE succeeds, nothing changes."""
     dtype = srt.dtype
     n = count.astype(dtype)
     alpha = jnp.asarray(config.alpha, dtype)
@@ -296,11 +298,12 @@ def _quantiles_beta(config, srt, count, betas):
     i_hi = jnp.ceil((n - 1) * ((1 - alpha) + b)).astype(jnp.int32)
     i_lo = jnp.floor((n - 1) * b).astype(jnp.int32)
     width = srt[jnp.clip(i_hi, 0, length - 1)] - srt[jnp.clip(i_lo, 0, length - 1)]
-    beta = b[jnp.argmin(width)]
-    k_lo = jnp.ceil(((1 - 2 * beta) + beta) * (n + 1)).astype(jnp.int32)
-    k_hi = jnp.ceil((1 - alpha + beta) * (n + 1)).astype(jnp.int32)
-    q_lo = order_statistic(srt, count, k_lo, largest=True)
-    q_hi = order_statistic(srt, count, k_hi)
+    k_lo = jnp.ceil(((1 - 2 * b) + b) * (n + 1)).astype(jnp.int32)
+    k_hi = jnp.ceil((1 - alpha + b) * (n + 1)).astype(jnp.int32)
+    reachable = (k_lo <= count) & (k_hi <= count)
+    pick = jnp.argmin(jnp.where(reachable, width, jnp.inf))
+    q_lo = order_statistic(srt, count, k_lo[pick], largest=True)
+    q_hi = order_statistic(srt, count, k_hi[pick])
     return q_lo, q_hi
 
 

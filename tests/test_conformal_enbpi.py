@@ -227,3 +227,24 @@ def test_too_short_windows_are_refused():
         enbpi_series(y, np.arange(300) % 168, 200, jax.random.key(0), model)
     with pytest.raises(ValueError, match="beta"):
         EnbPIConfig(score="absolute", optimize_beta=True)
+
+
+def test_optimised_beta_stays_finite_on_short_windows():
+    """beta-optimised signed intervals on a 25-score window: every beta MAPIE's grid offers
+    whose corrected level the window cannot reach is left out, so bounds stay finite."""
+    rng = np.random.default_rng(9)
+    y = _ar_series(1500, rng)
+    cfg = EnbPIConfig(
+        n_models=6,
+        block_length=10,
+        alpha=0.1,
+        window=25,
+        score="signed",
+        optimize_beta=True,
+        steps_per_day=24,
+    )
+    model = SeriesModel(features=FeatureSpec(lags=3, daily=False, steps_per_day=24), enbpi=cfg)
+    res = enbpi_series(y, np.arange(1500) % 168, 900, jax.random.key(0), model)
+    test = res.phase == 2
+    assert np.all(np.isfinite(res.lower[test])) and np.all(np.isfinite(res.upper[test]))
+    assert abs(coverage(y, res.lower[:, 0], res.upper[:, 0], test) - 0.9) < 0.05

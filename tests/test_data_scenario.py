@@ -168,3 +168,20 @@ def test_default_models_cover_the_held_out_30_percent():
         assert cov >= 0.93, (name, cov)
         assert mean_width(lo, hi, mask) < (0.2 if name == "PV3" else 2.0)
         assert np.all(lo[test] <= c[test]) and np.all(c[test] <= hi[test])
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("simbench") is None, reason="simbench missing")
+def test_case_total_load_and_elements_cover(tmp_path):
+    """A whole case (the built-in 13-node feeder): load elements, PV in daylight and the
+    total load's own interval cover >= 0.93 of the test part."""
+    from jaxvvo.data import build_case_series, total_load_intervals
+
+    with jax.enable_x64(True):
+        cs = build_case_series("builtin:ieee13", cache_dir=tmp_path)
+        y, _, lo, hi = total_load_intervals(cs)
+    te = cs.split_slice("test")
+    assert coverage(cs.load_kw[te], cs.load_kw_lo[te], cs.load_kw_hi[te]) >= 0.93
+    day = cs.pv_kw[te] > 0
+    assert coverage(cs.pv_kw[te], cs.pv_kw_lo[te], cs.pv_kw_hi[te], day) >= 0.93
+    assert coverage(y[te], lo[te], hi[te]) >= 0.93
