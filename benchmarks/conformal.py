@@ -13,7 +13,9 @@ Measured, in one run on one machine (quote the ratios, not the times):
 * online step: MAPIE's ``predict`` + ``update`` of one step against one synchronised call of
   the jitted :func:`conformal.online_step` (what an online user pays per half-hour: the new
   observation comes from the host, the interval goes back, the state stays on the device,
-  donated), and the per-step cost inside one ``lax.scan`` over the whole test part; a jitted
+  donated; timed with JAX's synchronous CPU dispatch, ``jax_cpu_enable_async_dispatch=False``,
+  which suits one step at a time, and with the default asynchronous dispatch), and the
+  per-step cost inside one ``lax.scan`` over the whole test part; a jitted
   no-op call is timed too, the per-call floor of the machine. Per-step times are medians
   over the steps (MAPIE: ``--mapie-steps``; JAX: the whole test part), means reported too;
   the scan is the best of three runs;
@@ -144,17 +146,29 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     # The state stays on the device and is updated in place (donated); each step's new
     # observation comes from the host, as in a live system, and its interval goes back.
     step = jax.jit(one, donate_argnums=0)
-    state, _ = step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0])  # compile
+    _block(step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0]))  # compile
     out = np.zeros((Xte.shape[0], 3))
-    times = np.zeros(Xte.shape[0])
-    state = jax.tree.map(jnp.asarray, state0)
-    for i in range(Xte.shape[0]):
-        t = time.perf_counter()
-        state, interval = step(state, Xte[i], yte[i])
-        out[i] = np.asarray(interval)
-        times[i] = time.perf_counter() - t
-    t_step_jax = float(np.median(times))
-    t_step_jax_mean = float(np.mean(times))
+
+    def per_call():
+        times = np.zeros(Xte.shape[0])
+        state = jax.tree.map(jnp.asarray, state0)
+        for i in range(Xte.shape[0]):
+            t = time.perf_counter()
+            state, interval = step(state, Xte[i], yte[i])
+            out[i] = np.asarray(interval)
+            times[i] = time.perf_counter() - t
+        return float(np.median(times)), float(np.mean(times))
+
+    # JAX's default CPU dispatch is asynchronous: each call is handed to another thread,
+    # which a step-by-step (synchronous) consumer pays for. Timed both ways.
+    t_step_async, t_step_async_mean = per_call()
+    async_was = jax.config.values["jax_cpu_enable_async_dispatch"]
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    try:
+        _block(step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0]))
+        t_step_jax, t_step_jax_mean = per_call()
+    finally:
+        jax.config.update("jax_cpu_enable_async_dispatch", async_was)
     Xj, yj = jnp.asarray(Xte), jnp.asarray(yte)
 
     # The floor of any synchronised jitted call on this machine (dispatch + wake-up).
@@ -191,9 +205,12 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
             "jax_noop_call": t_noop,
             "mapie_mean": t_step_mapie_mean,
             "jax_jit_call_mean": t_step_jax_mean,
+            "jax_jit_call_async_dispatch": t_step_async,
+            "jax_jit_call_async_dispatch_mean": t_step_async_mean,
         },
         "speedup_fit": t_fit_mapie / t_fit_jax,
         "speedup_online": t_step_mapie / t_step_jax,
+        "speedup_online_async_dispatch": t_step_mapie / t_step_async,
         "speedup_online_scan": t_step_mapie / t_scan,
         "parity_max_abs": float(np.max(np.abs(out[:k] - ref))),
         "coverage": {
@@ -366,6 +383,12 @@ def main(argv=None) -> int:
     print(
         f"{'online step, jitted call':28s}{1e3 * s['mapie']:11.3f} ms"
         f"{1e6 * s['jax_jit_call']:11.1f} us{res['speedup_online']:10.0f}"
+        "   (synchronous CPU dispatch)"
+    )
+    print(
+        f"{'  same, default async disp.':28s}{'':14s}"
+        f"{1e6 * s['jax_jit_call_async_dispatch']:11.1f} us"
+        f"{res['speedup_online_async_dispatch']:10.0f}"
     )
     print(
         f"{'online step, inside scan':28s}{'':14s}{1e6 * s['jax_scan']:11.1f} us"

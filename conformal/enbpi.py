@@ -249,11 +249,17 @@ def _loo(regressor, params, X, Y, counts, score):
 
 @partial(jax.jit, static_argnums=0)
 def predict(regressor: Regressor, fitted: EnbPIFit, X) -> jax.Array:
-    """Ensemble centres of new rows: [m, d] -> [m, H] (a single row [d] -> [H])."""
+    """Ensemble centres of new rows: [m, d] -> [m, H] (a single row [d] -> [H]).
+
+    A linear base model (``regressor.combine``) is folded into one model first: the same
+    weighted mean of the models' predictions, at the cost of one."""
     single = X.ndim == 1
     X = X[None] if single else X
-    preds = jax.vmap(regressor.predict, in_axes=(0, None))(fitted.params, X)
-    out = jnp.einsum("b,bmh->mh", fitted.weights.astype(preds.dtype), preds)
+    if regressor.combine is not None:
+        out = regressor.predict(regressor.combine(fitted.params, fitted.weights), X)
+    else:
+        preds = jax.vmap(regressor.predict, in_axes=(0, None))(fitted.params, X)
+        out = jnp.einsum("b,bmh->mh", fitted.weights.astype(preds.dtype), preds)
     return out[0] if single else out
 
 

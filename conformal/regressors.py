@@ -32,7 +32,9 @@ class Regressor(NamedTuple):
     Optionally, for block-bootstrap ensembles: ``block_stats(Xb[K, l, d], Yb[K, l, H]) ->
     stats`` (whatever the model needs from each block, computed once) and
     ``fit_stats(key, stats, block_weights[K]) -> params``, the same fit as ``fit`` with row
-    weights constant within blocks, at a cost that does not grow with the rows per model.
+    weights constant within blocks, at a cost that does not grow with the rows per model. And
+    ``combine(stacked_params, weights[B]) -> params``: one model whose prediction is the
+    weighted mean of the models' (linear models), so an ensemble centre costs one model.
     """
 
     fit: Callable[..., Any]
@@ -40,6 +42,7 @@ class Regressor(NamedTuple):
     name: str
     block_stats: Callable[..., Any] | None = None
     fit_stats: Callable[..., Any] | None = None
+    combine: Callable[..., Any] | None = None
 
 
 def _weighted_moments(X, Y, w):
@@ -104,12 +107,20 @@ def ridge(l2: float = 1.0) -> Regressor:
         intercept = (my + stats["y0"]) - (mx + stats["x0"]) @ coef
         return {"coef": coef, "intercept": intercept}
 
+    def combine(params, weights):
+        w = weights.astype(params["coef"].dtype)
+        return {
+            "coef": jnp.einsum("b,bdh->dh", w, params["coef"]),
+            "intercept": w @ params["intercept"],
+        }
+
     return Regressor(
         fit=fit,
         predict=predict,
         name=f"ridge(l2={l2:g})",
         block_stats=block_stats,
         fit_stats=fit_stats,
+        combine=combine,
     )
 
 

@@ -155,8 +155,9 @@ def _insert_row(ring, srt, head, count, value):
     # ``new_key``: only the run between the two positions moves, by one place, so the new row
     # is the old one, or the old one shifted left or right, piece by piece (two binary
     # searches, two shifted copies, selects; no sort, no gather: 2x faster than a gather).
-    i_old = jnp.searchsorted(srt, old_key, side="left")
-    p0 = jnp.searchsorted(srt, new_key, side="left")
+    # Both positions in one unrolled binary search (no while loop: cheaper per call).
+    pos = jnp.searchsorted(srt, jnp.stack([old_key, new_key]), side="left", method="scan_unrolled")
+    i_old, p0 = pos[0], pos[1]
     up = p0 > i_old  # the new value lands above the removed one
     p = jnp.where(up, p0 - 1, p0)
     k = jnp.arange(length)

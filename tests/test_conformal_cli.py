@@ -24,8 +24,7 @@ def _series(kind, seed=0):
 def _csv(path, column="load", kind="load", seed=0):
     t = pd.date_range("2022-05-01", periods=DAYS * 48, freq="30min")
     v = np.clip(_series(kind, seed), 0, None)
-    pd.DataFrame({"timestamp": t.strftime("%Y-%m-%d %H:%M"), column: v}).to_csv(path,
-                                                                                  index=False)
+    pd.DataFrame({"timestamp": t.strftime("%Y-%m-%d %H:%M"), column: v}).to_csv(path, index=False)
     return path
 
 
@@ -56,8 +55,7 @@ def test_bad_csv_exits_2_naming_the_line_and_repair_fixes_it(tmp_path, capsys):
     assert main(["conformal", "--csv", str(path), "--column", "load"]) == 2
     err = capsys.readouterr().err
     assert "bad.csv" in err and "line 101" in err and "'oops'" in err
-    assert main(["conformal", "--csv", str(path), "--column", "load", "--repair",
-                 "--json"]) == 0
+    assert main(["conformal", "--csv", str(path), "--column", "load", "--repair", "--json"]) == 0
     res, _ = _last_json(capsys)
     assert res["repairs"] and "line 101" in res["repairs"][0]
     assert main(["conformal", "--csv", str(path), "--column", "nope"]) == 2
@@ -66,8 +64,10 @@ def test_bad_csv_exits_2_naming_the_line_and_repair_fixes_it(tmp_path, capsys):
 def test_pv_column_gets_daylight_coverage_and_a_plot(tmp_path, capsys):
     path = _csv(tmp_path / "site.csv", column="pv_kw", kind="pv")
     png = tmp_path / "pv.png"
-    assert main(["conformal", "--csv", str(path), "--column", "pv_kw", "--plot", str(png),
-                 "--json"]) == 0
+    assert (
+        main(["conformal", "--csv", str(path), "--column", "pv_kw", "--plot", str(png), "--json"])
+        == 0
+    )
     res, _ = _last_json(capsys)
     assert res["kind"] == "pv" and res["n_test_daylight"] < res["n_test"]
     assert res["coverage_daylight"] >= 0.85

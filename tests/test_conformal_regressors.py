@@ -60,5 +60,6 @@ def test_block_statistics_fit_equals_row_weighted_fit():
     b = fit_blocks(reg, jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), per_block, length)
     np.testing.assert_allclose(np.asarray(b.loo), np.asarray(a.loo), atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(np.asarray(b.weights), np.asarray(a.weights), atol=1e-15)
-    np.testing.assert_allclose(np.asarray(b.params["coef"]), np.asarray(a.params["coef"]),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(b.params["coef"]), np.asarray(a.params["coef"]), atol=1e-9
+    )
