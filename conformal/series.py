@@ -209,15 +209,18 @@ def enbpi_series(
     h = spec.horizon
     center = np.full((flat.shape[0], n, h), np.nan)
     lower, upper = center.copy(), center.copy()
+    chunk = max(1, int(chunk))
     starts = range(0, flat.shape[0], chunk)
     if progress:
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="EnbPI", unit="chunk")
+    # Chunks hold a power of two of series (a short one padded with copies of its last
+    # series), so runs over different numbers of series share compiled shapes.
+    width = 1 << (min(chunk, flat.shape[0]) - 1).bit_length()
     for a in starts:
         b = min(a + chunk, flat.shape[0])
-        # Pad a short last chunk with copies of its last series: one compiled shape per run.
-        idx = np.minimum(np.arange(a, a + min(chunk, flat.shape[0])), b - 1)
+        idx = np.minimum(np.arange(a, a + width), b - 1)
         fitted, centers, first = _fit_chunk(
             fit_key, keys[idx], jnp.asarray(flat[idx]), jnp.asarray(sow), rows_fit
         )

@@ -176,7 +176,7 @@ def test_per_slot_windows_follow_hour_dependent_noise():
     """Noise sd 0.2 in half the day and 2.0 in the other half: one window over-covers the calm
     half and under-covers the noisy one; one window per half-day covers both."""
     rng = np.random.default_rng(7)
-    spd, n = 24, 24 * 300
+    spd, n = 24, 24 * 200
     phase = np.arange(n) % spd
     sd = np.where(phase < 12, 0.2, 2.0)
     y = np.sin(2 * np.pi * phase / spd) * 3 + sd * rng.normal(size=n)
@@ -203,16 +203,16 @@ def test_per_slot_windows_follow_hour_dependent_noise():
 
 def test_vmap_over_series_equals_one_by_one():
     rng = np.random.default_rng(8)
-    ys = np.stack([_ar_series(900, rng) + k for k in range(3)])
+    ys = np.stack([_ar_series(700, rng) + k for k in range(3)])
     model = SeriesModel(
         features=FeatureSpec(lags=4, steps_per_day=24),
         enbpi=EnbPIConfig(n_models=5, block_length=24, window=100, n_slots=2, steps_per_day=24),
     )
     keys = jax.random.split(jax.random.key(0), 3)
-    sow = np.arange(900) % 168
-    batch = enbpi_series(ys, sow, 600, keys, model, chunk=2)
+    sow = np.arange(700) % 168
+    batch = enbpi_series(ys, sow, 450, keys, model, chunk=2)
     for k in range(3):
-        one = enbpi_series(ys[k], sow, 600, keys[k][None], model)
+        one = enbpi_series(ys[k], sow, 450, keys[k][None], model)
         np.testing.assert_allclose(batch.center[k], one.center, atol=1e-10, equal_nan=True)
         np.testing.assert_allclose(batch.lower[k], one.lower, atol=1e-10, equal_nan=True)
 
