@@ -415,7 +415,7 @@ def _flush(window, values, slots, n_valid):
     """Insert ``values[:n_valid]`` (one horizon) in order."""
 
     def body(k, w):
-        return jax.lax.cond(k < n_valid, lambda w: insert(w, values[k], slots[k]), lambda w: w, w)
+        return insert(w, values[k], slots[k], k < n_valid)
 
     if values.shape[0] == 1:  # s = 1: no loop
         return body(0, window)
@@ -555,10 +555,7 @@ def _loo_scan(config, state, centers, scores, phases, slots, push):
     def body(st, inp):
         c, r, ph, s, p = inp
         lo, hi = interval(config, st, c, ph)
-        new = jax.vmap(insert)(st.window, r, s)
-        window = jax.tree.map(
-            lambda a, b: jnp.where(p.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), new, st.window
-        )
+        window = jax.vmap(insert)(st.window, r, s, p)
         return st._replace(window=window), (lo, hi)
 
     _, (lo, hi) = jax.lax.scan(body, state, (centers, scores, phases, slots, push))

@@ -144,13 +144,15 @@ def window_from_history(
     )
 
 
-def _insert_row(ring, srt, head, count, value):
-    """One window: replace the oldest score by ``value`` (NaN = missing)."""
+def _insert_row(ring, srt, head, count, value, valid=True):
+    """One window: replace the oldest score by ``value`` (NaN = missing); with ``valid``
+    False nothing changes (the oldest is put back in place: no whole-row select needed)."""
     length = ring.shape[0]
     oldest = ring[head]
+    value = jnp.where(valid, value, oldest)
     old_key = jnp.where(jnp.isfinite(oldest), oldest, jnp.inf)
-    valid = jnp.isfinite(value)
-    new_key = jnp.where(valid, value, jnp.inf)
+    is_num = jnp.isfinite(value)
+    new_key = jnp.where(is_num, value, jnp.inf)
     # Delete ``old_key`` (any copy of it: equal values are interchangeable) and insert
     # ``new_key``: only the run between the two positions moves, by one place, so the new row
     # is the old one, or the old one shifted left or right, piece by piece (two binary
@@ -169,22 +171,28 @@ def _insert_row(ring, srt, head, count, value):
         jnp.where(~up & (k > p) & (k <= i_old), right, srt),
     )
     out = jnp.where(k == p, new_key, out)
-    count = count - jnp.isfinite(oldest).astype(count.dtype) + valid.astype(count.dtype)
+    count = count - jnp.isfinite(oldest).astype(count.dtype) + is_num.astype(count.dtype)
     ring = ring.at[head].set(value)
-    head = (head + 1) % length
+    head = (head + jnp.asarray(valid, head.dtype)) % length
     return ring, out, head, count
 
 
-def insert(window: Window, value, slot=0) -> Window:
+def insert(window: Window, value, slot=0, valid=True) -> Window:
     """Replace the oldest score of window ``slot`` by ``value`` (jittable, ``O(T)``).
 
     Args:
       window: the windows.
       value: scalar score (NaN inserts a missing value).
       slot: int window index in ``0..S-1``.
+      valid: bool; False leaves the window as it is (for masked updates under jit/vmap).
     """
     row = _insert_row(
-        window.ring[slot], window.sorted[slot], window.head[slot], window.count[slot], value
+        window.ring[slot],
+        window.sorted[slot],
+        window.head[slot],
+        window.count[slot],
+        value,
+        valid,
     )
     ring, srt, head, count = row
     return Window(

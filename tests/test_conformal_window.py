@@ -97,3 +97,12 @@ def test_min_scores():
     assert min_scores(0.95) == 19
     assert min_scores(0.9) == 9
     assert math.ceil(0.95 * (19 + 1)) <= 19 and math.ceil(0.95 * (18 + 1)) > 18
+
+
+def test_masked_insert_changes_nothing():
+    w = _as_jax(window_from_history(np.array([3.0, 1.0, 2.0]), length=3))
+    same = insert(w, 7.0, 0, False)
+    for a, b in zip(jax.tree.leaves(w), jax.tree.leaves(same)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    moved = insert(w, 7.0, 0, True)
+    np.testing.assert_array_equal(np.asarray(moved.sorted[0]), [1.0, 2.0, 7.0])
