@@ -13,16 +13,17 @@ Measured, in one run on one machine (quote the ratios, not the times):
 * online step: MAPIE's ``predict`` + ``update`` of one step against one synchronised call of
   the jitted :func:`conformal.online_step` (what an online user pays per half-hour: the new
   observation comes from the host, the interval goes back, the state stays on the device,
-  donated; timed with JAX's synchronous CPU dispatch, ``jax_cpu_enable_async_dispatch=False``,
-  which suits one step at a time, and with the default asynchronous dispatch), and the
-  per-step cost inside one ``lax.scan`` over the whole test part; a jitted
-  no-op call is timed too, the per-call floor of the machine. Per-step times are medians
-  over the steps (MAPIE: ``--mapie-steps``; JAX: the whole test part), means reported too;
-  the scan is the best of three runs;
+  donated), the two alternating in three rounds (a third of ``--mapie-steps`` MAPIE steps,
+  then a third of the test part for JAX) so that both meet the same load; timed with JAX's
+  synchronous CPU dispatch (``jax_cpu_enable_async_dispatch=False``, which suits one step at
+  a time) and again with the default asynchronous dispatch; per-step medians (means in the
+  JSON). Also the per-step cost inside one ``lax.scan`` over the whole test part (best of
+  three) and a jitted no-op call, the per-call floor of the machine;
 * the intervals' agreement (max |difference| of centre and bounds over the steps MAPIE ran),
   coverage and mean width of both;
-* vmap: the online step of every series of the 123-bus case (its loads, one customer series
-  each, and its PV units) as one vmapped call against one call per series.
+* vmap: every series of the 123-bus case (its loads, one customer series each, and its PV
+  units): one vmapped online step against one call per series, and the whole EnbPI run
+  (:func:`conformal.enbpi_series`, ``--chunk`` series at a time) against one run per series.
 
 ``--json`` ends with one JSON object holding ``speedup_online`` and ``speedup_fit``.
 
@@ -121,54 +122,63 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     t_fit_jax = _best(jax_fit)
     t_fit_mapie = _best(mapie_fit, repeat=2)
 
-    # Online: MAPIE, one predict + update per step, over the first mapie_steps test steps.
-    # Both sides: the median of the per-step times (robust to bursts of load on a shared CPU).
-    m = mapie_fit()
-    k = min(mapie_steps, Xte.shape[0])
-    ref = np.zeros((k, 3))
-    times = np.zeros(k)
-    for i in range(k):
-        t = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            yp, b = m.predict(Xte[i : i + 1], ensemble=True, confidence_level=1 - alpha)
-            m.update(Xte[i : i + 1], yte[i : i + 1], ensemble=True)
-        times[i] = time.perf_counter() - t
-        ref[i] = yp[0], b[0, 0, 0], b[0, 1, 0]
-    t_step_mapie = float(np.median(times))
-    t_step_mapie_mean = float(np.mean(times))
-
-    # Online: JAX, one jitted call per step (the host loop a live system runs).
+    # Online, one step at a time. JAX: one jitted call per step, the state on the device and
+    # updated in place (donated), each step's observation from the host and its interval
+    # back, as in a live system. MAPIE and JAX alternate in three rounds so that both meet
+    # the same load on a shared CPU (step by step, MAPIE's spinning BLAS threads would slow
+    # the JAX step right after); per-step medians.
     def one(s, x, yy):
         s, (c, lo, hi) = online_step(cfg, reg, fitted, s, x, yy, 0)
         return s, jnp.concatenate([c, lo, hi])  # one transfer back per step
 
-    # The state stays on the device and is updated in place (donated); each step's new
-    # observation comes from the host, as in a live system, and its interval goes back.
     step = jax.jit(one, donate_argnums=0)
-    _block(step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0]))  # compile
+    m = mapie_fit()
+    k = min(mapie_steps, Xte.shape[0])
+    ref = np.zeros((k, 3))
     out = np.zeros((Xte.shape[0], 3))
 
-    def per_call():
-        times = np.zeros(Xte.shape[0])
-        state = jax.tree.map(jnp.asarray, state0)
-        for i in range(Xte.shape[0]):
-            t = time.perf_counter()
-            state, interval = step(state, Xte[i], yte[i])
-            out[i] = np.asarray(interval)
-            times[i] = time.perf_counter() - t
-        return float(np.median(times)), float(np.mean(times))
+    def run(sync_dispatch: bool):
+        """(MAPIE per-step times over k steps or None, JAX per-step times over all steps),
+        in three rounds of a third of MAPIE's steps then a third of JAX's."""
+        was = jax.config.values["jax_cpu_enable_async_dispatch"]
+        jax.config.update("jax_cpu_enable_async_dispatch", not sync_dispatch)
+        try:
+            _block(step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0]))  # compile
+            state = jax.tree.map(jnp.asarray, state0)
+            t_m, t_j = np.zeros(k), np.zeros(Xte.shape[0])
+            rounds = zip(
+                np.array_split(np.arange(k), 3),
+                np.array_split(np.arange(Xte.shape[0]), 3),
+                strict=True,
+            )
+            for mapie_part, jax_part in rounds:
+                for i in mapie_part if sync_dispatch else ():
+                    t = time.perf_counter()
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        yp, b = m.predict(Xte[i : i + 1], ensemble=True, confidence_level=1 - alpha)
+                        m.update(Xte[i : i + 1], yte[i : i + 1], ensemble=True)
+                    t_m[i] = time.perf_counter() - t
+                    ref[i] = yp[0], b[0, 0, 0], b[0, 1, 0]
+                for i in jax_part:
+                    t = time.perf_counter()
+                    state, interval = step(state, Xte[i], yte[i])
+                    out[i] = np.asarray(interval)
+                    t_j[i] = time.perf_counter() - t
+            return (t_m if sync_dispatch else None), t_j
+        finally:
+            jax.config.update("jax_cpu_enable_async_dispatch", was)
 
-    # JAX's default CPU dispatch is asynchronous: each call is handed to another thread,
-    # which a step-by-step (synchronous) consumer pays for. Timed both ways.
-    t_step_async, t_step_async_mean = per_call()
-    async_was = jax.config.values["jax_cpu_enable_async_dispatch"]
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
-    try:
-        _block(step(jax.tree.map(jnp.asarray, state0), Xte[0], yte[0]))
-        t_step_jax, t_step_jax_mean = per_call()
-    finally:
-        jax.config.update("jax_cpu_enable_async_dispatch", async_was)
+    # JAX's default CPU dispatch is asynchronous (each call handed to another thread), which
+    # a one-step-at-a-time consumer pays for: timed with synchronous dispatch (the headline)
+    # and with the default.
+    t_m, t_j = run(sync_dispatch=True)
+    _, t_j_async = run(sync_dispatch=False)
+    t_step_mapie, t_step_mapie_mean = float(np.median(t_m)), float(np.mean(t_m))
+    t_step_jax, t_step_jax_mean = float(np.median(t_j)), float(np.mean(t_j))
+    t_step_async = float(np.median(t_j_async))
+    t_step_async_mean = float(np.mean(t_j_async))
+
     Xj, yj = jnp.asarray(Xte), jnp.asarray(yte)
 
     # The floor of any synchronised jitted call on this machine (dispatch + wake-up).
