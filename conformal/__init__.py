@@ -6,23 +6,19 @@ from conformal.bootstrap import (
     counts_from_indices,
     expand_block_counts,
 )
-from conformal.enbpi import (
-    EnbPIConfig,
-    EnbPIFit,
+from conformal.enbpi import EnbPIConfig, EnbPIFit, fit, fit_blocks, predict
+from conformal.features import FeatureSpec, lag_features, n_features
+from conformal.metrics import SlotReport, by_slot, coverage, mean_width
+from conformal.online import (
     OnlineState,
-    fit,
-    fit_blocks,
     init_online,
     interval,
     loo_intervals,
     observe,
     online_step,
-    predict,
     run_online,
     window_length,
 )
-from conformal.features import FeatureSpec, lag_features, n_features
-from conformal.metrics import SlotReport, by_slot, coverage, mean_width
 from conformal.regressors import Regressor, mlp, ridge
 from conformal.series import SeriesIntervals, SeriesModel, enbpi_series
 from conformal.window import Window, insert, min_scores, order_statistic, window_from_history

@@ -6,7 +6,7 @@ forecast of ``y[t], ..., y[t + H - 1]`` issued just before ``t`` and its EnbPI i
 
 * ``t < max_lag``: no forecast (phase 0, NaN);
 * fitting part (targets before ``n_fit``): the LOO prediction and the LOO interval (phase 1),
-  see :func:`conformal.enbpi.loo_intervals`; rows no model left out are centred on the ensemble
+  see :func:`conformal.online.loo_intervals`; rows no model left out are centred on the ensemble
   prediction instead;
 * the rest: the online intervals (phase 2), the window updated every ``s`` steps.
 
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from conformal import enbpi
+from conformal import enbpi, online
 from conformal.bootstrap import block_counts
 from conformal.features import FeatureSpec, lag_features
 from conformal.regressors import Regressor, ridge
@@ -124,7 +124,7 @@ def _fit_chunk(fk: _FitKey, keys, y, sow, n_rows_fit):
 
 @partial(jax.jit, static_argnums=(0,))
 def _online_chunk(cfg: enbpi.EnbPIConfig, state, centers, ys, slots):
-    run = partial(enbpi.run_online, cfg)
+    run = partial(online.run_online, cfg)
     return jax.vmap(run, in_axes=(0, 0, 0, None))(state, centers, ys, slots)
 
 
@@ -138,9 +138,9 @@ def _check_lengths(model: SeriesModel, n: int, n_fit: int) -> int:
             f"{spec.max_lag} lags and horizon {spec.horizon}; need at least {need}"
         )
     per_slot = rows // cfg.n_slots
-    if enbpi.window_length(cfg, rows) < cfg.min_window or per_slot < cfg.min_window:
+    if online.window_length(cfg, rows) < cfg.min_window or per_slot < cfg.min_window:
         raise ValueError(
-            f"a residual window of {enbpi.window_length(cfg, rows)} scores "
+            f"a residual window of {online.window_length(cfg, rows)} scores "
             f"({per_slot} training rows per slot) cannot give a finite {1 - cfg.alpha:.3g} "
             f"interval: alpha={cfg.alpha} needs at least {cfg.min_window} scores per window"
         )
@@ -202,7 +202,7 @@ def enbpi_series(
     rows = n - spec.max_lag - spec.horizon + 1
     t_rows = spec.max_lag + np.arange(rows)
     phase_rows = sow[t_rows] % spec.steps_per_day
-    length = enbpi.window_length(cfg, rows_fit)
+    length = online.window_length(cfg, rows_fit)
 
     keys = _series_keys(key, flat.shape[0])
     fit_key = _FitKey(spec, model.regressor, cfg.n_models, cfg.block_length, cfg.score)
@@ -228,10 +228,10 @@ def enbpi_series(
         fitted = jax.tree.map(np.asarray, fitted)
         centers = np.asarray(centers)
         loo_c = np.where(np.isnan(fitted.loo), centers[:, :rows_fit], fitted.loo)
-        lo_fit, hi_fit = enbpi.loo_intervals(
+        lo_fit, hi_fit = online.loo_intervals(
             cfg, fitted, phase_rows[:rows_fit], centers=loo_c, length=length
         )
-        state = enbpi.init_online(cfg, fitted, phase_rows[:rows_fit], length=length)
+        state = online.init_online(cfg, fitted, phase_rows[:rows_fit], length=length)
         _, (lo_on, hi_on) = _online_chunk(
             cfg,
             jax.tree.map(jnp.asarray, state),

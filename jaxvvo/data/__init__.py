@@ -1,12 +1,11 @@
 """Load and PV profiles and the scenario builder (issue 6)."""
 
+from jaxvvo.data.case_series import CaseSeries, Split
 from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
 from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
 from jaxvvo.data.scenario import (
     DEFAULT_LOAD_SCALE,
     DEFAULT_MIX,
-    CaseSeries,
-    Split,
     assign_profiles,
     assign_pv,
     build_case_series,
