@@ -22,3 +22,12 @@ def feeders() -> Path:
     if folder is None:
         pytest.skip("JAXVVO_FEEDERS does not name a folder of the official OpenDSS feeders")
     return folder
+
+
+@pytest.fixture(scope="session")
+def ieee13_series():
+    """The built-in 13-node case's CaseSeries (SimBench profiles, EnbPI), built once per session
+    (jaxvvo.data caches the EnbPI fits on disk, so later sessions are fast too)."""
+    from jaxvvo.data import build_case_series
+
+    return build_case_series("builtin:ieee13")

@@ -12,15 +12,24 @@ from jaxvvo.opendss import OpenDSSCase
 
 def test_synthetic_series_shapes_and_splits():
     engine = OpenDSSCase("builtin:ieee13")
-    s = half_hour_series(engine, days=7)
+    s = half_hour_series(engine, source="synthetic", days=7)
     assert s.load_kw.shape == (336, len(engine.loads)) and s.pv_kw.shape == (336, 3)
     assert s.splits["train"] == range(0, 235) and s.splits["test"] == range(235, 336)
     assert load_shape(np.arange(48) / 2 + 0.25).max() == pytest.approx(1.0)
     assert pv_shape(np.array([3.0, 12.0, 20.0])) == pytest.approx([0.0, 1.0, 0.0])
     np.testing.assert_allclose(s.load_kw[0] / engine.load_kw0, s.load_kw[0, 0] / engine.load_kw0[0])
     assert np.all(s.pv_kw <= 500.0) and np.all(s.pv_kw[s.time % 24 < 6] == 0)
-    with pytest.raises(ValueError, match="not available"):
+    with pytest.raises(ValueError, match="unknown"):
         half_hour_series(engine, source="london")
+
+
+def test_profile_series_is_the_case_series(ieee13_series):
+    engine = OpenDSSCase("builtin:ieee13")
+    s = half_hour_series(engine)
+    np.testing.assert_array_equal(s.load_kw, np.asarray(ieee13_series.load_kw))
+    np.testing.assert_array_equal(s.pv_kw_hat, np.asarray(ieee13_series.pv_kw_hat))
+    assert s.splits["test"] == range(*ieee13_series.split.test)
+    assert s.time[1] - s.time[0] == pytest.approx(0.5) and "EnbPI" in s.source
 
 
 def test_cli_json_on_the_test_split(capsys, tmp_path):
@@ -32,6 +41,8 @@ def test_cli_json_on_the_test_split(capsys, tmp_path):
             "3",
             "--method",
             "rrf",
+            "--series",
+            "synthetic",
             "--json",
             "--out",
             str(tmp_path),

@@ -42,7 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.time_limit <= 0:
         raise ValueError(f"--time-limit must be positive, not {args.time_limit}")
     engine = OpenDSSCase(args.case)
-    series = half_hour_series(engine, days=args.days)
+    series = half_hour_series(engine, source=args.series, days=args.days)
     chosen = series.splits[args.split]
     if len(chosen) == 0:
         raise ValueError(f"split {args.split!r} of the series is empty")
@@ -210,6 +210,12 @@ def register(sub) -> None:
         choices=("opendss", "surrogate"),
         default="opendss",
         help="exact power flow for the verdict",
+    )
+    p.add_argument(
+        "--series",
+        choices=("profiles", "synthetic"),
+        default="profiles",
+        help="half-hours: the project's profiles (jaxvvo.data) or a synthetic week",
     )
     p.add_argument("--days", type=int, default=7, help="length of the synthetic series")
     p.add_argument("--out", default=None, help="folder for metrics.csv, steps.csv and a plot")

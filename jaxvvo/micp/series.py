@@ -1,12 +1,12 @@
 """Where the MICP baseline's half-hours come from: :func:`half_hour_series`, one function.
 
-Today it builds a deterministic synthetic series from the case's snapshot (the data module of
-issue 6 is not on main yet); when ``jaxvvo.data`` lands, this function returns its
-``CaseSeries`` instead (same fields: ``load_kw[T, L]``, ``load_kvar[T, L]``, ``pv_kw[T, G]``,
-their forecasts ``*_hat`` and the ``history``/``train``/``test`` index ranges), and the CLI's
-``--split test`` picks that series' online-test half-hours.
+``source="profiles"`` (the default) is the project's data: :func:`jaxvvo.data.build_case_series`
+of the case (SimBench 2016 profiles mapped onto its loads and PV units, EnbPI forecasts), so
+``--split test`` runs the same online-test half-hours the agents are evaluated on, planning on
+the forecasts (``*_hat``) and judged on what then happens (the actual values).
 
-The synthetic series (``source="synthetic"``), ``days`` days of 48 half-hours:
+``source="synthetic"`` is a small deterministic stand-in for quick checks, ``days`` days of 48
+half-hours:
 
 * every load is its snapshot kW and kvar times one daily shape
   ``m(h) = 0.45 + 0.20 g(h; 8, 1.5) + 0.10 g(h; 13, 2.5) + 0.40 g(h; 19.5, 2)`` (``g`` a
@@ -74,17 +74,18 @@ def pv_shape(hours: np.ndarray) -> np.ndarray:
     return np.where((h > 6) & (h < 18), np.clip(np.sin(np.pi * (h - 6) / 12), 0, 1) ** 1.5, 0.0)
 
 
-def half_hour_series(engine, *, source: str = "synthetic", days: int = 7) -> HalfHourSeries:
+def half_hour_series(engine, *, source: str = "profiles", days: int = 7) -> HalfHourSeries:
     """The half-hour series of a compiled case (see the module docstring).
 
     Args:
       engine: an :class:`~jaxvvo.opendss.OpenDSSCase` (its snapshot loads and PV ratings).
-      source: ``"synthetic"`` (today's only source).
+      source: ``"profiles"`` (the project's data, :mod:`jaxvvo.data`) or ``"synthetic"``.
       days: length of the synthetic series.
     """
+    if source == "profiles":
+        return _from_case_series(engine)
     if source != "synthetic":
-        # Issue 6 (jaxvvo.data) plugs in here: return its CaseSeries for the case.
-        raise ValueError(f"time-series source {source!r} is not available; use 'synthetic'")
+        raise ValueError(f"time-series source {source!r} is unknown; use 'profiles' or 'synthetic'")
     if days < 1:
         raise ValueError(f"days must be >= 1, not {days}")
     t = np.arange(48 * days) / 2.0
@@ -108,6 +109,27 @@ def half_hour_series(engine, *, source: str = "synthetic", days: int = 7) -> Hal
         splits={"history": range(0), "train": range(0, n_train), "test": range(n_train, len(t))},
         source=(
             f"synthetic: snapshot loads x daily shape, PV sine^1.5 6-18 h, {days} days, "
-            "forecast = actual (jaxvvo.data not wired yet)"
+            "forecast = actual"
         ),
+    )
+
+
+def _from_case_series(engine) -> HalfHourSeries:
+    from jaxvvo.data import build_case_series
+
+    cs = build_case_series(engine)
+    t0 = cs.time[0]
+    hours = (cs.time - t0) / np.timedelta64(1, "h")
+    splits = {name: range(*getattr(cs.split, name)) for name in ("history", "train", "test")}
+    return HalfHourSeries(
+        time=np.asarray(hours, dtype=float),
+        load_kw=np.asarray(cs.load_kw),
+        load_kvar=np.asarray(cs.load_kvar),
+        pv_kw=np.asarray(cs.pv_kw),
+        load_kw_hat=np.asarray(cs.load_kw_hat),
+        load_kvar_hat=np.asarray(cs.load_kvar_hat),
+        pv_kw_hat=np.asarray(cs.pv_kw_hat),
+        splits=splits,
+        source=f"jaxvvo.data profiles from {np.datetime_as_string(t0, unit='m')} UTC, "
+        "EnbPI forecasts (plan on the forecast, judged on the actual)",
     )
