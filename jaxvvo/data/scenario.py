@@ -1,0 +1,380 @@
+"""Scenario builder: profiles mapped onto a case's loads and PV units, with EnbPI intervals.
+
+How a case gets its time series (seeded, reproducible):
+
+* **Loads.** Each load element draws a customer class from ``mix`` (default 60 % household,
+  30 % commercial, 10 % agricultural; classes absent from the profiles are dropped and the
+  rest renormalised), then a customer series of that class: the loads of a class take the
+  class's series in a seeded random order, cycling when there are more loads than series, so
+  no series repeats while unused ones remain (with thousands of smart-meter customers every
+  load gets its own). Each series is normalised to mean 1 over the whole data; the load's kW
+  and kvar are ``load_scale`` times its snapshot kW and kvar times that series (constant power
+  factor, as the paper builds its loads). ``load_scale`` defaults to 0.5 on ``ieee13`` and
+  ``ieee8500`` and 1.0 elsewhere (the 13-node snapshot is heavily loaded).
+* **PV.** The PV units take the PV profiles (per unit of installed capacity) in a seeded
+  random order, cycling; a unit's kW is its ``kw_rated`` times its profile.
+* **Split.** The time axis starts after the longest lag of the forecasting models; then
+  ``history_hours`` (1000 h = 2000 half-hours) of history for pre-training, then the rest
+  split chronologically ``train_frac`` (70 %) offline training / 30 % online test.
+* **Forecasts and intervals.** EnbPI (:func:`conformal.enbpi_series`) is fitted once per
+  distinct series on history + training; those parts carry the LOO forecasts and intervals,
+  the test part the online ones (window updated every step). A load's forecast and bounds
+  are its series' times its scale (kvar bounds swap where a snapshot kvar is negative), so
+  1177 loads sharing 18 series cost 18 EnbPI runs. Results per series are cached on disk
+  (``cache_dir``, :func:`default_cache_dir`), keyed by the series values, the model, the
+  split and the seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import zlib
+from collections.abc import Sequence
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from conformal import SeriesModel, enbpi_series
+from conformal.defaults import load_model as default_load_model
+from conformal.defaults import pv_model as default_pv_model
+from jaxvvo.data.case_series import CaseSeries, Split
+from jaxvvo.data.profiles import DataError, Profiles
+
+__all__ = [
+    "DEFAULT_LOAD_SCALE",
+    "DEFAULT_MIX",
+    "CaseSeries",
+    "Split",
+    "assign_profiles",
+    "assign_pv",
+    "build_case_series",
+    "build_series",
+    "default_cache_dir",
+    "series_intervals",
+    "total_load_intervals",
+]
+
+DEFAULT_MIX: tuple[tuple[str, float], ...] = (
+    ("household", 0.6),
+    ("commercial", 0.3),
+    ("agricultural", 0.1),
+)
+DEFAULT_LOAD_SCALE = {"ieee13": 0.5, "ieee8500": 0.5, "ieee123": 1.0}
+_LOAD_KINDS = ("household", "commercial", "agricultural", "load")
+_CACHE_VERSION = "case-series-1"
+
+
+# ---------------------------------------------------------------------------- assignment
+def _pools(profiles: Profiles) -> dict[str, list[str]]:
+    pools: dict[str, list[str]] = {}
+    for name, kind in zip(profiles.names, profiles.kinds, strict=True):
+        pools.setdefault(kind, []).append(name)
+    return pools
+
+
+def assign_profiles(
+    n_loads: int,
+    profiles: Profiles,
+    *,
+    seed: int = 0,
+    mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
+) -> list[str]:
+    """Seeded customer series for ``n_loads`` loads (see the module docstring).
+
+    Classes of ``mix`` with no series in ``profiles`` are dropped; if none is left, every
+    non-PV column of kind ``load`` (user data) is one pool.
+    """
+    pools = _pools(profiles)
+    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
+    if not classes:
+        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
+    if not classes:
+        raise DataError(
+            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
+            f"{list(_LOAD_KINDS)})"
+        )
+    rng = np.random.default_rng(seed)
+    kinds = [k for k, _ in classes]
+    weights = np.array([w for _, w in classes], dtype=float)
+    drawn = rng.choice(len(kinds), size=n_loads, p=weights / weights.sum())
+    out = [""] * n_loads
+    for ci, kind in enumerate(kinds):
+        members = np.flatnonzero(drawn == ci)
+        pool = list(pools[kind])
+        order = [pool[i] for i in rng.permutation(len(pool))]
+        for j, load in enumerate(members):
+            out[load] = order[j % len(order)]
+    return out
+
+
+def assign_pv(n_units: int, profiles: Profiles, *, seed: int = 0) -> list[str]:
+    """Seeded PV profile of each of ``n_units`` units (a random order of the PV series,
+    cycling)."""
+    pool = _pools(profiles).get("pv", [])
+    if n_units and not pool:
+        raise DataError(f"{profiles.source}: no PV series (kind 'pv') for {n_units} PV units")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    order = [pool[i] for i in rng.permutation(len(pool))] if pool else []
+    return [order[g % len(order)] for g in range(n_units)]
+
+
+# ---------------------------------------------------------------------------- intervals
+def default_cache_dir() -> Path:
+    """``$JAXVVO_CACHE``, else ``$XDG_CACHE_HOME/jaxvvo``, else ``~/.cache/jaxvvo``."""
+    if os.environ.get("JAXVVO_CACHE"):
+        return Path(os.environ["JAXVVO_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "jaxvvo"
+
+
+def _series_key(values: np.ndarray, sow: np.ndarray, model: SeriesModel, n_fit: int, seed: int):
+    h = hashlib.sha256()
+    for part in (_CACHE_VERSION, model.key, str(n_fit), str(seed), str(values.dtype)):
+        h.update(part.encode())
+    h.update(np.ascontiguousarray(values).tobytes())
+    h.update(np.ascontiguousarray(sow).tobytes())
+    return h.hexdigest()[:32]
+
+
+def series_intervals(
+    profiles: Profiles,
+    names: Sequence[str],
+    model: SeriesModel,
+    n_fit: int,
+    *,
+    seed: int = 0,
+    normalize_mean: bool = False,
+    cache_dir: str | Path | bool | None = None,
+    progress: bool = False,
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """EnbPI of some columns: ``name -> (y, center, lower, upper)``, each [n] (``H = 1``).
+
+    Each series gets the PRNG key ``fold_in(key(seed), crc32(name))``, so a series' result does
+    not depend on which others are computed with it, and is cached on its own.
+
+    Args:
+      normalize_mean: divide each series by its mean over the whole data first.
+      cache_dir: cache folder; ``None`` uses :func:`default_cache_dir`, ``False`` disables.
+    """
+    sow = profiles.step_of_week
+    use_cache = cache_dir is not False
+    folder = default_cache_dir() if cache_dir in (None, True) else Path(cache_dir or ".")
+    out, todo = {}, []
+    for name in dict.fromkeys(names):
+        y = profiles.column(name).astype(float)
+        if normalize_mean:
+            m = y.mean()
+            if not m > 0:
+                raise DataError(f"{profiles.source}: column {name!r} has mean {m:g}, not > 0")
+            y = y / m
+        key = _series_key(y, sow, model, n_fit, seed) if use_cache else ""
+        path = folder / f"enbpi-{key}.npz"
+        if use_cache and path.is_file():
+            try:
+                with np.load(path) as z:
+                    out[name] = (y, z["center"], z["lower"], z["upper"])
+                continue
+            except (OSError, ValueError, KeyError):
+                pass  # a broken cache file is recomputed and overwritten
+        todo.append((name, y, path))
+    if todo:
+        base = jax.random.key(seed)
+        keys = jax.numpy.stack(
+            [jax.random.fold_in(base, zlib.crc32(n.encode())) for n, _, _ in todo]
+        )
+        ys = np.stack([y for _, y, _ in todo])
+        res = _run_keys(ys, sow, n_fit, keys, model, progress)
+        for i, (name, y, path) in enumerate(todo):
+            c, lo, hi = res.center[i, :, 0], res.lower[i, :, 0], res.upper[i, :, 0]
+            out[name] = (y, c, lo, hi)
+            if use_cache:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+                np.savez(tmp, center=c, lower=lo, upper=hi)
+                os.replace(tmp, path)
+    return out
+
+
+def _run_keys(ys, sow, n_fit, keys, model, progress):
+    return enbpi_series(ys, sow, n_fit, keys, model, progress=progress)
+
+
+# ---------------------------------------------------------------------------- builders
+def _split(n_steps: int, steps_per_hour: float, history_hours: float, train_frac: float):
+    history = round(history_hours * steps_per_hour)
+    rest = n_steps - history
+    if history < 0 or rest < 2:
+        raise DataError(
+            f"{n_steps} steps cannot hold {history_hours} h of history plus training and test"
+        )
+    if not 0.0 < train_frac < 1.0:
+        raise ValueError(f"train_frac must lie in (0, 1), got {train_frac}")
+    n_train = round(train_frac * rest)
+    return Split(
+        history=(0, history),
+        train=(history, history + n_train),
+        test=(history + n_train, n_steps),
+    )
+
+
+def build_series(
+    profiles: Profiles,
+    *,
+    load_kw0,
+    load_kvar0,
+    pv_kw_rated=(),
+    load_names: Sequence[str] | None = None,
+    load_buses: Sequence[str] | None = None,
+    pv_names: Sequence[str] | None = None,
+    seed: int = 0,
+    load_scale: float = 1.0,
+    mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
+    history_hours: float = 1000.0,
+    train_frac: float = 0.7,
+    load_model: SeriesModel | None = None,
+    pv_model: SeriesModel | None = None,
+    cache_dir: str | Path | bool | None = None,
+    progress: bool = False,
+) -> CaseSeries:
+    """A :class:`CaseSeries` from profiles and a case's snapshot loads and PV ratings.
+
+    Args:
+      profiles: the data (30-minute SimBench by default upstream), with kinds.
+      load_kw0, load_kvar0: [L] snapshot kW and kvar of the loads.
+      pv_kw_rated: [G] installed kW of the PV units.
+      seed: assignment and EnbPI seed.
+      load_scale: loads average ``load_scale`` times their snapshot.
+      mix: customer class weights.
+      history_hours, train_frac: the split (see the module docstring).
+      load_model, pv_model: EnbPI models (:mod:`conformal.defaults` by default, at the data's
+        steps per day).
+      cache_dir: EnbPI cache folder; ``False`` disables caching.
+      progress: show progress.
+    """
+    load_kw0 = np.asarray(load_kw0, dtype=float)
+    load_kvar0 = np.asarray(load_kvar0, dtype=float)
+    pv_kw_rated = np.asarray(pv_kw_rated, dtype=float).reshape(-1)
+    if load_kw0.shape != load_kvar0.shape or load_kw0.ndim != 1:
+        raise ValueError(f"load_kw0 {load_kw0.shape} and load_kvar0 {load_kvar0.shape} differ")
+    spd = profiles.steps_per_day
+    load_model = default_load_model(steps_per_day=spd) if load_model is None else load_model
+    pv_model = default_pv_model(steps_per_day=spd) if pv_model is None else pv_model
+    n_loads, n_pv = load_kw0.shape[0], pv_kw_rated.shape[0]
+
+    load_names = tuple(load_names or (f"load{i}" for i in range(n_loads)))
+    pv_names = tuple(pv_names or (f"pv{i}" for i in range(n_pv)))
+    load_of = assign_profiles(n_loads, profiles, seed=seed, mix=mix)
+    pv_of = assign_pv(n_pv, profiles, seed=seed)
+    k_names = tuple(dict.fromkeys(load_of))
+    p_names = tuple(dict.fromkeys(pv_of))
+
+    start = max(load_model.features.max_lag, pv_model.features.max_lag if n_pv else 0)
+    n_raw = profiles.values.shape[0]
+    steps_per_hour = spd / 24.0
+    split = _split(n_raw - start, steps_per_hour, history_hours, train_frac)
+    n_fit = start + split.test[0]
+
+    loads = series_intervals(
+        profiles,
+        k_names,
+        load_model,
+        n_fit,
+        seed=seed,
+        normalize_mean=True,
+        cache_dir=cache_dir,
+        progress=progress,
+    )
+    pvs = series_intervals(
+        profiles, p_names, pv_model, n_fit, seed=seed, cache_dir=cache_dir, progress=progress
+    )
+
+    def stack(results, names, i):
+        if not names:
+            return np.zeros((n_raw - start, 0))
+        return np.stack([results[n][i][start:] for n in names], axis=1)
+
+    step = profiles.step.astype("timedelta64[m]").astype(int)
+    return CaseSeries(
+        profile=stack(loads, k_names, 0),
+        profile_hat=stack(loads, k_names, 1),
+        profile_lo=stack(loads, k_names, 2),
+        profile_hi=stack(loads, k_names, 3),
+        load_profile=np.array([k_names.index(n) for n in load_of], dtype=np.int32),
+        load_kw_base=load_scale * load_kw0,
+        load_kvar_base=load_scale * load_kvar0,
+        pv=stack(pvs, p_names, 0),
+        pv_hat=stack(pvs, p_names, 1),
+        pv_lo=stack(pvs, p_names, 2),
+        pv_hi=stack(pvs, p_names, 3),
+        pv_profile=np.array([p_names.index(n) for n in pv_of], dtype=np.int32),
+        pv_kw_rated=pv_kw_rated,
+        split=split,
+        time0=str(profiles.time[start].astype("datetime64[s]")),
+        step_minutes=int(step),
+        load_names=load_names,
+        load_buses=tuple(load_buses or ("",) * n_loads),
+        pv_names=pv_names,
+        profile_names=k_names,
+        pv_profile_names=p_names,
+        source=profiles.source,
+        models=(load_model.key, pv_model.key),
+    )
+
+
+def build_case_series(
+    case,
+    profiles: Profiles | None = None,
+    *,
+    load_scale: float | None = None,
+    **kwargs,
+) -> CaseSeries:
+    """:func:`build_series` for a case: its loads (OpenDSS order) and PV units.
+
+    Args:
+      case: a case name (``ieee13``, ``ieee123``, ``ieee8500``, ...), a
+        :class:`~jaxvvo.cases.VVOCase` or an :class:`~jaxvvo.opendss.OpenDSSCase`.
+      profiles: default :func:`jaxvvo.data.read_simbench` (30 minutes).
+      load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case, else 1.
+      kwargs: passed to :func:`build_series`.
+    """
+    from jaxvvo.opendss import OpenDSSCase
+
+    engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)
+    if profiles is None:
+        from jaxvvo.data.simbench import read_simbench
+
+        profiles = read_simbench()
+    name = engine.case.name.lower()
+    scale = DEFAULT_LOAD_SCALE.get(name, 1.0) if load_scale is None else load_scale
+    return build_series(
+        profiles,
+        load_kw0=engine.load_kw0,
+        load_kvar0=engine.load_kvar0,
+        pv_kw_rated=[pv.kw_rated for pv in engine.case.pvs],
+        load_names=engine.loads,
+        load_buses=engine.load_buses,
+        pv_names=engine.pvs,
+        load_scale=scale,
+        **kwargs,
+    )
+
+
+def total_load_intervals(
+    series: CaseSeries, model: SeriesModel | None = None, *, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """EnbPI of a case's total load kW (the paper's Fig. 8), fitted like the loads on history
+    + training and online over the test part.
+
+    The total's own series, not the sum of the loads' bounds (which would over-cover: errors
+    of different customers partly cancel). The first ``max_lag`` steps have no forecast (NaN).
+
+    Returns:
+      ``(y, center, lower, upper)``, each [T] kW.
+    """
+    spd = round(24 * 60 / series.step_minutes)
+    model = default_load_model(steps_per_day=spd) if model is None else model
+    y = np.asarray(series.load_kw).sum(axis=1)
+    res = enbpi_series(y, series.step_of_week, series.split.test[0], jax.random.key(seed), model)
+    return y, res.center[:, 0], res.lower[:, 0], res.upper[:, 0]
