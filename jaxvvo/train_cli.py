@@ -10,9 +10,10 @@ It ends with ``DIR/training.png``: reward and maximum voltage deviation per step
 
 ``jaxvvo evaluate DIR`` rebuilds the run's environment on the test split with forecasts in the
 state and sweeps it in order with each seed's deterministic policy: ``DIR/eval_<split>.npz`` and
-``.csv`` hold every step's actions, reward and ``info`` terms per seed, ``DIR/actions.png`` one day
-of control actions (Fig. 11). Metrics tables (loss, VVR Eq. 22, voltages) come from
-:mod:`jaxvvo.metrics` where it is available.
+``.csv`` hold every step's actions, reward, ``info`` terms (and node voltages) per seed,
+``DIR/metrics_<split>.csv`` the paper's metrics per seed and pooled (:mod:`jaxvvo.metrics`: loss
+mean and std, VVR Eq. 22, voltage extremes, seconds per decision), ``DIR/actions.png`` one day of
+control actions (Fig. 11) and ``DIR/voltages.png`` the voltage profile (Fig. 10).
 
 Everything case-specific is built by a *setup* function (:func:`build_setup` by default: the
 profiles of :mod:`jaxvvo.data`, the JAX power flow), so tests and other feeders plug in their own.
@@ -182,12 +183,26 @@ def evaluate_run(
     out, *, split: str = "test", steps: int | None = None, progress: bool = True,
     setup_fn: Callable[..., Setup] = build_setup,
 ) -> dict:  # fmt: skip
-    """Sweep ``split`` with every seed's deterministic policy; write the per-step record."""
+    """Sweep ``split`` with every seed's deterministic policy; write the record and the metrics.
+
+    Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info`` and, on feeders of at most
+    1000 nodes, node voltages), ``eval_<split>.csv`` (tidy, without voltages),
+    ``metrics_<split>.csv`` (:mod:`jaxvvo.metrics` rows: one per seed, one pooled),
+    ``actions.png`` (Fig. 11) and ``voltages.png`` (Fig. 10, seed 0); returns a summary.
+    """
     import jax
 
-    from agents import decision_time_ms, restore_state, rollout
+    from agents import decision_time_ms, restore_state
     from agents.checkpoint import load_json
+    from jaxvvo.agent_eval import (
+        make_sweep,
+        metrics_rows,
+        plot_actions,
+        plot_voltage_profile,
+        record_frame,
+    )
     from jaxvvo.env_core import observation, reset_state
+    from jaxvvo.metrics import write_table
 
     out = Path(out)
     if not (out / "run.json").exists():
@@ -205,51 +220,39 @@ def evaluate_run(
     n = steps or int(env.episode_length)
     if n > env.episode_length:
         raise ValueError(f"--steps {n}: the {split} split holds {env.episode_length} steps")
-    env_state = reset_state(env, None, params, start=params.series.starts[0])
-    init = (observation(env, params, env_state), env_state)
-    sweep = jax.jit(jax.vmap(lambda s, k: rollout(env, params, agent, s, k, n, init=init)))
-    record = jax.device_get(sweep(state.agent, keys))
-    record = {k: np.asarray(v) for k, v in record.items()}
-    first = jax.tree_util.tree_map(lambda x: x[0], state.agent)
-    ms = decision_time_ms(agent, first, init[0])
-    np.savez(out / f"eval_{split}.npz", **record)
-    _eval_frame(record).to_csv(out / f"eval_{split}.csv", index=False)
-    _plot_actions(record, out / "actions.png", setup.case_name, run["algo"])
-    summary = {"split": split, "steps": n, "seeds": run["n_seeds"], "ms_per_decision": ms}
-    summary.update(_metrics(record))
-    (out / f"eval_{split}.json").write_text(json.dumps(summary, indent=2))
-    return summary
-
-
-def _eval_frame(record: dict):
-    import pandas as pd
-
-    n_seeds, n_steps = record["reward"].shape
-    frame = {
-        "seed": np.repeat(np.arange(n_seeds), n_steps),
-        "step": np.tile(np.arange(n_steps), n_seeds),
-    }
-    for name, value in record.items():
-        if name == "obs":
-            continue
-        if value.ndim == 2:
-            frame[name] = value.reshape(-1)
-        else:
-            for j in range(value.shape[2]):
-                frame[f"{name}.{j}"] = value[:, :, j].reshape(-1)
-    return pd.DataFrame(frame)
-
-
-def _metrics(record: dict) -> dict:
-    """A first look (over every seed and step); the paper's table is :mod:`jaxvvo.metrics`'s."""
-    out = {}
-    for name, reduce in (("p_loss_kw", np.mean), ("n_violations", np.sum)):
-        if f"info/{name}" in record:
-            out[f"{name}_{reduce.__name__}"] = float(reduce(record[f"info/{name}"]))
-    if "info/v_min" in record and "info/v_max" in record:
-        out["v_min"] = float(record["info/v_min"].min())
-        out["v_max"] = float(record["info/v_max"].max())
-    return out
+    sweep = make_sweep(env, params, agent, n)
+    seeds = [jax.tree_util.tree_map(lambda x, i=i: x[i], state.agent) for i in range(len(keys))]
+    records = [
+        {k: np.asarray(v) for k, v in jax.device_get(sweep(s, k)).items()}
+        for s, k in zip(seeds, keys, strict=True)
+    ]
+    obs0 = observation(env, params, reset_state(env, None, params, start=params.series.starts[0]))
+    ms = decision_time_ms(agent, seeds[0], obs0)
+    costs = params.costs
+    rows = metrics_rows(
+        records,
+        env.monitored,
+        name=run["algo"],
+        seconds_per_step=ms / 1000.0,
+        v_min=costs.v_min,
+        v_max=costs.v_max,
+    )
+    table = write_table(rows, out / f"metrics_{split}.csv")
+    keep_v = records[0]["vpu"].shape[-1] <= 1000
+    np.savez(
+        out / f"eval_{split}.npz",
+        **{f"{k}": np.stack([r[k] for r in records]) for k in records[0] if keep_v or k != "vpu"},
+    )
+    record_frame(records).to_csv(out / f"eval_{split}.csv", index=False)
+    title = f"{setup.case_name}, {run['algo']}"
+    plot_actions(records[0], out / "actions.png", title)
+    plot_voltage_profile(
+        records[0], env.monitored, out / "voltages.png", title, costs.v_min, costs.v_max
+    )
+    if progress:
+        print(table)
+    pooled = rows[-1].as_dict()
+    return {"split": split, "steps": n, "seeds": len(keys), "ms_per_decision": ms, **pooled}
 
 
 def _smooth(x: np.ndarray, window: int) -> np.ndarray:
@@ -277,29 +280,6 @@ def _plot_training(logs: dict, path: Path, case: str, algo: str) -> None:
         ax.set_ylabel(label)
     axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
     fig.suptitle(f"{case}, {algo}: offline training ({logs['reward'].shape[0]} seeds)")
-    fig.savefig(path, dpi=120)
-
-
-def _plot_actions(record: dict, path: Path, case: str, algo: str) -> None:
-    from matplotlib.figure import Figure
-
-    day = slice(0, min(48, record["taps"].shape[1]))
-    hours = np.arange(day.stop) / 2
-    fig = Figure(figsize=(8, 6), constrained_layout=True)
-    axes = fig.subplots(3, 1, sharex=True)
-    for name, ax, label in (
-        ("taps", axes[0], "regulator tap"),
-        ("caps", axes[1], "capacitor on"),
-        ("q", axes[2], "inverter Q (fraction)"),
-    ):
-        values = record[name][0, day]
-        for j in range(values.shape[1]):
-            ax.step(hours, values[:, j], where="post", label=f"{name} {j}")
-        ax.set_ylabel(label)
-        if values.shape[1] > 1:
-            ax.legend(fontsize=7, ncol=4)
-    axes[-1].set_xlabel("hour of the first day of the split (seed 0)")
-    fig.suptitle(f"{case}, {algo}: control actions over one day")
     fig.savefig(path, dpi=120)
 
 

@@ -4,6 +4,7 @@ the JAX power flow is checked against OpenDSS in test_env_surrogate.py)."""
 
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 from _series import synthetic_series
 
@@ -92,12 +93,26 @@ def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):
     summary = evaluate_run(tmp_path, steps=40, progress=False, setup_fn=setup)
     record = np.load(tmp_path / "eval_test.npz")
     assert record["reward"].shape == (2, 40) and summary["ms_per_decision"] > 0
+    # the metrics come from the sweep's own voltages and agree with the environment's counts
+    n_mon = int(engine.monitored.sum())
+    vvr = 100 * record["info/n_violations"].sum() / (2 * 40 * n_mon)
+    assert summary["vvr_pct"] == pytest.approx(vvr, abs=1e-9)
+    assert summary["loss_mean_mw"] == pytest.approx(record["info/p_loss_kw"].mean() / 1e3, rel=1e-6)
+    assert summary["v_min_pu"] == pytest.approx(record["info/v_min"].min(), abs=1e-6)
+    assert summary["seconds_per_step"] == pytest.approx(summary["ms_per_decision"] / 1e3)
+    metrics = pd.read_csv(tmp_path / "metrics_test.csv")
+    assert list(metrics["name"]) == [
+        "robust_ddpg seed 0",
+        "robust_ddpg seed 1",
+        "robust_ddpg (all seeds)",
+    ]
     # the sweep visits the split's rows in order, from its first midnight, without resets
+    assert record["vpu"].shape == (2, 40, len(engine.nodes))
     t = record["info/t"]
     np.testing.assert_array_equal(np.diff(t, axis=1), 1)
-    assert not record["truncated"].any()
     assert ((record["taps"] >= 0) & (record["taps"] <= 32)).all()
     # the robust observation carries the bounds: [s, y_L, y_U] is wider than s
     plain, robust = (make_env(engine, physics=None, robust=r) for r in (False, True))
     assert record["obs"].shape[-1] == robust.obs_dim == plain.obs_dim + 4 * plain.layout.n_bus
-    assert (tmp_path / "eval_test.csv").exists() and (tmp_path / "actions.png").exists()
+    for name in ("eval_test.csv", "actions.png", "voltages.png"):
+        assert (tmp_path / name).stat().st_size > 1000
