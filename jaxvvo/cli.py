@@ -19,6 +19,7 @@ COMMANDS: tuple[str, ...] = (
     "jaxvvo.conformal_cli",
     "jaxvvo.dataset",
     "jaxvvo.micp.cli",
+    "jaxvvo.train_cli",
 )
 
 

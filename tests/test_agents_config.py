@@ -1,0 +1,45 @@
+"""The Table II configs (the action maps are the environment's, tested in test_env_spaces)."""
+
+import dataclasses
+
+import pytest
+
+from agents.config import DDPGConfig, DQNConfig, SACConfig, get_config, table_column
+
+
+def test_table_two_values_per_feeder():
+    col13, col123, col8500 = (get_config("ddpg", f) for f in ("ieee13", "ieee123", "ieee8500"))
+    assert (col13.hidden, col123.hidden, col8500.hidden) == ((30, 40, 80), (40, 60, 80), (120, 120))
+    assert (col13.gamma, col123.gamma, col8500.gamma) == (0.95, 0.95, 0.99)
+    assert (col13.noise, col123.noise, col8500.noise) == (0.07, 0.05, 0.1)
+    assert col8500.hidden_activations == ("relu", "relu")
+    for c in (col13, col8500):
+        assert (c.actor_lr, c.critic_lr, c.tau, c.batch_size) == (1e-3, 1e-3, 0.005, 64)
+        assert (c.buffer_size, c.pretrain_steps, c.reward_scale) == (3000, 500, 5.0)
+    robust = get_config("robust_ddpg", "ieee13")
+    assert robust.robust and robust.confidence == 0.95 and not col13.robust
+    sac = get_config("sac", "123")
+    assert isinstance(sac, SACConfig) and sac.hidden == (40, 60, 80)
+    assert sac.hidden_activations == ("tanh", "relu", "relu")
+    assert (sac.actor_lr, sac.critic_lr, sac.alpha, sac.rho) == (5e-4, 5e-4, 0.2, 0.99)
+    assert sac.tau == pytest.approx(0.01)
+    dqn = get_config("dqn", "ieee13")
+    assert isinstance(dqn, DQNConfig) and dqn.hidden_activations == ("tanh",) * 3
+    assert (dqn.lr, dqn.copy_steps, dqn.epsilon_length) == (5e-4, 30, 500)
+    assert (dqn.epsilon_max, dqn.epsilon_min, dqn.q_options) == (1.0, 0.02, 100)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        col13.gamma = 0.5
+
+
+def test_config_selection_errors_and_fallback():
+    with pytest.raises(ValueError, match="unknown algorithm 'ppo'"):
+        get_config("ppo")
+    with pytest.raises(ValueError, match="no Table II column"):
+        table_column("ieee34")
+    assert table_column("ieee34", n_devices=9) == 0
+    assert table_column("ckt5", n_devices=40) == 2
+    assert get_config("ddpg", "ieee13", batch_size=8).batch_size == 8
+    with pytest.raises(TypeError):
+        get_config("ddpg", "ieee13", not_a_field=1)
+    with pytest.raises(ValueError, match="hidden layers need as many"):
+        DDPGConfig(hidden=(8, 8, 8, 8), gamma=0.9, noise=0.1)
