@@ -270,8 +270,9 @@ def _fit_taps(dss, name: str, winding: int, element_y) -> tuple[np.ndarray, ...]
     return coef[0], coef[1], coef[2]
 
 
-def _load_rows(dss, cond_nodes, *, element, conn_delta, phases, kv, share, model, vmin, vmax,
-               vlow, name):
+def _load_rows(
+    dss, cond_nodes, *, element, conn_delta, phases, kv, share, model, vmin, vmax, vlow, name
+):
     ncond = len(cond_nodes)
     if conn_delta:
         vbase = kv * 1000.0
@@ -545,9 +546,18 @@ def extract(
         vlow = float(dss.Text.Result())
         cond = _conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
-            dss, cond, element=li, conn_delta=bool(dss.Loads.IsDelta()), phases=phases,
-            kv=float(dss.Loads.kV()), share=mult / phases, model=model,
-            vmin=float(dss.Loads.Vminpu()), vmax=float(dss.Loads.Vmaxpu()), vlow=vlow, name=full,
+            dss,
+            cond,
+            element=li,
+            conn_delta=bool(dss.Loads.IsDelta()),
+            phases=phases,
+            kv=float(dss.Loads.kV()),
+            share=mult / phases,
+            model=model,
+            vmin=float(dss.Loads.Vminpu()),
+            vmax=float(dss.Loads.Vmaxpu()),
+            vlow=vlow,
+            name=full,
         )
     load_table = _table(rows, ground)
 
@@ -577,9 +587,17 @@ def extract(
         phases = int(dss.CktElement.NumPhases())
         cond = _conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
-            dss, cond, element=gi, conn_delta=False, phases=phases,
-            kv=float(dss.Generators.kV()), share=gen_mult / phases, model=1,
-            vmin=float(dss.Generators.Vminpu()), vmax=float(dss.Generators.Vmaxpu()), vlow=0.0,
+            dss,
+            cond,
+            element=gi,
+            conn_delta=False,
+            phases=phases,
+            kv=float(dss.Generators.kV()),
+            share=gen_mult / phases,
+            model=1,
+            vmin=float(dss.Generators.Vminpu()),
+            vmax=float(dss.Generators.Vmaxpu()),
+            vlow=0.0,
             name=full,
         )
     gen_table = _table(rows, ground)

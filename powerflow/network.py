@@ -1,0 +1,631 @@
+"""The network as the solver sees it: a static sweep plan plus numeric arrays.
+
+:func:`from_opendss` turns a compiled :class:`jaxvvo.opendss.OpenDSSCase` into a
+:class:`Network`. The network is a pytree whose leaves are the numeric parameters (two-port
+blocks, source, load constants; float64 or float32) and whose static part, the
+:class:`Plan`, fixes the topology: node layout, sweep stages and index tables. One jitted solve
+serves every scenario of a network, and the numeric leaves can be vmapped (perturbed feeders).
+
+Layout (batch-last, one row per node): each bus gets a position ``q`` and keeps its nodes in
+compact slots ``c = 0..p-1`` (its present nodes 1..3 in order); node ``(c, q)`` is row
+``c * NP + q`` of every state array ``[NR, B]``, and row ``3 * NP`` is ground (always zero).
+
+Sweep plan: buses are grouped by *height* (longest distance to a leaf below them), so the
+backward sweep runs height 0, 1, ... and the forward sweep the reverse, and all leaves are one
+stage however deep they sit. Wide heights are single *blocks* with exact node counts per class
+``(p_u, p_d)``; runs of narrow heights become *runs*, scanned step by step with a fixed width,
+a one-node class and a three-node class. Regulators are ideal-transformer *stages* in between.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from powerflow.extract import FeederArrays, UnsupportedElementError, extract
+from powerflow.topology import Tree, build_tree, two_port
+
+__all__ = [
+    "Block",
+    "IdealStage",
+    "Network",
+    "Plan",
+    "Run",
+    "from_arrays",
+    "from_opendss",
+]
+
+
+# --------------------------------------------------------------------------- static plan
+@dataclass(frozen=True, eq=False)
+class Block:
+    """One sweep step with exact node counts: ``width`` buses of class ``(pu, pd)``.
+
+    ``start`` is the first bus position; ``up_rows`` [pu, width] the parent rows each branch
+    touches (ground-padded).
+    """
+
+    pu: int
+    pd: int
+    width: int
+    start: int
+    up_rows: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """``steps`` sweep steps of a one-node class (``w1`` wide) and a three-node class (``w3``).
+
+    Step ``k`` holds positions ``start1 + k*w1 ...`` and ``start3 + k*w3 ...``; ``up1`` [K, w1],
+    ``up3`` [K, 3, w3] are the parent rows.
+    """
+
+    steps: int
+    w1: int
+    w3: int
+    start1: int
+    start3: int
+    up1: np.ndarray
+    up3: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class IdealStage:
+    """Ideal-transformer edges (regulators), one entry per regulated node.
+
+    ``child`` / ``parent`` [n] rows, ``group`` [n] regulator group, ``inverse`` [n] (scale by
+    ``1/t`` instead of ``t``).
+    """
+
+    child: np.ndarray
+    parent: np.ndarray
+    group: np.ndarray
+    inverse: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    """Static structure of a network (hashed by identity: one compile per network).
+
+    Attributes:
+      name: the circuit's name.
+      np_: bus positions; rows are ``NR = 3 * np_ + 1``, ground row ``3 * np_``.
+      stages: backward-sweep order of :class:`Block`, :class:`Run`, :class:`IdealStage`.
+      root_rows: [3] the root's rows (ground-padded).
+      k_rows: [K] rows of the nodes loads and generators connect to.
+      row_a, row_b: [R] per injection row, index into ``k_rows`` (``K``: ground).
+      lag_rows: [n, 3] rows of lagged shunts (capacitors, regulator ppm).
+      lag_unit: [n] capacitor unit of each lagged shunt, ``-1`` for fixed.
+      shunt_rows: [s, 3] rows of shunt elements (OpenDSS leaves them out of circuit losses).
+      shunt_unit: [s] their capacitor unit, ``-1`` for fixed shunts.
+      real_rows: [M] rows that carry a node (for the convergence test).
+      out_rows: [N] row of each output node (``engine.nodes`` order).
+      recovery: per eliminated node ``(position, rows [m], coef [m])``.
+      n_loads, n_pvs, n_groups, n_caps: input sizes L, G, R, C.
+      nodes: output node names.
+    """
+
+    name: str
+    np_: int
+    stages: tuple
+    root_rows: np.ndarray
+    k_rows: np.ndarray
+    row_a: np.ndarray
+    row_b: np.ndarray
+    lag_rows: np.ndarray
+    lag_unit: np.ndarray
+    shunt_rows: np.ndarray
+    shunt_unit: np.ndarray
+    real_rows: np.ndarray
+    out_rows: np.ndarray
+    recovery: tuple
+    n_loads: int
+    n_pvs: int
+    n_groups: int
+    n_caps: int
+    nodes: tuple = field(default=())
+
+    @property
+    def n_rows(self) -> int:
+        return 3 * self.np_ + 1
+
+    @property
+    def ground(self) -> int:
+        return 3 * self.np_
+
+
+@struct.dataclass
+class Network:
+    """A feeder ready to solve: static :class:`Plan` plus numeric leaves (see module doc).
+
+    Attributes (leaves):
+      stage_params: per stage, its two-port blocks ``(A, B, C)`` (blocks: A [pd, pu, W],
+        B [pd, pd, W], C [pu, pd, W]; runs: ``(A1, B1, C1)`` [K, w1] and ``(A3, B3, C3)``
+        [K, 3, 3, w3]); ``()`` for ideal stages.
+      root_e, root_z: [3] Thevenin EMF (V) and [3, 3] impedance (ohm) at the root (source and
+        the root's fixed shunts together).
+      src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone, for its power.
+      out_base: [N] line-to-neutral base voltage (V) of each output node.
+      lag_y: [n, 3, 3] lagged shunt admittances (S).
+      shunt_y: [s, 3, 3] shunt-element admittances (S), for the loss accounting.
+      base: [NR] line-to-neutral base voltage (V) per row (1 where no node).
+      row_share, row_vbase, row_vmin, row_vmax, row_vlow: [R] injection-row constants.
+      row_model: [R] int 1 (PQ), 2 (Z), 5 (|I|), 11 (generator PQ).
+      row_element: [R] int index into ``[loads, PV units, fixed generators]``.
+      row_sign: [R] +1 draws (loads), -1 injects (generators).
+      gen_fixed_kw, gen_fixed_kvar: [F] output of generators that are not PV units.
+      tap_ratio0, cap_on0: [R], [C] the compiled controls (defaults).
+    """
+
+    plan: Plan = struct.field(pytree_node=False)
+    stage_params: tuple
+    root_e: jnp.ndarray
+    root_z: jnp.ndarray
+    src_e: jnp.ndarray
+    src_y: jnp.ndarray
+    out_base: jnp.ndarray
+    lag_y: jnp.ndarray
+    shunt_y: jnp.ndarray
+    base: jnp.ndarray
+    row_share: jnp.ndarray
+    row_vbase: jnp.ndarray
+    row_vmin: jnp.ndarray
+    row_vmax: jnp.ndarray
+    row_vlow: jnp.ndarray
+    row_model: jnp.ndarray
+    row_element: jnp.ndarray
+    row_sign: jnp.ndarray
+    gen_fixed_kw: jnp.ndarray
+    gen_fixed_kvar: jnp.ndarray
+    tap_ratio0: jnp.ndarray
+    cap_on0: jnp.ndarray
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        return self.plan.nodes
+
+    @property
+    def dtype(self):
+        return self.base.dtype
+
+
+# --------------------------------------------------------------------------- building
+def _heights(parent: np.ndarray, root: int) -> np.ndarray:
+    n = parent.size
+    children = [[] for _ in range(n)]
+    for b in range(n):
+        if parent[b] >= 0:
+            children[parent[b]].append(b)
+    order, stack = [], [root]
+    while stack:
+        b = stack.pop()
+        order.append(b)
+        stack.extend(children[b])
+    h = np.zeros(n, dtype=np.int64)
+    for b in reversed(order):
+        if children[b]:
+            h[b] = 1 + max(h[c] for c in children[b])
+    return h
+
+
+@dataclass
+class _Bus:
+    index: int
+    pu: int
+    pd: int
+    up_slots: np.ndarray  # parent compact slots touched
+    ports: tuple  # (A, B, C, D) compact
+
+
+def _fold(tree: Tree, shunt: np.ndarray):
+    """Two-ports with every subtree's Norton admittance folded into its parent (exact).
+
+    Bottom-up, each bus's ``Ydd`` gains its fixed shunts and its children's ``D`` (the
+    admittance a child's subtree presents to the bus), so the backward sweep only carries
+    current sources and never iterates on the linear network. Buses fed by an ideal
+    transformer (regulators) cannot absorb their subtree (it scales with ``t^2``): their
+    Norton admittance is returned as a lagged shunt instead.
+
+    Returns (ports per bus or None, lag_y [nb, 3, 3], root_y [3, 3]).
+    """
+    n = tree.parent.size
+    h = _heights(tree.parent, tree.root)
+    own = np.array(shunt, dtype=complex)
+    own += tree.lag_y
+    extra = np.zeros((n, 3, 3), complex)  # children's D on each bus's slots
+    ports: list = [None] * n
+    lag = np.zeros((n, 3, 3), complex)
+    for b in np.argsort(h, kind="stable"):
+        if b == tree.root:
+            continue
+        if tree.ideal[b][0] != -2:
+            lag[b] = own[b] + extra[b]
+            continue
+        y = tree.y[b].copy()
+        y[3:, 3:] += own[b] + extra[b]
+        name = ", ".join(tree.elements[b]) or tree.names[b]
+        a, bb, c, d = two_port(y, tree.slots[b], name=name)
+        ports[b] = (a, bb, c, d)
+        extra[tree.parent[b]] += d
+    root_y = tree.root_y + own[tree.root] - shunt[tree.root] + extra[tree.root]
+    return ports, lag, root_y
+
+
+def _compact_ports(tree: Tree, b: int, slots: list, ports) -> _Bus:
+    p = tree.parent[b]
+    a, bb, c, d = ports
+    ds = slots[b]
+    touched = [s for s in slots[p] if np.abs(tree.y[b][s]).max() > 0]
+    if not touched:
+        raise UnsupportedElementError(f"bus {tree.names[b]!r}: its branch carries no current")
+    us = touched
+    return _Bus(
+        index=b,
+        pu=len(us),
+        pd=len(ds),
+        up_slots=np.asarray([slots[p].index(s) for s in us]),
+        ports=(a[np.ix_(ds, us)], bb[np.ix_(ds, ds)], c[np.ix_(us, ds)], d[np.ix_(us, us)]),
+    )
+
+
+def _plan_stages(tree: Tree, ports, *, width: int, block_min: int):
+    """Group buses by height into blocks, runs and ideal stages (backward order)."""
+    n = tree.parent.size
+    slots = [list(np.flatnonzero(tree.slots[b])) for b in range(n)]
+    h = _heights(tree.parent, tree.root)
+    buses = {}
+    ideal = {}
+    for b in range(n):
+        if b == tree.root:
+            continue
+        if tree.ideal[b][0] != -2:
+            ideal.setdefault(h[b], []).append(b)
+        else:
+            buses.setdefault(h[b], []).append(_compact_ports(tree, b, slots, ports[b]))
+    stages = []  # ("block", [bus...]) | ("run", [[bus per height]...]) | ("ideal", [b])
+    run: list = []
+    for level in range(h.max() + 1):
+        group = buses.get(level, [])
+        if len(group) > block_min:
+            if run:
+                stages.append(("run", run))
+                run = []
+            by_class = {}
+            for bus in group:
+                by_class.setdefault((bus.pu, bus.pd), []).append(bus)
+            for key in sorted(by_class):
+                stages.append(("block", by_class[key]))
+        elif group:
+            run.append(group)
+        if level in ideal:
+            if run:
+                stages.append(("run", run))
+                run = []
+            stages.append(("ideal", ideal[level]))
+    if run:
+        stages.append(("run", run))
+    return stages, slots, h
+
+
+def _run_layout(levels, width):
+    """Steps of one run: per height, chunks of one-node and three-node buses."""
+    steps = []
+    for group in levels:
+        ones = [b for b in group if b.pu == 1 and b.pd == 1]
+        many = [b for b in group if not (b.pu == 1 and b.pd == 1)]
+        k = max(math.ceil(len(ones) / width), math.ceil(len(many) / width), 1)
+        w1 = math.ceil(len(ones) / k) if ones else 0
+        w3 = math.ceil(len(many) / k) if many else 0
+        for i in range(k):
+            steps.append(
+                (
+                    ones[i * w1 : (i + 1) * w1] if w1 else [],
+                    many[i * w3 : (i + 1) * w3] if w3 else [],
+                )
+            )
+    w1 = max(len(s[0]) for s in steps)
+    w3 = max(len(s[1]) for s in steps)
+    return steps, w1, w3
+
+
+def from_arrays(
+    fa: FeederArrays,
+    *,
+    nodes: tuple[str, ...],
+    n_pvs: int,
+    n_groups: int,
+    tap_ratio0: np.ndarray,
+    cap_on0: np.ndarray,
+    name: str = "circuit",
+    dtype=jnp.float64,
+    width: int = 16,
+    block_min: int = 48,
+) -> Network:
+    """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
+    tree = build_tree(fa, label=name)
+    n = tree.parent.size
+    shunt = np.zeros((n, 3, 3), complex)
+    shunt[: len(fa.bus_names)] = fa.shunt
+    ports, lag_norton, root_y = _fold(tree, shunt)
+    stages, slots, _h = _plan_stages(tree, ports, width=width, block_min=block_min)
+
+    # positions: root first, then stage by stage (backward order), padding included
+    pos = np.full(n, -1, dtype=np.int64)
+    pos[tree.root] = 0
+    nxt = 1
+    laid = []
+    for kind, content in stages:
+        if kind == "block":
+            for i, bus in enumerate(content):
+                pos[bus.index] = nxt + i
+            laid.append((kind, content, nxt))
+            nxt += len(content)
+        elif kind == "ideal":
+            for i, b in enumerate(content):
+                pos[b] = nxt + i
+            laid.append((kind, content, nxt))
+            nxt += len(content)
+        else:
+            steps, w1, w3 = _run_layout(content, width)
+            s1, s3 = nxt, nxt + len(steps) * w1
+            for k, (ones, many) in enumerate(steps):
+                for i, bus in enumerate(ones):
+                    pos[bus.index] = s1 + k * w1 + i
+                for i, bus in enumerate(many):
+                    pos[bus.index] = s3 + k * w3 + i
+            laid.append((kind, (steps, w1, w3), (s1, s3)))
+            nxt = s3 + len(steps) * w3
+    np_ = nxt + 1  # one spare position keeps padding rows apart from ground
+    ground = 3 * np_
+
+    def row(b: int, c: int) -> int:
+        return c * np_ + pos[b]
+
+    cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
+
+    def cz(x):
+        return np.asarray(x, dtype=np.complex128)
+
+    plan_stages, params = [], []
+    for kind, content, start in laid:
+        if kind == "block":
+            w = len(content)
+            pu, pd = content[0].pu, content[0].pd
+            up = np.array(
+                [
+                    [row(tree.parent[bus.index], int(bus.up_slots[j])) for bus in content]
+                    for j in range(pu)
+                ],
+                dtype=np.int64,
+            )
+            mats = [np.stack([bus.ports[m] for bus in content], axis=-1) for m in range(4)]
+            plan_stages.append(Block(pu=pu, pd=pd, width=w, start=start, up_rows=up))
+            params.append(tuple(jnp.asarray(cz(m), dtype=cdt) for m in mats[:3]))
+        elif kind == "ideal":
+            child, parent, group, inverse = [], [], [], []
+            for b in content:
+                p = tree.parent[b]
+                for c, s in enumerate(slots[b]):
+                    if tree.ideal[b][s] < 0:
+                        raise UnsupportedElementError(f"bus {tree.names[b]!r}: unregulated node")
+                    child.append(row(b, c))
+                    parent.append(row(p, slots[p].index(s)))
+                    group.append(tree.ideal[b][s])
+                    inverse.append(bool(tree.ideal_inverse[b]))
+            plan_stages.append(
+                IdealStage(
+                    child=np.asarray(child),
+                    parent=np.asarray(parent),
+                    group=np.asarray(group),
+                    inverse=np.asarray(inverse),
+                )
+            )
+            params.append(())
+        else:
+            steps, w1, w3 = content
+            s1, s3 = start
+            k = len(steps)
+            up1 = np.full((k, max(w1, 1)), ground, dtype=np.int64)
+            up3 = np.full((k, 3, max(w3, 1)), ground, dtype=np.int64)
+            m1 = [np.zeros((k, max(w1, 1)), complex) for _ in range(4)]
+            m3 = [np.zeros((k, 3, 3, max(w3, 1)), complex) for _ in range(4)]
+            for i, (ones, many) in enumerate(steps):
+                for j, bus in enumerate(ones):
+                    up1[i, j] = row(tree.parent[bus.index], int(bus.up_slots[0]))
+                    for m in range(4):
+                        m1[m][i, j] = bus.ports[m][0, 0]
+                for j, bus in enumerate(many):
+                    p = tree.parent[bus.index]
+                    for c in range(bus.pu):
+                        up3[i, c, j] = row(p, int(bus.up_slots[c]))
+                    pa, pb, pc, pdm = bus.ports
+                    m3[0][i, : bus.pd, : bus.pu, j] = pa
+                    m3[1][i, : bus.pd, : bus.pd, j] = pb
+                    m3[2][i, : bus.pu, : bus.pd, j] = pc
+                    m3[3][i, : bus.pu, : bus.pu, j] = pdm
+            plan_stages.append(Run(steps=k, w1=w1, w3=w3, start1=s1, start3=s3, up1=up1, up3=up3))
+            params.append(
+                (
+                    tuple(jnp.asarray(m, dtype=cdt) for m in m1[:3]),
+                    tuple(jnp.asarray(m, dtype=cdt) for m in m3[:3]),
+                )
+            )
+
+    # root
+    rs = slots[tree.root]
+    root_rows = np.full(3, ground, dtype=np.int64)
+    root_rows[: len(rs)] = [row(tree.root, c) for c in range(len(rs))]
+    yr = root_y[np.ix_(rs, rs)]
+    zr = np.zeros((3, 3), complex)
+    zr[: len(rs), : len(rs)] = np.linalg.inv(yr)
+    e_full = fa.source_y @ fa.source_e
+    er = np.zeros(3, complex)
+    er[: len(rs)] = zr[: len(rs), : len(rs)] @ e_full[rs]
+    src_e = np.zeros(3, complex)
+    src_e[: len(rs)] = fa.source_e[rs]
+    src_y = np.zeros((3, 3), complex)
+    src_y[: len(rs), : len(rs)] = fa.source_y[np.ix_(rs, rs)]
+
+    # map feeder padded nodes (3*bus + slot) to rows
+    nbus_f = len(fa.bus_names)
+
+    def frow(padded: int) -> int:
+        if padded >= 3 * nbus_f:
+            return ground
+        b, s = divmod(int(padded), 3)
+        if s not in slots[b]:
+            raise UnsupportedElementError(f"bus {fa.bus_names[b]!r} has no node {s + 1}")
+        return row(b, slots[b].index(s))
+
+    # injection rows (loads then generators)
+    L, G = fa.loads, fa.gens
+    n_loads = len(fa.load_names)
+    ra = [frow(x) for x in np.r_[L.node_a, G.node_a]]
+    rb = [frow(x) for x in np.r_[L.node_b, G.node_b]]
+    k_rows = np.asarray(sorted({r for r in ra + rb if r != ground}), dtype=np.int64)
+    kidx = {r: i for i, r in enumerate(k_rows)}
+    kg = len(k_rows)
+    row_a = np.asarray([kidx.get(r, kg) for r in ra], dtype=np.int64)
+    row_b = np.asarray([kidx.get(r, kg) for r in rb], dtype=np.int64)
+    model = np.r_[L.model, np.full(G.model.size, 11)]
+    element = np.r_[L.element, G.element + n_loads]
+    sign = np.r_[np.ones(L.model.size), -np.ones(G.model.size)]
+
+    # lagged shunts: switched capacitors and regulator ppm/magnetising terms
+    lag_rows, lag_y, lag_unit = [], [], []
+    sh_rows, sh_y, sh_unit = [], [], []
+
+    def add(lists, b, y, unit):
+        s = slots[b]
+        if not s or np.abs(y).max() == 0:
+            return
+        r = np.full(3, ground, dtype=np.int64)
+        r[: len(s)] = [row(b, c) for c in range(len(s))]
+        m = np.zeros((3, 3), complex)
+        m[: len(s), : len(s)] = y[np.ix_(s, s)]
+        for lst, item in zip(lists, (r, m, unit), strict=True):
+            lst.append(item)
+
+    for b in range(n):
+        add((lag_rows, lag_y, lag_unit), b, lag_norton[b], -1)
+    for b in range(nbus_f):
+        add((sh_rows, sh_y, sh_unit), b, fa.shunt[b], -1)
+    for u in range(fa.cap_delta.shape[0]):
+        for b in np.flatnonzero(np.abs(fa.cap_delta[u]).reshape(nbus_f, -1).max(axis=1) > 0):
+            add((lag_rows, lag_y, lag_unit), int(b), fa.cap_delta[u, b], u)
+            add((sh_rows, sh_y, sh_unit), int(b), fa.cap_delta[u, b], u)
+    for lists in ((lag_rows, lag_y, lag_unit), (sh_rows, sh_y, sh_unit)):
+        if not lists[0]:
+            lists[0].append(np.full(3, ground))
+            lists[1].append(np.zeros((3, 3)))
+            lists[2].append(-1)
+
+    base = np.ones(3 * np_ + 1)
+    real_rows = []
+    kv_bus = np.r_[fa.bus_kv, np.zeros(n - nbus_f)]
+    for b in range(n):
+        if pos[b] < 0:
+            continue
+        for c in range(len(slots[b])):
+            base[row(b, c)] = kv_bus[b] * 1e3 if kv_bus[b] > 0 else 1.0
+            if b < nbus_f:
+                real_rows.append(row(b, c))
+    for b in range(nbus_f, n):  # virtual buses: the base of their feeder bus
+        for c in range(len(slots[b])):
+            base[row(b, c)] = base[row(tree.parent[b], 0)] if tree.parent[b] >= 0 else 1.0
+    out_rows = np.asarray([frow(x) for x in fa.node_index], dtype=np.int64)
+    recovery = tuple(
+        (pos_, np.asarray([frow(x) for x in src]), coef) for pos_, src, coef in fa.recovery
+    )
+
+    plan = Plan(
+        name=name,
+        np_=np_,
+        stages=tuple(plan_stages),
+        root_rows=root_rows,
+        k_rows=k_rows,
+        row_a=row_a,
+        row_b=row_b,
+        lag_rows=np.asarray(lag_rows, dtype=np.int64),
+        lag_unit=np.asarray(lag_unit, dtype=np.int64),
+        shunt_rows=np.asarray(sh_rows, dtype=np.int64),
+        shunt_unit=np.asarray(sh_unit, dtype=np.int64),
+        real_rows=np.asarray(real_rows, dtype=np.int64),
+        out_rows=out_rows,
+        recovery=recovery,
+        n_loads=n_loads,
+        n_pvs=n_pvs,
+        n_groups=n_groups,
+        n_caps=int(fa.cap_delta.shape[0]),
+        nodes=tuple(nodes),
+    )
+    f = jnp.dtype(dtype)
+    return Network(
+        plan=plan,
+        stage_params=tuple(params),
+        root_e=jnp.asarray(er, dtype=cdt),
+        root_z=jnp.asarray(zr, dtype=cdt),
+        src_e=jnp.asarray(src_e, dtype=cdt),
+        src_y=jnp.asarray(src_y, dtype=cdt),
+        out_base=jnp.asarray(fa.node_kv * 1e3, dtype=f),
+        lag_y=jnp.asarray(np.asarray(lag_y, dtype=complex), dtype=cdt),
+        shunt_y=jnp.asarray(np.asarray(sh_y, dtype=complex), dtype=cdt),
+        base=jnp.asarray(base, dtype=f),
+        row_share=jnp.asarray(np.r_[L.share, G.share], dtype=f),
+        row_vbase=jnp.asarray(np.r_[L.vbase, G.vbase], dtype=f),
+        row_vmin=jnp.asarray(np.r_[L.vminpu, G.vminpu], dtype=f),
+        row_vmax=jnp.asarray(np.r_[L.vmaxpu, G.vmaxpu], dtype=f),
+        row_vlow=jnp.asarray(np.r_[L.vlowpu, G.vlowpu], dtype=f),
+        row_model=jnp.asarray(model, dtype=jnp.int32),
+        row_element=jnp.asarray(element, dtype=jnp.int32),
+        row_sign=jnp.asarray(sign, dtype=f),
+        gen_fixed_kw=jnp.asarray(fa.gen_fixed_kw, dtype=f),
+        gen_fixed_kvar=jnp.asarray(fa.gen_fixed_kvar, dtype=f),
+        tap_ratio0=jnp.asarray(tap_ratio0, dtype=f),
+        cap_on0=jnp.asarray(cap_on0, dtype=f),
+    )
+
+
+def from_opendss(engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48) -> Network:
+    """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
+
+    The case fixes the input order: loads as ``engine.loads``, PV units as ``engine.pvs``,
+    regulator groups and capacitor units as in ``engine.case``. Devices the case does not
+    control stay at their compiled settings. The engine is left as found.
+
+    Args:
+      engine: the compiled case (its ``.dss`` context is read).
+      dtype: float64 (default) or float32 for the numeric leaves and the solve.
+      width: bus slots per scan step for narrow tree heights.
+      block_min: tree heights with more buses than this become one exact-width block.
+
+    Raises:
+      UnsupportedElementError: naming an element the surrogate cannot represent.
+    """
+    case = engine.case
+    engine._restore_fixed()  # devices outside the case at their compiled settings
+    fa = extract(
+        engine.dss,
+        loads=engine.loads,
+        pvs=engine.pvs,
+        regulators=tuple((g.transformers, g.winding) for g in case.regulators),
+        capacitor_units=tuple(u.capacitors for u in case.capacitors),
+        label=f"case {case.name!r}",
+    )
+    s0 = engine.default_scenario()
+    return from_arrays(
+        fa,
+        nodes=engine.nodes,
+        n_pvs=len(engine.pvs),
+        n_groups=len(case.regulators),
+        tap_ratio0=np.asarray(case.taps.ratio(np.asarray(s0.taps)), dtype=float),
+        cap_on0=np.asarray(s0.caps, dtype=float),
+        name=case.name,
+        dtype=dtype,
+        width=width,
+        block_min=block_min,
+    )

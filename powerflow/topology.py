@@ -1,0 +1,270 @@
+"""Radial topology: the feeder as a tree of buses, each branch a two-port, regulators as ideal
+transformers.
+
+The tree is rooted at the voltage source's bus. Every other bus ``d`` hangs off its parent
+``u`` through one branch (parallel elements merged), described by its admittance blocks
+``[[Yuu, Yud], [Ydu, Ydd]]``. Fixed shunts at ``d`` are folded into ``Ydd`` so the sweep never
+iterates on them. The branch acts in the sweep as the two-port
+
+* forward  ``V_d = A V_u + B J_d`` with ``A = -Ydd^-1 Ydu``, ``B = -Ydd^-1``,
+* backward ``I_u = C J_d + D V_u`` with ``C = -Yud Ydd^-1``, ``D = Yuu - Yud Ydd^-1 Ydu``,
+
+where ``J_d`` is the current bus ``d`` delivers to everything below it and ``I_u`` the current
+the branch draws from ``u``. This form exists whenever ``Ydd`` is invertible on the bus's nodes
+(delta-wye units, the 1-to-2-node centre-tap transformers), unlike the Kersting form that needs
+``Ydu^-1``.
+
+A regulator branch ``Y(t) = Y0 + Y1/t + Y2/t^2`` (tap ``t`` on the winding at ``d``) is split
+exactly into a tap-independent branch ``u -> m`` with ``[[Y0uu, Y1ud], [Y1du, Y2dd]]``, an ideal
+transformer ``m -> d`` (``V_d = t V_m``, ``I_m = t I_d``) and the shunt ``Y0dd`` at ``d`` (ppm
+and magnetising terms, applied as a lagged injection). A tap on the winding at ``u`` mirrors it
+(``V_m = V_u / t``). So taps never change a two-port: the sweep only scales by ``t``.
+
+Everything here is host-side numpy, computed once per network.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from powerflow.extract import FeederArrays, UnsupportedElementError
+
+__all__ = ["Tree", "build_tree", "two_port"]
+
+_STRUCT_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Tree:
+    """A radial feeder as a rooted tree (host side); regulators add one virtual bus each.
+
+    Buses ``0..nbus-1`` are the feeder's, ``nbus..`` the regulators' virtual buses.
+
+    Attributes:
+      root: the source bus.
+      parent: [nb] parent bus (``-1`` at the root).
+      slots: [nb, 3] bool, which of nodes 1..3 each bus has.
+      y: [nb, 6, 6] complex oriented branch admittance into each bus (parent slots first);
+        zeros at the root and for ideal-transformer edges.
+      ideal: [nb, 3] int, for an ideal-transformer edge into the bus the regulator group per
+        slot (``-1``: none); ``-2`` everywhere for ordinary branches.
+      ideal_inverse: [nb] bool, the edge scales by ``1/t`` (tap on the parent side).
+      lag_y: [nb, 3, 3] complex regulator shunts (ppm, magnetising) at each bus, outside the
+        branches (the feeder's fixed shunts are in ``FeederArrays.shunt``).
+      root_y: [3, 3] source admittance plus the root's fixed shunts.
+      elements: per bus, the element names of its branch (for messages).
+      names: per bus, its name.
+    """
+
+    root: int
+    parent: np.ndarray
+    slots: np.ndarray
+    y: np.ndarray
+    ideal: np.ndarray
+    ideal_inverse: np.ndarray
+    lag_y: np.ndarray
+    root_y: np.ndarray
+    elements: tuple
+    names: tuple
+
+
+def _orient(y: np.ndarray, flip: bool) -> np.ndarray:
+    if not flip:
+        return y
+    p = np.r_[3:6, 0:3]
+    return y[np.ix_(p, p)]
+
+
+def _split_regulator(y0, terms, name):
+    """Split Y0 + sum(Y1/t + Y2/t^2) into (shared y, side, per-slot groups, lagged shunt)."""
+    scale = max(np.abs(y0).max(), *(max(np.abs(a).max(), np.abs(b).max()) for _, a, b, _ in terms))
+    tol = _STRUCT_RTOL * scale
+    y1 = sum(a for _, a, _, _ in terms)
+    y2 = sum(b for _, _, b, _ in terms)
+    uu, ud, du, dd = np.s_[:3, :3], np.s_[:3, 3:], np.s_[3:, :3], np.s_[3:, 3:]
+    if np.abs(y0[ud]).max() > tol or np.abs(y0[du]).max() > tol:
+        raise UnsupportedElementError(
+            f"{name}: a regulator in parallel with other elements between the same buses"
+        )
+    if np.abs(y1[uu]).max() > tol or np.abs(y1[dd]).max() > tol:
+        raise UnsupportedElementError(f"{name}: tap terms of an unexpected structure")
+    down = np.abs(y2[dd]).max() > tol
+    up = np.abs(y2[uu]).max() > tol
+    if down == up or np.abs(y2[ud]).max() > tol:
+        raise UnsupportedElementError(f"{name}: tap terms of an unexpected structure")
+    side = slice(3, 6) if down else slice(0, 3)
+    groups = np.full(3, -1, dtype=np.int64)
+    for g, _, b, element in terms:
+        for s in range(3):
+            if abs(b[side, side][s, s]) > tol:
+                if groups[s] >= 0:
+                    raise UnsupportedElementError(
+                        f"{element}: two regulators on one phase between the same buses"
+                    )
+                groups[s] = g
+    shared = np.zeros((6, 6), dtype=complex)
+    shared[ud], shared[du] = y1[ud], y1[du]
+    if down:
+        shared[uu], shared[dd] = y0[uu], y2[dd]
+        lag = y0[dd]
+    else:
+        shared[uu], shared[dd] = y2[uu], y0[dd]
+        lag = y0[uu]
+    return shared, down, groups, lag
+
+
+def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
+    """Root the feeder at its source, orient branches away from it, split regulators.
+
+    Raises:
+      UnsupportedElementError: the network is meshed, a bus is not connected to the source, or
+        a regulator branch cannot be split.
+    """
+    nbus = len(fa.bus_names)
+    adj: list[list[tuple[int, int]]] = [[] for _ in range(nbus)]
+    for k, (a, b, *_rest) in enumerate(fa.branches):
+        adj[a].append((b, k))
+        adj[b].append((a, k))
+    parent = np.full(nbus, -1, dtype=np.int64)
+    seen = np.zeros(nbus, dtype=bool)
+    via = np.full(nbus, -1, dtype=np.int64)
+    root = fa.source_bus
+    seen[root] = True
+    queue = deque([root])
+    while queue:
+        u = queue.popleft()
+        for d, k in adj[u]:
+            if k == via[u]:
+                continue
+            if seen[d]:
+                names = ", ".join(fa.branches[k][4])
+                raise UnsupportedElementError(
+                    f"{label}: {names} closes a loop between buses {fa.bus_names[u]!r} and "
+                    f"{fa.bus_names[d]!r}; the sweep solver needs a radial feeder"
+                )
+            parent[d], via[d], seen[d] = u, k, True
+            queue.append(d)
+    dead = [fa.bus_names[b] for b in range(nbus) if not seen[b] and fa.bus_slots[b].any()]
+    if dead:
+        raise UnsupportedElementError(
+            f"{label}: buses not connected to the source: {', '.join(dead[:5])}"
+            + (f" and {len(dead) - 5} more" if len(dead) > 5 else "")
+        )
+
+    parents, slots, ys, ideal, inverse, lag = [], [], [], [], [], []
+    elements, names = [], []
+    extra = []  # virtual buses
+    for d in range(nbus):
+        parents.append(parent[d])
+        slots.append(fa.bus_slots[d])
+        names.append(fa.bus_names[d])
+        lag.append(np.zeros((3, 3), complex))
+        ideal.append(np.full(3, -2, dtype=np.int64))
+        inverse.append(False)
+        k = via[d]
+        if k < 0:
+            ys.append(np.zeros((6, 6), complex))
+            elements.append(())
+            continue
+        a, _b, yk, tk, elem = fa.branches[k]
+        flip = a != parent[d]
+        y = _orient(yk, flip)
+        elements.append(elem)
+        if not tk:
+            ys.append(y)
+            continue
+        terms = [(t.group, _orient(t.y1, flip), _orient(t.y2, flip), t.element) for t in tk]
+        shared, down, groups, lag_y = _split_regulator(y, terms, ", ".join(elem))
+        m = nbus + len(extra)
+        if down and np.any(fa.bus_slots[d] & (groups < 0)):
+            raise UnsupportedElementError(
+                f"{', '.join(elem)}: bus {fa.bus_names[d]!r} has nodes no regulator feeds"
+            )
+        if down:  # u -> m shared, m -> d ideal (V_d = t V_m)
+            extra.append(
+                dict(
+                    parent=parent[d],
+                    slots=groups >= 0,
+                    y=shared,
+                    name=f"{fa.bus_names[d]}~reg",
+                    elements=elem,
+                )
+            )
+            parents[d] = m
+            ys.append(np.zeros((6, 6), complex))
+            ideal[d] = groups
+            lag[d] = lag_y
+        else:  # u -> m ideal (V_m = V_u / t), m -> d shared
+            extra.append(
+                dict(
+                    parent=parent[d],
+                    slots=groups >= 0,
+                    y=None,
+                    groups=groups,
+                    name=f"{fa.bus_names[d]}~reg",
+                    elements=elem,
+                    lag=lag_y,
+                )
+            )
+            parents[d] = m
+            ys.append(shared)
+    for e in extra:
+        parents.append(e["parent"])
+        slots.append(e["slots"])
+        names.append(e["name"])
+        elements.append(e["elements"])
+        if e["y"] is not None:
+            ys.append(e["y"])
+            ideal.append(np.full(3, -2, dtype=np.int64))
+            inverse.append(False)
+            lag.append(np.zeros((3, 3), complex))
+        else:
+            ys.append(np.zeros((6, 6), complex))
+            ideal.append(e["groups"])
+            inverse.append(True)
+            lag.append(np.zeros((3, 3), complex))
+            # the shunt sits at the parent (tapped side): a lagged injection there
+            lag[e["parent"]] = lag[e["parent"]] + e["lag"]
+    return Tree(
+        root=root,
+        parent=np.asarray(parents, dtype=np.int64),
+        slots=np.asarray(slots, dtype=bool),
+        y=np.asarray(ys),
+        ideal=np.asarray(ideal, dtype=np.int64),
+        ideal_inverse=np.asarray(inverse, dtype=bool),
+        lag_y=np.asarray(lag),
+        root_y=fa.source_y + fa.shunt[root],
+        elements=tuple(elements),
+        names=tuple(names),
+    )
+
+
+def two_port(y: np.ndarray, slots_d: np.ndarray, name: str = "branch"):
+    """``(A, B, C, D)`` [3, 3] each of one oriented branch admittance ``y`` [6, 6].
+
+    ``slots_d`` [3] marks the downstream bus's nodes; absent slots get zero rows/columns.
+
+    Raises:
+      UnsupportedElementError: ``Ydd`` is singular on the downstream nodes (a node the branch
+        does not determine, e.g. a floating winding with no reference).
+    """
+    yuu, yud, ydu, ydd = y[:3, :3], y[:3, 3:], y[3:, :3], y[3:, 3:]
+    s = np.flatnonzero(slots_d)
+    inv = np.zeros((3, 3), dtype=complex)
+    if s.size:
+        sub = ydd[np.ix_(s, s)]
+        cond = np.linalg.cond(sub)
+        if not np.isfinite(cond) or cond > 1e13:
+            raise UnsupportedElementError(
+                f"{name}: the branch does not determine every node of its downstream bus "
+                f"(condition number of Ydd {cond:.2g})"
+            )
+        inv[np.ix_(s, s)] = np.linalg.inv(sub)
+    a = -inv @ ydu
+    b = -inv
+    c = -yud @ inv
+    d = yuu + yud @ a
+    return a, b, c, d
