@@ -19,7 +19,28 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-__all__ = ["AndersonState", "anderson_init", "anderson_step"]
+__all__ = ["AndersonState", "anderson_init", "anderson_step", "spd_solve"]
+
+
+def spd_solve(a, b):
+    """Solve ``a x = b`` for symmetric positive definite ``a`` [m, m, B], ``b`` [m, B].
+
+    Unrolled Cholesky over the small leading axes, vectorised over the batch: a LAPACK call
+    per scenario would cost more than the whole mixing step.
+    """
+    m = a.shape[0]
+    low = [[None] * m for _ in range(m)]
+    for i in range(m):
+        for k in range(i + 1):
+            acc = a[i, k] - sum(low[i][p] * low[k][p] for p in range(k))
+            low[i][k] = jnp.sqrt(acc) if i == k else acc / low[k][k]
+    y = []
+    for i in range(m):
+        y.append((b[i] - sum(low[i][p] * y[p] for p in range(i))) / low[i][i])
+    x = [None] * m
+    for i in reversed(range(m)):
+        x[i] = (y[i] - sum(low[p][i] * x[p] for p in range(i + 1, m))) / low[i][i]
+    return jnp.stack(x)
 
 
 class AndersonState(NamedTuple):
@@ -27,7 +48,7 @@ class AndersonState(NamedTuple):
 
     Attributes:
       df, dg: [m, K, B] complex ring buffers of residual and image differences.
-      gram: [m, m, B] complex ``dF^H W^2 dF``.
+      gram: [m, m, B] real ``Re(dF^H W^2 dF)``.
       f_prev, g_prev: [K, B] last residual and image.
       count: number of steps taken (scalar int).
     """
@@ -47,11 +68,17 @@ def anderson_init(x, memory: int) -> AndersonState:
     return AndersonState(
         df=z,
         dg=z,
-        gram=jnp.zeros((m, m, x.shape[-1]), x.dtype),
+        gram=jnp.zeros((m, m, x.shape[-1]), jnp.real(x).dtype),
         f_prev=jnp.zeros_like(x),
         g_prev=jnp.zeros_like(x),
         count=jnp.zeros((), jnp.int32),
     )
+
+
+def _dot(a, b, w2):
+    """Re <a, b>_W over the state axis: [K, B] x [K, B] -> [B] (real part only: the
+    mixing coefficients are real)."""
+    return jnp.sum((jnp.real(a) * jnp.real(b) + jnp.imag(a) * jnp.imag(b)) * w2, axis=0)
 
 
 def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float = 1e-10):
@@ -66,29 +93,25 @@ def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float
     k = state.count
     slot = (k - 1) % m
     w2 = weight * weight
-    # At k = 0 the slot written is not yet valid (n_valid = 0), so no branch is needed.
-    df = state.df.at[slot].set(f - state.f_prev)
+    df_new = f - state.f_prev
+    # Inner products against the *old* ring (plus the new column itself), so no reduction
+    # reads the ring after its update. At k = 0 the slot written is not yet valid.
+    old_col = jnp.stack([_dot(state.df[i], df_new, w2) for i in range(m)])  # [m, B]
+    old_rhs = jnp.stack([_dot(state.df[i], f, w2) for i in range(m)])
+    is_slot = (jnp.arange(m) == slot)[:, None]
+    col = jnp.where(is_slot, _dot(df_new, df_new, w2)[None], old_col)
+    rhs = jnp.where(is_slot, _dot(df_new, f, w2)[None], old_rhs)
+    df = state.df.at[slot].set(df_new)
     dg = state.dg.at[slot].set(g - state.g_prev)
-    # one new row/column of the Gram matrix: <dF_i, dF_slot>
-    col = jnp.sum(jnp.conj(df) * (w2 * df[slot])[None], axis=1)  # [m, B]
-    gram = state.gram.at[:, slot].set(col).at[slot, :].set(jnp.conj(col))
+    gram = state.gram.at[:, slot].set(col).at[slot, :].set(col)
     n_valid = jnp.minimum(k, m)
     valid = jnp.arange(m) < n_valid  # ring slots filled so far
-    rhs = jnp.sum(jnp.conj(df) * (w2 * f)[None], axis=1)  # [m, B]
-    # Real coefficients: the sweep is only real-linear in complex voltages (conj, |v|), so a
-    # complex combination of past residuals would not predict the residual of the combination.
-    eye = jnp.eye(m, dtype=x.real.dtype)
-    mask = (valid[:, None] & valid[None, :]).astype(x.real.dtype)
-    diag = jnp.real(jnp.diagonal(gram, axis1=0, axis2=1)) * valid  # [B, m]
+    eye = jnp.eye(m, dtype=gram.dtype)
+    mask = (valid[:, None] & valid[None, :]).astype(gram.dtype)
+    diag = jnp.diagonal(gram, axis1=0, axis2=1) * valid  # [B, m]
     scale = jnp.max(diag, axis=-1)  # [B]
-    a = jnp.real(gram) * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (
-        scale + 1e-300
-    )
-    gamma = jnp.linalg.solve(
-        jnp.moveaxis(a, -1, 0),
-        jnp.moveaxis(jnp.where(valid[:, None], jnp.real(rhs), 0.0), -1, 0)[..., None],
-    )[..., 0]
-    gamma = jnp.moveaxis(gamma, 0, -1)  # [m, B] real
+    a = gram * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (scale + 1e-300)
+    gamma = spd_solve(a, jnp.where(valid[:, None], rhs, 0.0))  # [m, B] real
     # gamma = 0 while the history is empty, so this is g on the first step
-    x_next = g - jnp.sum(dg * gamma[:, None, :], axis=0)
+    x_next = g - sum(gamma[i][None, :] * dg[i] for i in range(m))
     return x_next, AndersonState(df=df, dg=dg, gram=gram, f_prev=f, g_prev=g, count=k + 1)

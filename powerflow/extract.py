@@ -138,7 +138,7 @@ class FeederArrays:
 # --------------------------------------------------------------------------- helpers
 def _yprim(dss) -> np.ndarray:
     y = np.asarray(dss.CktElement.YPrim(), dtype=float)
-    n = int(round(math.sqrt(y.size // 2)))
+    n = round(math.sqrt(y.size // 2))
     return (y[0::2] + 1j * y[1::2]).reshape(n, n)
 
 

@@ -6,9 +6,10 @@ blocks, source, load constants; float64 or float32) and whose static part, the
 :class:`Plan`, fixes the topology: node layout, sweep stages and index tables. One jitted solve
 serves every scenario of a network, and the numeric leaves can be vmapped (perturbed feeders).
 
-Layout (batch-last, one row per node): each bus gets a position ``q`` and keeps its nodes in
-compact slots ``c = 0..p-1`` (its present nodes 1..3 in order); node ``(c, q)`` is row
-``c * NP + q`` of every state array ``[NR, B]``, and row ``3 * NP`` is ground (always zero).
+Layout (batch-last, one row per node): each bus keeps its nodes in compact slots
+``c = 0..p-1`` (its present nodes 1..3 in order), each node is one row of every state array
+``[NR, B]``, and the last row is ground (always zero). Every sweep step owns a contiguous
+range of rows, so it reads and writes its state with one slice each.
 
 Sweep plan: buses are grouped by *height* (longest distance to a leaf below them), so the
 backward sweep runs height 0, 1, ... and the forward sweep the reverse, and all leaves are one
@@ -26,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from powerflow.dense import DensePlan, build_dense
 from powerflow.extract import FeederArrays, UnsupportedElementError, extract
 from powerflow.topology import Tree, build_tree, two_port
 
@@ -45,8 +47,8 @@ __all__ = [
 class Block:
     """One sweep step with exact node counts: ``width`` buses of class ``(pu, pd)``.
 
-    ``start`` is the first bus position; ``up_rows`` [pu, width] the parent rows each branch
-    touches (ground-padded).
+    The step owns rows ``start + c * width + i`` (slot ``c`` of bus ``i``); ``up_rows``
+    [pu, width] are the parent rows each branch touches (ground-padded).
     """
 
     pu: int
@@ -60,17 +62,20 @@ class Block:
 class Run:
     """``steps`` sweep steps of a one-node class (``w1`` wide) and a three-node class (``w3``).
 
-    Step ``k`` holds positions ``start1 + k*w1 ...`` and ``start3 + k*w3 ...``; ``up1`` [K, w1],
-    ``up3`` [K, 3, w3] are the parent rows.
+    Step ``k`` owns rows ``start + k * unit + ...`` (``unit = w1 + 3 * w3``): the one-node
+    buses, then slot ``c`` of the three-node buses at ``w1 + c * w3 + i``. ``up`` [K, unit]
+    are the parent rows in the same order.
     """
 
     steps: int
     w1: int
     w3: int
-    start1: int
-    start3: int
-    up1: np.ndarray
-    up3: np.ndarray
+    start: int
+    up: np.ndarray
+
+    @property
+    def unit(self) -> int:
+        return self.w1 + 3 * self.w3
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,11 +98,12 @@ class Plan:
 
     Attributes:
       name: the circuit's name.
-      np_: bus positions; rows are ``NR = 3 * np_ + 1``, ground row ``3 * np_``.
+      n_rows: rows of every state array ``NR``; the last one is ground.
       stages: backward-sweep order of :class:`Block`, :class:`Run`, :class:`IdealStage`.
       root_rows: [3] the root's rows (ground-padded).
       k_rows: [K] rows of the nodes loads and generators connect to.
       row_a, row_b: [R] per injection row, index into ``k_rows`` (``K``: ground).
+      inj_a, inj_b: [R] the same nodes as state rows.
       lag_rows: [n, 3] rows of lagged shunts (capacitors, regulator ppm).
       lag_unit: [n] capacitor unit of each lagged shunt, ``-1`` for fixed.
       shunt_rows: [s, 3] rows of shunt elements (OpenDSS leaves them out of circuit losses).
@@ -107,15 +113,18 @@ class Plan:
       recovery: per eliminated node ``(position, rows [m], coef [m])``.
       n_loads, n_pvs, n_groups, n_caps: input sizes L, G, R, C.
       nodes: output node names.
+      dense: the dense kernel's plan (:mod:`powerflow.dense`), ``None`` for large feeders.
     """
 
     name: str
-    np_: int
+    n_rows: int
     stages: tuple
     root_rows: np.ndarray
     k_rows: np.ndarray
     row_a: np.ndarray
     row_b: np.ndarray
+    inj_a: np.ndarray
+    inj_b: np.ndarray
     lag_rows: np.ndarray
     lag_unit: np.ndarray
     shunt_rows: np.ndarray
@@ -128,14 +137,11 @@ class Plan:
     n_groups: int
     n_caps: int
     nodes: tuple = field(default=())
-
-    @property
-    def n_rows(self) -> int:
-        return 3 * self.np_ + 1
+    dense: DensePlan | None = None
 
     @property
     def ground(self) -> int:
-        return 3 * self.np_
+        return self.n_rows - 1
 
 
 @struct.dataclass
@@ -146,6 +152,7 @@ class Network:
       stage_params: per stage, its two-port blocks ``(A, B, C)`` (blocks: A [pd, pu, W],
         B [pd, pd, W], C [pu, pd, W]; runs: ``(A1, B1, C1)`` [K, w1] and ``(A3, B3, C3)``
         [K, 3, 3, w3]); ``()`` for ideal stages.
+      dense_params: per dense region ``(Z, H, K, W)`` (see :mod:`powerflow.dense`).
       root_e, root_z: [3] Thevenin EMF (V) and [3, 3] impedance (ohm) at the root (source and
         the root's fixed shunts together).
       src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone, for its power.
@@ -163,6 +170,7 @@ class Network:
 
     plan: Plan = struct.field(pytree_node=False)
     stage_params: tuple
+    dense_params: tuple
     root_e: jnp.ndarray
     root_z: jnp.ndarray
     src_e: jnp.ndarray
@@ -344,6 +352,7 @@ def from_arrays(
     dtype=jnp.float64,
     width: int = 16,
     block_min: int = 48,
+    dense_max: int = 512,
 ) -> Network:
     """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
     tree = build_tree(fa, label=name)
@@ -353,37 +362,39 @@ def from_arrays(
     ports, lag_norton, root_y = _fold(tree, shunt)
     stages, slots, _h = _plan_stages(tree, ports, width=width, block_min=block_min)
 
-    # positions: root first, then stage by stage (backward order), padding included
-    pos = np.full(n, -1, dtype=np.int64)
-    pos[tree.root] = 0
-    nxt = 1
+    # rows: root first, then stage by stage (backward order); every sweep step owns one
+    # contiguous range of rows so that it reads and writes its state with single slices
+    rows_of: dict[int, list[int]] = {tree.root: [0, 1, 2]}
+    nxt = 3
     laid = []
     for kind, content in stages:
         if kind == "block":
+            w, pd = len(content), content[0].pd
             for i, bus in enumerate(content):
-                pos[bus.index] = nxt + i
+                rows_of[bus.index] = [nxt + c * w + i for c in range(pd)]
             laid.append((kind, content, nxt))
-            nxt += len(content)
+            nxt += pd * w
         elif kind == "ideal":
-            for i, b in enumerate(content):
-                pos[b] = nxt + i
-            laid.append((kind, content, nxt))
-            nxt += len(content)
+            for b in content:
+                rows_of[b] = [nxt + c for c in range(len(slots[b]))]
+                nxt += len(slots[b])
+            laid.append((kind, content, None))
         else:
             steps, w1, w3 = _run_layout(content, width)
-            s1, s3 = nxt, nxt + len(steps) * w1
+            unit = w1 + 3 * w3
             for k, (ones, many) in enumerate(steps):
+                base = nxt + k * unit
                 for i, bus in enumerate(ones):
-                    pos[bus.index] = s1 + k * w1 + i
+                    rows_of[bus.index] = [base + i]
                 for i, bus in enumerate(many):
-                    pos[bus.index] = s3 + k * w3 + i
-            laid.append((kind, (steps, w1, w3), (s1, s3)))
-            nxt = s3 + len(steps) * w3
-    np_ = nxt + 1  # one spare position keeps padding rows apart from ground
-    ground = 3 * np_
+                    rows_of[bus.index] = [base + w1 + c * w3 + i for c in range(bus.pd)]
+            laid.append((kind, (steps, w1, w3), nxt))
+            nxt += len(steps) * unit
+    ground = nxt
+    n_rows = nxt + 1
 
     def row(b: int, c: int) -> int:
-        return c * np_ + pos[b]
+        return rows_of[b][c]
 
     cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
 
@@ -427,7 +438,6 @@ def from_arrays(
             params.append(())
         else:
             steps, w1, w3 = content
-            s1, s3 = start
             k = len(steps)
             up1 = np.full((k, max(w1, 1)), ground, dtype=np.int64)
             up3 = np.full((k, 3, max(w3, 1)), ground, dtype=np.int64)
@@ -447,7 +457,8 @@ def from_arrays(
                     m3[1][i, : bus.pd, : bus.pd, j] = pb
                     m3[2][i, : bus.pu, : bus.pd, j] = pc
                     m3[3][i, : bus.pu, : bus.pu, j] = pdm
-            plan_stages.append(Run(steps=k, w1=w1, w3=w3, start1=s1, start3=s3, up1=up1, up3=up3))
+            up_all = np.concatenate([up1[:, :w1], up3[:, :, :w3].reshape(k, 3 * w3)], axis=1)
+            plan_stages.append(Run(steps=k, w1=w1, w3=w3, start=start, up=up_all))
             params.append(
                 (
                     tuple(jnp.asarray(m, dtype=cdt) for m in m1[:3]),
@@ -524,11 +535,11 @@ def from_arrays(
             lists[1].append(np.zeros((3, 3)))
             lists[2].append(-1)
 
-    base = np.ones(3 * np_ + 1)
+    base = np.ones(n_rows)
     real_rows = []
     kv_bus = np.r_[fa.bus_kv, np.zeros(n - nbus_f)]
     for b in range(n):
-        if pos[b] < 0:
+        if b not in rows_of:
             continue
         for c in range(len(slots[b])):
             base[row(b, c)] = kv_bus[b] * 1e3 if kv_bus[b] > 0 else 1.0
@@ -542,14 +553,46 @@ def from_arrays(
         (pos_, np.asarray([frow(x) for x in src]), coef) for pos_, src, coef in fa.recovery
     )
 
+    # dense kernel for small feeders (see powerflow.dense)
+    dense_plan, dense_params = None, ()
+    row_node = {r: (b, c) for b, rr in rows_of.items() for c, r in enumerate(rr)}
+    o_set = {row_node[r] for r in k_rows}
+    for r in np.asarray(lag_rows).reshape(-1):
+        if r != ground:
+            o_set.add(row_node[int(r)])
+    ideal_edges = []
+    for st in plan_stages:
+        if isinstance(st, IdealStage):
+            for r in st.parent:
+                o_set.add(row_node[int(r)])
+    for b in range(n):
+        if tree.ideal[b][0] != -2:
+            ideal_edges.append((b, tree.ideal[b], bool(tree.ideal_inverse[b])))
+    if dense_max and len(o_set) <= dense_max:
+        o_nodes, regions, dense_params = build_dense(
+            tree, ports, slots, rows_of, root_y, e_full, o_set, ideal_edges, dtype
+        )
+        o_index = {row_of: i for i, row_of in enumerate(rows_of[b][c] for b, c in o_nodes)}
+        n_o = len(o_nodes)
+        to_o = lambda r: o_index.get(int(r), n_o)  # noqa: E731
+        dense_plan = DensePlan(
+            o_rows=np.asarray([rows_of[b][c] for b, c in o_nodes], dtype=np.int64),
+            regions=regions,
+            row_a=np.asarray([to_o(r) for r in ra], dtype=np.int64),
+            row_b=np.asarray([to_o(r) for r in rb], dtype=np.int64),
+            lag_o=np.vectorize(to_o)(np.asarray(lag_rows, dtype=np.int64)),
+        )
+
     plan = Plan(
         name=name,
-        np_=np_,
+        n_rows=n_rows,
         stages=tuple(plan_stages),
         root_rows=root_rows,
         k_rows=k_rows,
         row_a=row_a,
         row_b=row_b,
+        inj_a=np.asarray(ra, dtype=np.int64),
+        inj_b=np.asarray(rb, dtype=np.int64),
         lag_rows=np.asarray(lag_rows, dtype=np.int64),
         lag_unit=np.asarray(lag_unit, dtype=np.int64),
         shunt_rows=np.asarray(sh_rows, dtype=np.int64),
@@ -562,11 +605,13 @@ def from_arrays(
         n_groups=n_groups,
         n_caps=int(fa.cap_delta.shape[0]),
         nodes=tuple(nodes),
+        dense=dense_plan,
     )
     f = jnp.dtype(dtype)
     return Network(
         plan=plan,
         stage_params=tuple(params),
+        dense_params=dense_params,
         root_e=jnp.asarray(er, dtype=cdt),
         root_z=jnp.asarray(zr, dtype=cdt),
         src_e=jnp.asarray(src_e, dtype=cdt),
@@ -590,7 +635,9 @@ def from_arrays(
     )
 
 
-def from_opendss(engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48) -> Network:
+def from_opendss(
+    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 512
+) -> Network:
     """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
 
     The case fixes the input order: loads as ``engine.loads``, PV units as ``engine.pvs``,
@@ -602,6 +649,8 @@ def from_opendss(engine, *, dtype=jnp.float64, width: int = 16, block_min: int =
       dtype: float64 (default) or float32 for the numeric leaves and the solve.
       width: bus slots per scan step for narrow tree heights.
       block_min: tree heights with more buses than this become one exact-width block.
+      dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when the
+        iteration needs at most this many nodes (0: never).
 
     Raises:
       UnsupportedElementError: naming an element the surrogate cannot represent.
@@ -628,4 +677,5 @@ def from_opendss(engine, *, dtype=jnp.float64, width: int = 16, block_min: int =
         dtype=dtype,
         width=width,
         block_min=block_min,
+        dense_max=dense_max,
     )

@@ -3,17 +3,19 @@
 :func:`solve` is written for one scenario and meant to be :func:`jax.vmap`-ed at the call site;
 under ``vmap`` (over injections and controls) it switches to a kernel that carries the batch as
 the last, contiguous axis of every array (``custom_vmap``), which is what makes large batches
-fast on a CPU. :func:`solve_batch` calls that kernel directly on leading-batch inputs.
-Gradients come from implicit differentiation of the converged fixed point (:mod:`.implicit`).
+fast on a CPU. :func:`solve_batch` is that, for leading-batch inputs. Gradients come from
+implicit differentiation of the converged fixed point (:mod:`powerflow.implicit`).
 
-Iteration (one *sweep* per iteration): load and generator currents from the voltages ``x`` at
-the nodes they connect to (:mod:`.loads`), lagged shunt currents (switched capacitors, and
-the admittance of the subtree behind each regulator, which scales with the tap) from the
-previous voltages, backward and forward sweep (:mod:`.sweep`), then Anderson mixing of ``x``
-(:mod:`.anderson`). Starting from zero voltages, the first iteration is the no-load sweep. A scenario has converged when
-``max |dV| / Vbase <= tol`` over every node between two iterations (OpenDSS's test); it is then
-frozen while the rest of the batch goes on. Non-convergence is reported in
-``converged``/``residual``, never raised.
+Iteration: load and generator currents from the voltages ``x`` of the nodes they connect to
+(:mod:`powerflow.loads`); lagged shunt currents (switched capacitors, and the admittance of the
+subtree behind each regulator, which scales with the tap) from the previous voltages; the
+linear network solved exactly, by a backward/forward sweep (:mod:`powerflow.sweep`) or, on
+small feeders, by dense region matrices (:mod:`powerflow.dense`); then Anderson mixing of ``x``
+(:mod:`powerflow.anderson`). Starting from zero voltages, the first iteration is the no-load
+solution. A scenario has converged when ``max |dV| / Vbase <= tol`` between two iterations
+(OpenDSS's test) at the nodes the iteration depends on, which fixes all others; it goes on
+iterating with the rest of the batch (each further step moves it by less than ``tol``).
+Non-convergence is reported in ``converged`` and ``residual``, never raised.
 """
 
 from __future__ import annotations
@@ -103,11 +105,14 @@ class SolverOptions(NamedTuple):
       tol: convergence tolerance on ``max |dV| / Vbase`` per iteration (pu).
       max_iter: iteration limit.
       memory: Anderson memory (0: plain sweeps).
+      method: ``"auto"`` (the dense kernel where the network has one, else the sweep),
+        ``"dense"`` or ``"sweep"``.
     """
 
     tol: float = 1e-10
     max_iter: int = 100
     memory: int = 3
+    method: str = "auto"
 
 
 def default_controls(net: Network) -> Controls:
@@ -142,9 +147,9 @@ def _row_powers(net: Network, inj: Injections):
 
 
 def _row_voltages(net: Network, x):
-    """[R, B] voltage across each injection row from the injection-node voltages ``x`` [K, B]."""
-    xg = jnp.concatenate([x, jnp.zeros_like(x[:1])], axis=0)
-    return xg[net.plan.row_a] - xg[net.plan.row_b]
+    """[R, B] voltage across each injection row from the injection-node voltages ``x``
+    [K + 1, B] (last row ground)."""
+    return x[net.plan.row_a] - x[net.plan.row_b]
 
 
 def _row_currents(net: Network, v_rows, p, q):
@@ -162,46 +167,134 @@ def _row_currents(net: Network, v_rows, p, q):
     )
 
 
-def _injected(net: Network, i_rows, v_prev, cap_on):
-    """[NR, B] currents drawn at every node before the sweep: loads, generators, lag shunts."""
+def _injected(net: Network, i_rows, lag_v, cap_on):
+    """[NR, B] current sources at every node before the sweep: the loads and generators'
+    draw, and the lagged shunts' currents from their voltages ``lag_v`` [n, 3, B]."""
     plan = net.plan
     b = i_rows.shape[-1]
-    k = plan.k_rows.size
-    ik = jnp.zeros((k + 1, b), i_rows.dtype)
-    ik = ik.at[plan.row_a].add(i_rows).at[plan.row_b].add(-i_rows)
-    j = jnp.zeros((plan.n_rows, b), i_rows.dtype).at[plan.k_rows].add(ik[:k])
-    rows = plan.lag_rows.reshape(-1)
-    vl = v_prev[rows].reshape(-1, 3, b)
-    il = jnp.sum(net.lag_y[:, :, :, None] * vl[:, None, :, :], axis=2)  # [n, 3, B]
-    unit = jnp.asarray(np.maximum(plan.lag_unit, 0))
+    j = jnp.zeros((plan.n_rows, b), i_rows.dtype)
+    j = j.at[plan.inj_a].add(i_rows).at[plan.inj_b].add(-i_rows)
+    il = sum(net.lag_y[:, :, k, None] * lag_v[:, k][:, None, :] for k in range(3))  # [n, 3, B]
+    unit = np.maximum(plan.lag_unit, 0)
     scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0)
-    return j.at[rows].add((il * scale[:, None, :]).reshape(-1, b))
+    return j.at[plan.lag_rows.reshape(-1)].add((il * scale[:, None, :]).reshape(-1, b))
 
 
-def _sweep(net: Network, j, ratio):
-    """Backward sweep, root, forward sweep: the new voltages [NR, B]."""
+def _sweep(net: Network, j, v, ratio):
+    """Backward sweep, root, forward sweep: the new voltages [NR, B], written over ``v``
+    (every node row is set; the buffer is reused so no iteration clears a state array)."""
     plan = net.plan
     j = sweep.backward(net, j, ratio)
-    vr = net.root_e[:, None] - jnp.einsum("ij,jb->ib", net.root_z, j[plan.root_rows])
-    v = jnp.zeros_like(j).at[plan.root_rows].set(vr)
+    vr = net.root_e[:, None] - sum(net.root_z[:, k, None] * j[plan.root_rows[k]] for k in range(3))
+    v = v.at[plan.root_rows].set(vr)  # padded entries point at ground and set it to zero
     return sweep.forward(net, j, v, ratio)
+
+
+def _iterate(step, x0, wk, opts: SolverOptions):
+    """Fixed point ``x = step(x)`` with Anderson mixing, per scenario; ``x0`` [K, B]."""
+    b = x0.shape[-1]
+    state = (
+        jnp.zeros((), jnp.int32),
+        x0,
+        anderson_init(x0, opts.memory),
+        jnp.zeros((b,), bool),
+        jnp.zeros((b,), jnp.int32),
+        jnp.full((b,), jnp.inf, wk.dtype),
+    )
+
+    def cond(s):
+        it, _x, _a, conv, _n, _r = s
+        return (it < opts.max_iter) & ~jnp.all(conv)
+
+    def body(s):
+        it, x, astate, conv, iters, res = s
+        g, err = step(x)
+        x_next, astate = anderson_step(astate, x, g, wk, opts.memory)
+        iters = jnp.where(conv, iters, it + 1)
+        res = jnp.where(conv, res, err)
+        return it + 1, x_next, astate, conv | (err <= opts.tol), iters, res
+
+    _it, x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
+    return x, iters, conv, res
+
+
+def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, opts: SolverOptions):
+    """Batch-last solve with the dense region matrices (small feeders, see :mod:`.dense`)."""
+    plan, dp = net.plan, net.plan.dense
+    cdt = net.root_e.dtype
+    b = inj.load_kw.shape[-1]
+    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)
+    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), net.dtype)
+    p, q = _row_powers(net, inj)
+    n_o = dp.o_rows.size
+    wk = (1.0 / jnp.concatenate([net.base[dp.o_rows], jnp.ones((1,), net.dtype)]))[:, None]
+    unit = np.maximum(plan.lag_unit, 0)
+    lag_scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0)
+    lag_o = dp.lag_o.reshape(-1)
+    regions = list(zip(dp.regions, net.dense_params, strict=True))
+    scales = []
+    for reg, _ in regions:
+        t = ratio[reg.group]
+        scales.append(jnp.where(jnp.asarray(reg.inverse)[:, None], 1.0 / t, t))
+
+    def step(x):
+        i_rows = _row_currents(net, x[dp.row_a] - x[dp.row_b], p, q)
+        src = jnp.zeros((n_o + 1, b), cdt).at[dp.row_a].add(i_rows).at[dp.row_b].add(-i_rows)
+        vl = x[lag_o].reshape(-1, 3, b)
+        il = sum(net.lag_y[:, :, k, None] * vl[:, k][:, None, :] for k in range(3))
+        src = src.at[lag_o].add((il * lag_scale[:, None, :]).reshape(-1, b))
+        # bottom-up: each region's draw at its top, scaled by the tap into its parent
+        for (reg, (_z, _h, kmat, _w)), sc in zip(regions, scales, strict=True):
+            s_r = src[reg.o[0] : reg.o[-1] + 1] if reg.o.size else src[:0]
+            if not reg.root and reg.o.size:
+                e = kmat @ s_r
+                ok = np.flatnonzero(reg.valid)
+                src = src.at[reg.parent_o[ok]].add(sc[ok] * e[ok])
+        # top-down: each region from its top voltage (the tap times its parent node)
+        v = jnp.zeros((n_o + 1, b), cdt)
+        for (reg, (z, h, _k, w)), sc in list(zip(regions, scales, strict=True))[::-1]:
+            if not reg.o.size:
+                continue
+            s_r = src[reg.o[0] : reg.o[-1] + 1]
+            out = z @ s_r + w[:, None]
+            if not reg.root:
+                ok = np.flatnonzero(reg.valid)
+                vt = sc[ok] * v[reg.parent_o[ok]]
+                out = out + h[:, ok] @ vt
+            v = jax.lax.dynamic_update_slice_in_dim(v, out, int(reg.o[0]), 0)
+        err = jnp.max(jnp.abs(v - x) * wk, axis=0)
+        return v, err
+
+    x0 = jnp.zeros((n_o + 1, b), cdt)
+    x, iters, conv, res = _iterate(step, x0, wk, opts)
+    # voltages of every node: one sweep with the converged injections
+    i_rows = _row_currents(net, x[dp.row_a] - x[dp.row_b], p, q)
+    lag_v = x[lag_o].reshape(-1, 3, b)
+    j = _injected(net, i_rows, lag_v, cap_on)
+    v_full = _sweep(net, j, jnp.zeros((plan.n_rows, b), cdt), ratio)
+    return v_full, iters, conv, res
 
 
 def _kernel(net: Network, inj: Injections, ctrl: Controls, opts: SolverOptions):
     """Batch-last solve. ``inj``/``ctrl`` leaves [*, B]; returns V [NR, B] and stats [B]."""
+    if opts.method != "sweep" and net.plan.dense is not None:
+        return _dense_kernel(net, inj, ctrl, opts)
+    if opts.method == "dense":
+        raise ValueError(f"network {net.plan.name!r} has no dense kernel (dense_max too small)")
     plan = net.plan
     cdt = net.root_e.dtype
     b = inj.load_kw.shape[-1]
     ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)
     cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), net.dtype)
     p, q = _row_powers(net, inj)
-    wk = (1.0 / net.base[plan.k_rows])[:, None]
-    inv_base = (1.0 / net.base[plan.real_rows])[:, None]
-    real_rows = jnp.asarray(plan.real_rows)
+    k_rows = np.r_[plan.k_rows, plan.ground]
+    wk = (1.0 / net.base[k_rows])[:, None]
+    lag_rows = plan.lag_rows.reshape(-1)
+    wl = (1.0 / net.base[lag_rows])[:, None]
 
     # Zero voltages draw no load current, so the first iteration is the no-load sweep.
     v0 = jnp.zeros((plan.n_rows, b), cdt)
-    x0 = jnp.zeros((plan.k_rows.size, b), cdt)
+    x0 = jnp.zeros((k_rows.size, b), cdt)
     state = (
         jnp.zeros((), jnp.int32),
         v0,
@@ -218,21 +311,24 @@ def _kernel(net: Network, inj: Injections, ctrl: Controls, opts: SolverOptions):
 
     def body(s):
         it, v, x, astate, conv, iters, res = s
+        lag_v = v[lag_rows]
         i_rows = _row_currents(net, _row_voltages(net, x), p, q)
-        j = _injected(net, i_rows, v, cap_on)
-        v_new = _sweep(net, j, ratio)
-        g = v_new[plan.k_rows]
-        err_k = jnp.max(jnp.abs(g - x) * wk, axis=0)
-        err_v = jnp.max(jnp.abs(v_new[real_rows] - v[real_rows]) * inv_base, axis=0)
-        err = jnp.maximum(err_k, err_v)
+        j = _injected(net, i_rows, lag_v.reshape(-1, 3, b), cap_on)
+        v = _sweep(net, j, v, ratio)
+        g = v[k_rows]
+        # The sweep solves the linear network exactly, so every voltage is a linear function
+        # of the injection-node voltages and the lagged ones: when those stop moving
+        # (OpenDSS's max |dV|/Vbase test), all do.
+        err = jnp.maximum(
+            jnp.max(jnp.abs(g - x) * wk, axis=0),
+            jnp.max(jnp.abs(v[lag_rows] - lag_v) * wl, axis=0),
+        )
         x_next, astate = anderson_step(astate, x, g, wk, opts.memory)
-        done = conv | (err <= opts.tol)
-        keep = conv[None, :]
-        v = jnp.where(keep, v, v_new)
-        x = jnp.where(done[None, :], x, x_next)
+        # Converged scenarios keep iterating with the batch (each step moves them by less
+        # than tol); freezing them would cost a full pass over the state per iteration.
         iters = jnp.where(conv, iters, it + 1)
         res = jnp.where(conv, res, err)
-        return it + 1, v, x, astate, done, iters, res
+        return it + 1, v, x_next, astate, conv | (err <= opts.tol), iters, res
 
     _it, v, _x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
     return v, iters, conv, res
@@ -248,9 +344,10 @@ def iteration_map(net: Network, inj: Injections, ctrl: Controls, v):
     ratio = add(ctrl.tap_ratio) if plan.n_groups else jnp.ones((1, 1), net.dtype)
     cap_on = add(ctrl.cap_on) if plan.n_caps else jnp.ones((1, 1), net.dtype)
     p, q = _row_powers(net, inj_b)
-    i_rows = _row_currents(net, _row_voltages(net, vb[plan.k_rows]), p, q)
-    j = _injected(net, i_rows, vb, cap_on)
-    return _sweep(net, j, ratio)[:, 0]
+    x = vb[np.r_[plan.k_rows, plan.ground]]
+    i_rows = _row_currents(net, _row_voltages(net, x), p, q)
+    j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
+    return _sweep(net, j, jnp.zeros_like(vb), ratio)[:, 0]
 
 
 # --------------------------------------------------------------------------- results
@@ -266,7 +363,7 @@ def _results(net: Network, inj: Injections, ctrl: Controls, v, stats) -> PowerFl
     s_src = jnp.sum(vr * jnp.conj(net.src_y @ (net.src_e - vr)))
     add = lambda a: a[..., None]  # noqa: E731
     p, q = _row_powers(net, jax.tree_util.tree_map(add, inj))
-    v_rows = _row_voltages(net, v[plan.k_rows][:, None])
+    v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]][:, None])
     i_rows = _row_currents(net, v_rows, p, q)
     s_rows = jnp.sum(v_rows * jnp.conj(i_rows))
     vs = v[plan.shunt_rows]  # [s, 3]
@@ -313,7 +410,9 @@ def _fixed_point(opts: SolverOptions):
         net_b, inj_b, ctrl_b = in_batched
         if any(jax.tree_util.tree_leaves(net_b)):
             # perturbed feeders: per-scenario two-ports, generic batching (slower, general)
-            out = jax.vmap(core.fun)(
+            # the dense matrices derive from the two-ports: perturbed leaves need the sweep
+            sweep_opts = opts._replace(method="sweep")
+            out = jax.vmap(lambda n, i, c: _single(n, i, c, sweep_opts))(
                 *[
                     _bcast(t, flag, axis_size)
                     for t, flag in ((net, net_b), (inj, inj_b), (ctrl, ctrl_b))
@@ -334,6 +433,14 @@ def _fixed_point(opts: SolverOptions):
     return attach_vjp(core, opts)
 
 
+def _single(net, inj, ctrl, opts):
+    add = lambda a: a[..., None]  # noqa: E731
+    v, it, conv, res = _kernel(
+        net, jax.tree_util.tree_map(add, inj), jax.tree_util.tree_map(add, ctrl), opts
+    )
+    return v[:, 0], (it[0], conv[0], res[0])
+
+
 def _bcast(tree, flags, n):
     return jax.tree_util.tree_map(
         lambda a, f: a if f else jnp.broadcast_to(a, (n, *jnp.shape(a))), tree, flags
@@ -348,6 +455,7 @@ def solve(
     tol: float = 1e-10,
     max_iter: int = 100,
     memory: int = 3,
+    method: str = "auto",
 ) -> PowerFlowResult:
     """Solve one scenario (vmap it for a batch).
 
@@ -358,6 +466,8 @@ def solve(
       tol: ``max |dV| / Vbase`` between iterations at which a scenario has converged (pu).
       max_iter: iteration limit; scenarios still above ``tol`` report ``converged=False``.
       memory: Anderson memory (0: plain backward/forward sweeps).
+      method: ``"auto"``, ``"dense"`` or ``"sweep"`` (see :class:`SolverOptions`); both give
+        the same iterates.
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -365,7 +475,9 @@ def solve(
     """
     if controls is None:
         controls = default_controls(network)
-    opts = SolverOptions(float(tol), int(max_iter), int(memory))
+    if method not in ("auto", "dense", "sweep"):
+        raise ValueError(f"method must be 'auto', 'dense' or 'sweep', not {method!r}")
+    opts = SolverOptions(float(tol), int(max_iter), int(memory), method)
     v, stats = _fixed_point(opts)(network, injections, controls)
     return _results(network, injections, controls, v, stats)
 

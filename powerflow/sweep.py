@@ -1,17 +1,21 @@
 """One backward/forward sweep over the network's plan, batch-last.
 
-State arrays are ``[NR, B]`` complex (row per node, see :mod:`powerflow.network`), the batch
+State arrays are ``[NR, B]`` complex (a row per node, see :mod:`powerflow.network`), the batch
 ``B`` contiguous in memory, so every operation of a step is an elementwise loop over the batch
-with the (shared) two-port coefficients broadcast along it. The sweep itself is linear:
+with the (shared) two-port coefficients broadcast along it. The sweep is linear:
 
 * backward (height 0 up): ``J`` holds each bus's current sources; each step reads its buses'
-  ``J_d`` and adds ``C J_d`` into the parents' ``J``. The subtrees' admittances ``D`` are
-  folded into the parents' two-ports (:func:`powerflow.network.from_arrays`), so the linear
-  network is solved exactly and the backward sweep needs no voltages;
+  ``J_d`` and adds ``C J_d`` into the parents' ``J``. The subtrees' admittances are folded
+  into the parents' two-ports (:func:`powerflow.network.from_arrays`), so the linear network
+  is solved exactly and the backward sweep needs no voltages;
 * root: ``V_r = E - Z J_r`` (source Thevenin equivalent);
 * forward (top down): ``V_d = A V_u + B J_d``.
 
 Regulator stages scale by the tap ratio per node: ``V_d = t V_m`` and ``J_m += t J_d``.
+
+Each step reads its own rows with one slice and writes them with one update (forward) or
+one scatter-add into its parents (backward): a step that wrote twice into a state array it
+also read would make XLA copy the whole array.
 """
 
 from __future__ import annotations
@@ -29,10 +33,6 @@ def _mv(mat, vecs, n_out):
     return [sum(mat[i, j][:, None] * v for j, v in enumerate(vecs)) for i in range(n_out)]
 
 
-def _rows(x, start, width, count, np_):
-    return [jax.lax.dynamic_slice_in_dim(x, c * np_ + start, width, 0) for c in range(count)]
-
-
 def tap_scales(stage: IdealStage, ratio):
     """[n, B] per-entry scale of an ideal stage from the groups' tap ratios ``ratio`` [R, B]."""
     t = ratio[stage.group]
@@ -41,85 +41,77 @@ def tap_scales(stage: IdealStage, ratio):
 
 def backward(net: Network, j, ratio):
     """Accumulate current sources from the leaves up. ``j``: [NR, B]."""
-    np_ = net.plan.np_
     for stage, params in zip(net.plan.stages, net.stage_params, strict=True):
         if isinstance(stage, Block):
             c = params[2]
-            jd = _rows(j, stage.start, stage.width, stage.pd, np_)
-            up = stage.up_rows.reshape(-1)
-            j = j.at[up].add(jnp.concatenate(_mv(c, jd, stage.pu), axis=0))
+            w = stage.width
+            jd = jax.lax.slice_in_dim(j, stage.start, stage.start + stage.pd * w)
+            jd = [jd[k * w : (k + 1) * w] for k in range(stage.pd)]
+            j = j.at[stage.up_rows.reshape(-1)].add(jnp.concatenate(_mv(c, jd, stage.pu)))
         elif isinstance(stage, IdealStage):
-            s = tap_scales(stage, ratio)
-            j = j.at[stage.parent].add(s * j[stage.child])
+            j = j.at[stage.parent].add(tap_scales(stage, ratio) * j[stage.child])
         else:
-            j = _run_backward(stage, params, j, np_)
+            j = _run_backward(stage, params, j)
     return j
 
 
-def _run_backward(stage: Run, params, j, np_):
+def _run_backward(stage: Run, params, j):
     (_a1, _b1, c1), (_a3, _b3, c3) = params
-    w1, w3 = stage.w1, stage.w3
+    w1, w3, unit = stage.w1, stage.w3, stage.unit
 
     def step(j, xs):
-        k, up1, up3, c1k, c3k = xs
+        k, up, c1k, c3k = xs
+        blk = jax.lax.dynamic_slice_in_dim(j, stage.start + k * unit, unit, 0)
+        out = []
         if w1:
-            i1 = c1k[:, None] * jax.lax.dynamic_slice_in_dim(j, stage.start1 + k * w1, w1, 0)
+            out.append(c1k[:, None] * blk[:w1])
         if w3:
-            i3 = _mv(c3k, _rows(j, stage.start3 + k * w3, w3, 3, np_), 3)
-        if w1:
-            j = j.at[up1].add(i1)
-        if w3:
-            j = j.at[up3.reshape(-1)].add(jnp.concatenate(i3, axis=0))
-        return j, None
+            jd = [blk[w1 + c * w3 : w1 + (c + 1) * w3] for c in range(3)]
+            out.extend(_mv(c3k, jd, 3))
+        return j.at[up].add(jnp.concatenate(out)), None
 
-    xs = (jnp.arange(stage.steps), jnp.asarray(stage.up1), jnp.asarray(stage.up3), c1, c3)
+    xs = (jnp.arange(stage.steps), jnp.asarray(stage.up), c1, c3)
     j, _ = jax.lax.scan(step, j, xs)
     return j
 
 
 def forward(net: Network, j, v, ratio):
     """Set every bus voltage from the root down. ``v`` holds the root already; [NR, B]."""
-    np_ = net.plan.np_
     for stage, params in zip(net.plan.stages[::-1], net.stage_params[::-1], strict=True):
         if isinstance(stage, Block):
             a, b, _c = params
-            jd = _rows(j, stage.start, stage.width, stage.pd, np_)
-            vu = v[stage.up_rows.reshape(-1)].reshape(stage.pu, stage.width, -1)
-            vd = [
-                x + y for x, y in zip(_mv(a, list(vu), stage.pd), _mv(b, jd, stage.pd), strict=True)
-            ]
-            for c, x in enumerate(vd):
-                v = jax.lax.dynamic_update_slice_in_dim(v, x, c * np_ + stage.start, 0)
+            w = stage.width
+            jd = jax.lax.slice_in_dim(j, stage.start, stage.start + stage.pd * w)
+            jd = [jd[k * w : (k + 1) * w] for k in range(stage.pd)]
+            vu = v[stage.up_rows.reshape(-1)]
+            vu = [vu[k * w : (k + 1) * w] for k in range(stage.pu)]
+            vd = [x + y for x, y in zip(_mv(a, vu, stage.pd), _mv(b, jd, stage.pd), strict=True)]
+            v = jax.lax.dynamic_update_slice_in_dim(v, jnp.concatenate(vd), stage.start, 0)
         elif isinstance(stage, IdealStage):
-            s = tap_scales(stage, ratio)
-            v = v.at[stage.child].set(s * v[stage.parent])
+            v = v.at[stage.child].set(tap_scales(stage, ratio) * v[stage.parent])
         else:
-            v = _run_forward(stage, params, j, v, np_)
+            v = _run_forward(stage, params, j, v)
     return v
 
 
-def _run_forward(stage: Run, params, j, v, np_):
+def _run_forward(stage: Run, params, j, v):
     (a1, b1, _c1), (a3, b3, _c3) = params
-    w1, w3 = stage.w1, stage.w3
+    w1, w3, unit = stage.w1, stage.w3, stage.unit
 
     def step(v, xs):
-        k, up1, up3, a1k, b1k, a3k, b3k = xs
+        k, up, a1k, b1k, a3k, b3k = xs
+        start = stage.start + k * unit
+        blk = jax.lax.dynamic_slice_in_dim(j, start, unit, 0)
+        vu = v[up]
+        out = []
         if w1:
-            s1 = stage.start1 + k * w1
-            jd = jax.lax.dynamic_slice_in_dim(j, s1, w1, 0)
-            v1 = a1k[:, None] * v[up1] + b1k[:, None] * jd
+            out.append(a1k[:, None] * vu[:w1] + b1k[:, None] * blk[:w1])
         if w3:
-            s3 = stage.start3 + k * w3
-            jd3 = _rows(j, s3, w3, 3, np_)
-            vu = v[up3.reshape(-1)].reshape(3, w3, -1)
-            v3 = [x + y for x, y in zip(_mv(a3k, list(vu), 3), _mv(b3k, jd3, 3), strict=True)]
-        if w1:
-            v = jax.lax.dynamic_update_slice_in_dim(v, v1, s1, 0)
-        if w3:
-            for c, x in enumerate(v3):
-                v = jax.lax.dynamic_update_slice_in_dim(v, x, c * np_ + s3, 0)
-        return v, None
+            u3 = [vu[w1 + c * w3 : w1 + (c + 1) * w3] for c in range(3)]
+            j3 = [blk[w1 + c * w3 : w1 + (c + 1) * w3] for c in range(3)]
+            out.extend(x + y for x, y in zip(_mv(a3k, u3, 3), _mv(b3k, j3, 3), strict=True))
+        return jax.lax.dynamic_update_slice_in_dim(v, jnp.concatenate(out), start, 0), None
 
-    xs = (jnp.arange(stage.steps), jnp.asarray(stage.up1), jnp.asarray(stage.up3), a1, b1, a3, b3)
+    xs = (jnp.arange(stage.steps), jnp.asarray(stage.up), a1, b1, a3, b3)
     v, _ = jax.lax.scan(step, v, xs, reverse=True)
     return v
