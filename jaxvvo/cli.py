@@ -14,7 +14,7 @@ import sys
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("jaxvvo.info",)
+COMMANDS: tuple[str, ...] = ("jaxvvo.info", "jaxvvo.crosscheck")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -81,14 +81,17 @@ def _dot(a, b, w2):
     return jnp.sum((jnp.real(a) * jnp.real(b) + jnp.imag(a) * jnp.imag(b)) * w2, axis=0)
 
 
-def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float = 1e-10):
+def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float | None = None):
     """Next iterate from ``x`` and its image ``g = G(x)`` ([K, B]); returns ``(x', state')``.
 
-    ``memory = 0`` gives the plain iteration ``x' = g``.
+    ``memory = 0`` gives the plain iteration ``x' = g``. ``reg`` is the Tikhonov term relative
+    to the largest residual difference (default 1e-10 in float64, 1e-5 in float32).
     """
     if memory == 0:
         return g, state
     m = memory
+    if reg is None:
+        reg = 1e-10 if jnp.real(x).dtype == jnp.float64 else 1e-5
     f = g - x
     k = state.count
     slot = (k - 1) % m
@@ -110,7 +113,7 @@ def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float
     mask = (valid[:, None] & valid[None, :]).astype(gram.dtype)
     diag = jnp.diagonal(gram, axis1=0, axis2=1) * valid  # [B, m]
     scale = jnp.max(diag, axis=-1)  # [B]
-    a = gram * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (scale + 1e-300)
+    a = gram * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (scale + 1e-30)
     gamma = spd_solve(a, jnp.where(valid[:, None], rhs, 0.0))  # [m, B] real
     # gamma = 0 while the history is empty, so this is g on the first step
     x_next = g - sum(gamma[i][None, :] * dg[i] for i in range(m))

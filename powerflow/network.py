@@ -155,7 +155,9 @@ class Network:
       dense_params: per dense region ``(Z, H, K, W)`` (see :mod:`powerflow.dense`).
       root_e, root_z: [3] Thevenin EMF (V) and [3, 3] impedance (ohm) at the root (source and
         the root's fixed shunts together).
-      src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone, for its power.
+      src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone.
+      root_yf: [3, 3] what the network presents at the root besides its current sources
+        (the folded subtrees and the root's shunts), for the source power.
       out_base: [N] line-to-neutral base voltage (V) of each output node.
       lag_y: [n, 3, 3] lagged shunt admittances (S).
       shunt_y: [s, 3, 3] shunt-element admittances (S), for the loss accounting.
@@ -175,6 +177,7 @@ class Network:
     root_z: jnp.ndarray
     src_e: jnp.ndarray
     src_y: jnp.ndarray
+    root_yf: jnp.ndarray
     out_base: jnp.ndarray
     lag_y: jnp.ndarray
     shunt_y: jnp.ndarray
@@ -480,6 +483,8 @@ def from_arrays(
     src_e[: len(rs)] = fa.source_e[rs]
     src_y = np.zeros((3, 3), complex)
     src_y[: len(rs), : len(rs)] = fa.source_y[np.ix_(rs, rs)]
+    yf = np.zeros((3, 3), complex)
+    yf[: len(rs), : len(rs)] = (root_y - fa.source_y)[np.ix_(rs, rs)]
 
     # map feeder padded nodes (3*bus + slot) to rows
     nbus_f = len(fa.bus_names)
@@ -616,6 +621,7 @@ def from_arrays(
         root_z=jnp.asarray(zr, dtype=cdt),
         src_e=jnp.asarray(src_e, dtype=cdt),
         src_y=jnp.asarray(src_y, dtype=cdt),
+        root_yf=jnp.asarray(yf, dtype=cdt),
         out_base=jnp.asarray(fa.node_kv * 1e3, dtype=f),
         lag_y=jnp.asarray(np.asarray(lag_y, dtype=complex), dtype=cdt),
         shunt_y=jnp.asarray(np.asarray(sh_y, dtype=complex), dtype=cdt),

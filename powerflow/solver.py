@@ -210,9 +210,14 @@ def _iterate(step, x0, wk, opts: SolverOptions):
         it, x, astate, conv, iters, res = s
         g, err = step(x)
         x_next, astate = anderson_step(astate, x, g, wk, opts.memory)
+        done = conv | (err <= opts.tol)
+        # A converged scenario keeps its input, so later iterations of the batch give it the
+        # same voltages again (and mixing of its vanishing residuals cannot upset it).
+        x_next = jnp.where(done[None, :], g, x_next)
+        x_next = jnp.where(conv[None, :], x, x_next)
         iters = jnp.where(conv, iters, it + 1)
         res = jnp.where(conv, res, err)
-        return it + 1, x_next, astate, conv | (err <= opts.tol), iters, res
+        return it + 1, x_next, astate, done, iters, res
 
     _it, x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
     return x, iters, conv, res
@@ -324,11 +329,14 @@ def _kernel(net: Network, inj: Injections, ctrl: Controls, opts: SolverOptions):
             jnp.max(jnp.abs(v[lag_rows] - lag_v) * wl, axis=0),
         )
         x_next, astate = anderson_step(astate, x, g, wk, opts.memory)
-        # Converged scenarios keep iterating with the batch (each step moves them by less
-        # than tol); freezing them would cost a full pass over the state per iteration.
+        done = conv | (err <= opts.tol)
+        # A converged scenario keeps its injection voltages (the sweep then reproduces its
+        # solution); freezing the whole state instead would cost a pass over it.
+        x_next = jnp.where(done[None, :], g, x_next)
+        x_next = jnp.where(conv[None, :], x, x_next)
         iters = jnp.where(conv, iters, it + 1)
         res = jnp.where(conv, res, err)
-        return it + 1, v, x_next, astate, conv | (err <= opts.tol), iters, res
+        return it + 1, v, x_next, astate, done, iters, res
 
     _it, v, _x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
     return v, iters, conv, res
@@ -359,13 +367,20 @@ def _results(net: Network, inj: Injections, ctrl: Controls, v, stats) -> PowerFl
     for pos, rows, coef in plan.recovery:
         volts = volts.at[pos].set(jnp.sum(jnp.asarray(coef, dtype=v.dtype) * v[rows]))
     vpu = jnp.abs(volts) / net.out_base
-    vr = v[plan.root_rows]
-    s_src = jnp.sum(vr * jnp.conj(net.src_y @ (net.src_e - vr)))
     add = lambda a: a[..., None]  # noqa: E731
     p, q = _row_powers(net, jax.tree_util.tree_map(add, inj))
     v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]][:, None])
     i_rows = _row_currents(net, v_rows, p, q)
     s_rows = jnp.sum(v_rows * jnp.conj(i_rows))
+    # The source's power from the currents the network draws at the root (summed by one
+    # backward sweep), not from E - V across its stiff impedance, which cancels in float32.
+    ratio = add(ctrl.tap_ratio) if plan.n_groups else jnp.ones((1, 1), net.dtype)
+    cap_on = add(ctrl.cap_on) if plan.n_caps else jnp.ones((1, 1), net.dtype)
+    vb = v[:, None]
+    j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
+    jr = sweep.backward(net, j, ratio)[plan.root_rows, 0]
+    vr = v[plan.root_rows]
+    s_src = jnp.sum(vr * jnp.conj(net.root_yf @ vr + jr))
     vs = v[plan.shunt_rows]  # [s, 3]
     on = jnp.where(
         jnp.asarray(plan.shunt_unit >= 0),
