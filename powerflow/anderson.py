@@ -111,9 +111,11 @@ def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float
     valid = jnp.arange(m) < n_valid  # ring slots filled so far
     eye = jnp.eye(m, dtype=gram.dtype)
     mask = (valid[:, None] & valid[None, :]).astype(gram.dtype)
-    diag = jnp.diagonal(gram, axis1=0, axis2=1) * valid  # [B, m]
+    diag = jnp.diagonal(gram, axis1=0, axis2=1) * valid[None, :]  # [B, m]
     scale = jnp.max(diag, axis=-1)  # [B]
-    a = gram * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (scale + 1e-30)
+    a = gram * mask[:, :, None] + (eye * (1 - mask) + reg * eye)[:, :, None] * (
+        scale[None, None, :] + 1e-30
+    )
     gamma = spd_solve(a, jnp.where(valid[:, None], rhs, 0.0))  # [m, B] real
     # gamma = 0 while the history is empty, so this is g on the first step
     x_next = g - sum(gamma[i][None, :] * dg[i] for i in range(m))

@@ -203,6 +203,16 @@ class Network:
     def dtype(self):
         return self.base.dtype
 
+    def scale_source(self, factor) -> Network:
+        """The same feeder with the source EMF scaled by ``factor`` (e.g. its per-unit
+        setting); jittable and vmappable, and it keeps the compiled plan."""
+        dense = tuple(
+            (z, h, k, w * factor) for z, h, k, w in self.dense_params
+        )  # only the root region has no-load voltages
+        return self.replace(
+            root_e=self.root_e * factor, src_e=self.src_e * factor, dense_params=dense
+        )
+
 
 # --------------------------------------------------------------------------- building
 def _heights(parent: np.ndarray, root: int) -> np.ndarray:

@@ -185,7 +185,9 @@ def _sweep(net: Network, j, v, ratio):
     (every node row is set; the buffer is reused so no iteration clears a state array)."""
     plan = net.plan
     j = sweep.backward(net, j, ratio)
-    vr = net.root_e[:, None] - sum(net.root_z[:, k, None] * j[plan.root_rows[k]] for k in range(3))
+    vr = net.root_e[:, None] - sum(
+        net.root_z[:, k, None] * j[plan.root_rows[k]][None, :] for k in range(3)
+    )
     v = v.at[plan.root_rows].set(vr)  # padded entries point at ground and set it to zero
     return sweep.forward(net, j, v, ratio)
 

@@ -1,0 +1,31 @@
+"""Issue 3's acceptance runs: 200 random scenarios per feeder (loads x U[0.3, 1.4] each, taps
+anywhere, random capacitors, PV in [0, rated] with Q inside its limit) against OpenDSS at
+Tolerance=1e-10, float64 and float32. Slow: run with ``-m slow`` (CI runs the fast subsets in
+test_powerflow_solver.py)."""
+
+import pytest
+
+from jaxvvo.crosscheck import TOLERANCES, crosscheck
+
+SPECS = [
+    "ieee13",
+    "ieee123",
+    "ieee8500",
+    "4Bus-DY-Bal/4Bus-DY-Bal.DSS",
+    "4Bus-GrdYD-Bal/4Bus-GrdYD-Bal.DSS",
+    "4Bus-YD-Bal/4Bus-YD-Bal.DSS",
+    "4Bus-YY-Bal/4Bus-YY-Bal.DSS",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("spec", SPECS)
+def test_two_hundred_scenarios(feeders, spec, dtype):
+    path = spec if spec.startswith("ieee") else str(feeders / spec)
+    s = crosscheck(path, scenarios=200, seed=11, dtype=dtype, progress=False)
+    tol_v, tol_loss = TOLERANCES[dtype]
+    assert s["missed"] == 0
+    assert s["converged_frac"] == 1.0
+    assert s["max_dv_pu"] <= tol_v
+    assert s["max_loss_rel_err"] <= tol_loss

@@ -1,0 +1,37 @@
+"""``jaxvvo crosscheck``: exit status and its JSON line."""
+
+import json
+
+from jaxvvo import crosscheck as cc
+from jaxvvo.cli import main
+
+KEYS = {"max_dv_pu", "max_loss_rel_err", "scenarios", "converged_frac"}
+
+
+def _last_json(capsys):
+    out = capsys.readouterr().out.strip().splitlines()
+    return json.loads(out[-1])
+
+
+def test_crosscheck_ieee13_passes(feeders, capsys):
+    assert main(["crosscheck", "ieee13", "--scenarios", "3", "--seed", "4", "--json"]) == 0
+    s = _last_json(capsys)
+    assert KEYS <= set(s)
+    assert s["scenarios"] == 3
+    assert s["converged_frac"] == 1.0
+    assert s["max_dv_pu"] <= 1e-6
+    assert s["max_loss_rel_err"] <= 1e-6
+
+
+def test_crosscheck_any_dss_file_and_failing_tolerance(feeders, capsys, monkeypatch):
+    path = str(feeders / "4Bus-GrdYD-Bal" / "4Bus-GrdYD-Bal.DSS")
+    assert main(["crosscheck", path, "--scenarios", "2", "--json"]) == 0
+    assert _last_json(capsys)["max_dv_pu"] <= 1e-6
+    monkeypatch.setitem(cc.TOLERANCES, "float64", (1e-16, 1e-16))
+    assert main(["crosscheck", path, "--scenarios", "2", "--json"]) == 1
+    assert _last_json(capsys)["passed"] is False
+
+
+def test_crosscheck_bad_input_exits_2(capsys):
+    assert main(["crosscheck", "no-such-feeder"]) == 2
+    assert "no-such-feeder" in capsys.readouterr().err

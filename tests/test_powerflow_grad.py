@@ -1,0 +1,70 @@
+"""Gradients through the converged power flow (implicit differentiation) against central
+finite differences: losses and a smooth over-voltage penalty, with respect to loads, inverter
+reactive power, tap ratios and a feeder parameter (the source voltage)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import powerflow as pf
+from jaxvvo.opendss import OpenDSSCase
+
+RTOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def setup(feeders):
+    engine = OpenDSSCase("ieee13")
+    net = pf.from_opendss(engine)
+    s = engine.default_scenario()
+    inj, ctrl = pf.from_scenario(s, engine.case)
+    inj = inj._replace(
+        pv_kw=inj.pv_kw + 300.0, pv_kvar=inj.pv_kvar + jnp.array([80.0, -40.0, 20.0])
+    )
+
+    def objectives(inj, ctrl, factor):
+        r = pf.solve(net.scale_source(factor), inj, ctrl, tol=1e-13, max_iter=200)
+        penalty = jnp.sum(jax.nn.softplus(50.0 * (r.vpu - 1.0)) / 50.0)
+        return jnp.stack([r.p_loss_kw, penalty])
+
+    jac = jax.jit(jax.jacrev(objectives, argnums=(0, 1, 2)))(inj, ctrl, 1.0)
+    return jax.jit(objectives), jac, inj, ctrl
+
+
+def _fd(f, inj, ctrl, factor, which, h):
+    kind, field, idx = which
+
+    def shift(d):
+        if kind == "inj":
+            return f(inj._replace(**{field: getattr(inj, field).at[idx].add(d)}), ctrl, factor)
+        if kind == "ctrl":
+            return f(inj, ctrl._replace(**{field: getattr(ctrl, field).at[idx].add(d)}), factor)
+        return f(inj, ctrl, factor + d)
+
+    return (np.asarray(shift(h)) - np.asarray(shift(-h))) / (2 * h)
+
+
+@pytest.mark.parametrize(
+    ("which", "h"),
+    [
+        (("inj", "load_kw", 0), 0.5),
+        (("inj", "load_kvar", 3), 0.5),
+        (("inj", "pv_kvar", 1), 0.5),
+        (("inj", "pv_kw", 2), 0.5),
+        (("ctrl", "tap_ratio", 0), 1e-5),
+        (("net", "source", None), 1e-6),
+    ],
+)
+def test_gradient_matches_finite_differences(setup, which, h):
+    f, jac, inj, ctrl = setup
+    kind, field, idx = which
+    if kind == "inj":
+        g = np.asarray(getattr(jac[0], field))[:, idx]
+    elif kind == "ctrl":
+        g = np.asarray(getattr(jac[1], field))[:, idx]
+    else:
+        g = np.asarray(jac[2])
+    fd = _fd(f, inj, ctrl, 1.0, which, h)
+    np.testing.assert_allclose(g, fd, rtol=RTOL, atol=1e-9)
+    assert np.all(np.abs(g) > 0)
