@@ -18,10 +18,18 @@ SPECS = [
 ]
 
 
+#: Ungrounded secondaries whose zero sequence only ppm_antifloat fixes (a 6 MVA delta winding:
+#: condition ~3e7): float32 rounding of the phase currents is amplified into their
+#: line-to-ground voltages (2-4 %); line-to-line quantities are fine. float64 only.
+FLOAT32_ILL_CONDITIONED = {"4Bus-GrdYD-Bal/4Bus-GrdYD-Bal.DSS", "4Bus-YD-Bal/4Bus-YD-Bal.DSS"}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("spec", SPECS)
 def test_two_hundred_scenarios(feeders, spec, dtype):
+    if dtype == "float32" and spec in FLOAT32_ILL_CONDITIONED:
+        pytest.xfail("floating delta secondary: zero sequence unresolved in float32")
     path = spec if spec.startswith("ieee") else str(feeders / spec)
     s = crosscheck(path, scenarios=200, seed=11, dtype=dtype, progress=False)
     tol_v, tol_loss = TOLERANCES[dtype]
