@@ -61,31 +61,43 @@ class AndersonState(NamedTuple):
     count: jnp.ndarray
 
 
-def anderson_init(x, memory: int) -> AndersonState:
-    """Empty history for a state shaped like ``x`` [K, B]."""
+def anderson_init(x, memory: int, *, batch_first: bool = False) -> AndersonState:
+    """Empty history for a state shaped like ``x`` ([K, B], or [B, K] with ``batch_first``)."""
     m = max(memory, 1)
     z = jnp.zeros((m, *x.shape), x.dtype)
+    b = x.shape[0] if batch_first else x.shape[-1]
     return AndersonState(
         df=z,
         dg=z,
-        gram=jnp.zeros((m, m, x.shape[-1]), jnp.real(x).dtype),
+        gram=jnp.zeros((m, m, b), jnp.real(x).dtype),
         f_prev=jnp.zeros_like(x),
         g_prev=jnp.zeros_like(x),
         count=jnp.zeros((), jnp.int32),
     )
 
 
-def _dot(a, b, w2):
-    """Re <a, b>_W over the state axis: [K, B] x [K, B] -> [B] (real part only: the
-    mixing coefficients are real)."""
-    return jnp.sum((jnp.real(a) * jnp.real(b) + jnp.imag(a) * jnp.imag(b)) * w2, axis=0)
+def _dot(a, b, w2, axis):
+    """Re <a, b>_W over the state axis -> [B] (real part only: the mixing coefficients are
+    real)."""
+    return jnp.sum((jnp.real(a) * jnp.real(b) + jnp.imag(a) * jnp.imag(b)) * w2, axis=axis)
 
 
-def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float | None = None):
-    """Next iterate from ``x`` and its image ``g = G(x)`` ([K, B]); returns ``(x', state')``.
+def anderson_step(
+    state: AndersonState,
+    x,
+    g,
+    weight,
+    memory: int,
+    *,
+    reg: float | None = None,
+    batch_first: bool = False,
+):
+    """Next iterate from ``x`` and its image ``g = G(x)``; returns ``(x', state')``.
 
-    ``memory = 0`` gives the plain iteration ``x' = g``. ``reg`` is the Tikhonov term relative
-    to the largest residual difference (default 1e-10 in float64, 1e-5 in float32).
+    Arrays are [K, B] (``weight`` [K, 1]), or [B, K] (``weight`` [1, K]) with
+    ``batch_first``. ``memory = 0`` gives the plain iteration ``x' = g``. ``reg`` is the
+    Tikhonov term relative to the largest residual difference (default 1e-10 in float64,
+    1e-5 in float32).
     """
     if memory == 0:
         return g, state
@@ -96,14 +108,15 @@ def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float
     k = state.count
     slot = (k - 1) % m
     w2 = weight * weight
+    ax = -1 if batch_first else 0
     df_new = f - state.f_prev
     # Inner products against the *old* ring (plus the new column itself), so no reduction
     # reads the ring after its update. At k = 0 the slot written is not yet valid.
-    old_col = jnp.stack([_dot(state.df[i], df_new, w2) for i in range(m)])  # [m, B]
-    old_rhs = jnp.stack([_dot(state.df[i], f, w2) for i in range(m)])
+    old_col = jnp.stack([_dot(state.df[i], df_new, w2, ax) for i in range(m)])  # [m, B]
+    old_rhs = jnp.stack([_dot(state.df[i], f, w2, ax) for i in range(m)])
     is_slot = (jnp.arange(m) == slot)[:, None]
-    col = jnp.where(is_slot, _dot(df_new, df_new, w2)[None], old_col)
-    rhs = jnp.where(is_slot, _dot(df_new, f, w2)[None], old_rhs)
+    col = jnp.where(is_slot, _dot(df_new, df_new, w2, ax)[None], old_col)
+    rhs = jnp.where(is_slot, _dot(df_new, f, w2, ax)[None], old_rhs)
     df = state.df.at[slot].set(df_new)
     dg = state.dg.at[slot].set(g - state.g_prev)
     gram = state.gram.at[:, slot].set(col).at[slot, :].set(col)
@@ -118,5 +131,6 @@ def anderson_step(state: AndersonState, x, g, weight, memory: int, *, reg: float
     )
     gamma = spd_solve(a, jnp.where(valid[:, None], rhs, 0.0))  # [m, B] real
     # gamma = 0 while the history is empty, so this is g on the first step
-    x_next = g - sum(gamma[i][None, :] * dg[i] for i in range(m))
+    coef = (lambda i: gamma[i][:, None]) if batch_first else (lambda i: gamma[i][None, :])
+    x_next = g - sum(coef(i) * dg[i] for i in range(m))
     return x_next, AndersonState(df=df, dg=dg, gram=gram, f_prev=f, g_prev=g, count=k + 1)

@@ -4,17 +4,21 @@ On a small feeder the sweep's cost is the number of XLA operations it takes (one
 and class), not arithmetic. Here the network is cut at its regulators (ideal transformers) into
 *regions*; inside a region everything is linear and fixed, so the map from current sources to
 the voltages the iteration needs is precomputed as dense matrices (float64, host side, by
-probing the exact Norton-folded sweep of :mod:`powerflow.network`):
+probing the exact Norton-folded sweep of :mod:`powerflow.network`).
 
-* ``e_r = K_r s_r``: current a region draws at its top from the ideal transformer above it;
-* ``V_r = H_r v_top + Z_r s_r`` (+ the source's no-load voltages ``W`` in the root region),
+The iteration lives in *row space*: its state ``y`` is, region by region, the voltage across
+each load and generator row, the voltages of the lagged shunts' nodes (switched capacitors, the
+subtree behind a regulator) and of the regulators' primary nodes. Its sources are the row
+currents, the lagged shunts' currents and, for a region with regulators below it, their draws.
+Per region, with ``P`` placing sources on nodes and ``O`` reading outputs off them:
 
-over the nodes ``O`` that matter to the iteration: the loads' and generators' nodes, the lagged
-shunts' nodes and the regulators' primary nodes. An iteration is then the load currents, the
-regions bottom-up (``e``, scaled by the tap into the parent) and top-down (``V``), each a
-small matrix product on ``[n, B]`` batch-last arrays, and Anderson mixing. The converged
-injections go through one sparse sweep for the voltages of every node. Same fixed point, same
-iterates as the sweep kernel.
+* ``e = K' s`` (``K' = K P``): the current the region draws at its top;
+* ``y = W' + Z' s + H' v_top`` (``Z' = O Z P``, ``H' = O H``, ``W' = O W``).
+
+An iteration is the load model, the regions bottom-up (``e``, times the tap, into the parent)
+and top-down (``y``), each one matrix product on batch-major ``[B, n]`` arrays, and Anderson
+mixing. Same fixed point and iterates as the sweep kernel; the converged injections then go
+through one sparse sweep for the voltages of every node.
 """
 
 from __future__ import annotations
@@ -24,21 +28,28 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["DensePlan", "build_dense"]
+__all__ = ["DensePlan", "DenseRegion", "build_dense"]
 
 
 @dataclass(frozen=True, eq=False)
 class DenseRegion:
-    """One region: ``o`` [n] its O nodes (contiguous, in order); for a region below a
-    regulator, per actual slot of its top bus: ``parent_o`` [3] the O node feeding it,
-    ``group`` [3] the regulator group, ``inverse`` [3] (scale by 1/t), ``valid`` [3]."""
+    """One region of the dense kernel (bottom-up order in :class:`DensePlan`).
 
-    o: np.ndarray
-    parent_o: np.ndarray
-    group: np.ndarray
-    inverse: np.ndarray
-    valid: np.ndarray
-    root: bool
+    Attributes:
+      rows: [r] injection rows of the region (indices into the network's rows).
+      lags: [l] lagged-shunt entries of the region.
+      edges: [c] regulator edges below the region (indices into ``DensePlan.edges``).
+      y_start, y_size: the region's block of the state ``y``: rows, then 3 per lag entry,
+        then 3 per edge (its primary nodes).
+      edge: the edge feeding this region (``-1`` at the root).
+    """
+
+    rows: np.ndarray
+    lags: np.ndarray
+    edges: np.ndarray
+    y_start: int
+    y_size: int
+    edge: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,111 +57,161 @@ class DensePlan:
     """Static part of the dense kernel.
 
     Attributes:
-      o_rows: [n_O] sparse-state row of each O node.
-      regions: bottom-up order (children before parents); the root region last.
-      row_a, row_b: [R] injection rows' nodes as O indices (``n_O``: ground).
-      lag_o: [n, 3] lagged shunts' nodes as O indices (``n_O``: ground).
+      regions: bottom-up (children before parents), the root region last.
+      edges: per regulator edge ``(start of the parent region's block, offset of its primary
+        nodes in that block, group[3], inverse[3], valid[3])`` per actual slot of the regulated
+        bus.
+      n_y: size of the state.
+      row_pos: [R] position of each injection row's voltage in ``y``.
+      lag_pos: [n, 3] positions of the lagged shunts' node voltages in ``y``.
+      y_base: [n_y] line-to-neutral base voltage (V) of each entry, for the per-unit test.
     """
 
-    o_rows: np.ndarray
     regions: tuple
-    row_a: np.ndarray
-    row_b: np.ndarray
-    lag_o: np.ndarray
+    edges: tuple
+    n_y: int
+    row_pos: np.ndarray
+    lag_pos: np.ndarray
+    y_base: np.ndarray
 
 
-def _probe(tree, ports, buses, top, root, src, probes, root_z, root_e):
-    """Run the exact region sweep of the feeder tree on numpy arrays.
-
-    ``src`` [nb, 3, P] current sources; ``probes`` [3, P] top voltages (non-root regions).
-    Returns (V [nb, 3, P], exit current at the top [3, P]).
-    """
-    order = sorted(buses, key=lambda b: -_depth(tree, b))  # deepest first
+def _probe(tree, ports, buses, top, root, src, probes, root_z, root_e, depth):
+    """The exact region sweep on numpy arrays: ``src`` [nb, 3, P] drawn currents, ``probes``
+    [3, P] top voltages (non-root). Returns (V [nb, 3, P], current drawn at the top [3, P])."""
+    order = sorted(buses, key=lambda b: -depth[b])
     j = src.copy()
     for b in order:
-        if b == top:
-            continue
-        j[tree.parent[b]] += ports[b][2] @ j[b]
+        if b != top:
+            j[tree.parent[b]] += ports[b][2] @ j[b]
     v = np.zeros_like(src)
-    if root:
-        v[top] = root_e[:, None] - root_z @ j[top]
-    else:
-        v[top] = probes
+    v[top] = root_e[:, None] - root_z @ j[top] if root else probes
     for b in reversed(order):
-        if b == top:
-            continue
-        a, bb = ports[b][0], ports[b][1]
-        v[b] = a @ v[tree.parent[b]] + bb @ j[b]
+        if b != top:
+            v[b] = ports[b][0] @ v[tree.parent[b]] + ports[b][1] @ j[b]
     return v, j[top]
 
 
-_DEPTH: dict = {}
-
-
-def _depth(tree, b):
-    key = (id(tree), b)
-    if key not in _DEPTH:
-        d, x = 0, b
-        while tree.parent[x] >= 0:
-            x = tree.parent[x]
-            d += 1
-        _DEPTH[key] = d
-    return _DEPTH[key]
-
-
-def build_dense(tree, ports, slots, rows_of, root_y3, e_full3, o_nodes, ideal_edges, dtype):
-    """Dense matrices of every region.
+def build_dense(
+    tree, ports, slots, root_y3, e_full3, row_nodes, lag_buses, ideal_edges, bus_base, dtype
+):
+    """Dense row-space matrices of every region.
 
     Args:
-      tree, ports: the Norton-folded tree (ports per bus on the 3 actual slots, ``None`` for
-        ideal-edge buses).
+      tree, ports: the Norton-folded tree (two-ports per bus on its 3 actual slots, ``None``
+        for buses fed by an ideal transformer).
       slots: per bus its present actual slots.
-      rows_of: per bus its sparse-state rows (compact slots).
       root_y3, e_full3: [3, 3] root admittance (folded) and [3] source current ``Y E``.
-      o_nodes: set of (bus, compact slot) the iteration needs.
-      ideal_edges: list of (child bus, per-slot group, inverse) regulator edges.
+      row_nodes: per injection row ``((bus, slot) | None, (bus, slot) | None)``, actual slots,
+        ``None`` for ground.
+      lag_buses: per lagged-shunt entry its bus (3 actual-slot voltages each).
+      ideal_edges: per regulator edge ``(child bus, group[3], inverse)``.
+      bus_base: [nb] line-to-neutral base voltage (V) per bus.
 
-    Returns (o_nodes ordered region by region top-down, regions bottom-up, params per region).
+    Returns (DensePlan, params per region ``(Zt, Ht, Kt, W)`` transposed for ``y @ M``).
     """
     n = tree.parent.size
-    ideal_child = {c: (g, inv) for c, g, inv in ideal_edges}
+    depth = np.zeros(n, dtype=np.int64)
+    order = [tree.root]
+    children = [[] for _ in range(n)]
+    for b in range(n):
+        if tree.parent[b] >= 0:
+            children[tree.parent[b]].append(b)
+    for b in order:
+        for c in children[b]:
+            depth[c] = depth[b] + 1
+            order.append(c)
     tops = [tree.root] + [c for c, _, _ in ideal_edges]
     region = np.full(n, -1, dtype=np.int64)
     for r, t in enumerate(tops):
         region[t] = r
-    for b in sorted(range(n), key=lambda x: _depth(tree, x)):
+    for b in order:
         if region[b] < 0:
             region[b] = region[tree.parent[b]]
-    down = sorted(range(len(tops)), key=lambda r: _depth(tree, tops[r]))  # top-down
-    o_nodes = sorted(o_nodes, key=lambda x: (down.index(region[x[0]]), rows_of[x[0]][x[1]]))
-    o_index = {node: i for i, node in enumerate(o_nodes)}
+    edge_of_top = {c: k for k, (c, _, _) in enumerate(ideal_edges)}
     rs = slots[tree.root]
     zr = np.zeros((3, 3), complex)
     zr[np.ix_(rs, rs)] = np.linalg.inv(root_y3[np.ix_(rs, rs)])
     er = zr @ e_full3
-    cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
 
+    def reg_of_row(k):
+        a, b = row_nodes[k]
+        return region[(a or b)[0]]
+
+    rows_in = [[k for k in range(len(row_nodes)) if reg_of_row(k) == r] for r in range(len(tops))]
+    lags_in = [[k for k, b in enumerate(lag_buses) if region[b] == r] for r in range(len(tops))]
+    edges_in = [
+        [k for k, (c, _, _) in enumerate(ideal_edges) if region[tree.parent[c]] == r]
+        for r in range(len(tops))
+    ]
+    down = sorted(range(len(tops)), key=lambda r: depth[tops[r]])  # top-down
+    starts, y_pos = {}, 0
+    for r in down:
+        starts[r] = y_pos
+        y_pos += len(rows_in[r]) + 3 * len(lags_in[r]) + 3 * len(edges_in[r])
+    row_pos = np.zeros(len(row_nodes), dtype=np.int64)
+    lag_pos = np.zeros((len(lag_buses), 3), dtype=np.int64)
+    y_base = np.ones(y_pos)
+    edge_off = {}
+    for r in down:
+        p = starts[r]
+        for k in rows_in[r]:
+            row_pos[k] = p
+            y_base[p] = bus_base[(row_nodes[k][0] or row_nodes[k][1])[0]]
+            p += 1
+        for k in lags_in[r]:
+            lag_pos[k] = p + np.arange(3)
+            y_base[p : p + 3] = bus_base[lag_buses[k]]
+            p += 3
+        for k in edges_in[r]:
+            edge_off[k] = p - starts[r]
+            y_base[p : p + 3] = bus_base[tree.parent[ideal_edges[k][0]]]
+            p += 3
+
+    cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
     infos, params = [], []
     for r in reversed(down):  # bottom-up
-        top = tops[r]
+        top, root = tops[r], r == 0
         buses = [b for b in range(n) if region[b] == r]
-        o_r = [node for node in o_nodes if region[node[0]] == r]
-        m = len(o_r)
-        src = np.zeros((n, 3, m), complex)
-        for k, (b, c) in enumerate(o_r):
-            src[b, slots[b][c], k] = 1.0
-        root = r == 0
-        pick = lambda v, k, o_r=o_r: np.array([v[b, slots[b][c], k] for b, c in o_r])  # noqa: E731
-        if root:
-            v, e = _probe(tree, ports, buses, top, True, src, None, zr, np.zeros(3))
-            v0, _ = _probe(
-                tree, ports, buses, top, True, np.zeros((n, 3, 1), complex), None, zr, er
+        # sources, as drawn node currents: rows (+a, -b), lag entries (3), edge primaries (3)
+        srcs = []
+        for k in rows_in[r]:
+            srcs.append(
+                [
+                    (nd, sign)
+                    for nd, sign in zip(row_nodes[k], (1.0, -1.0), strict=True)
+                    if nd is not None
+                ]
             )
-            hv = np.zeros((m, 3), complex)
-            w = pick(v0, 0) if m else np.zeros(0, complex)
-            kmat = np.zeros((3, m), complex)
+        for k in lags_in[r]:  # compact slots of the bus, as the network's lag_y
+            bs = slots[lag_buses[k]]
+            srcs.extend([[((lag_buses[k], bs[c]), 1.0)] if c < len(bs) else [] for c in range(3)])
+        for k in edges_in[r]:
+            p = tree.parent[ideal_edges[k][0]]
+            srcs.extend([[((p, s), 1.0)] for s in range(3)])
+        outs = srcs  # outputs read the same combinations (row voltage = V_a - V_b)
+        m = len(srcs)
+        src = np.zeros((n, 3, m), complex)
+        for i, terms in enumerate(srcs):
+            for (b, s), sign in terms:
+                if s in slots[b]:
+                    src[b, s, i] += sign
+
+        def read(v, outs=outs):
+            out = np.zeros((len(outs), v.shape[-1]), complex)
+            for i, terms in enumerate(outs):
+                for (b, s), sign in terms:
+                    out[i] += sign * v[b, s]
+            return out
+
+        if root:
+            v, e = _probe(tree, ports, buses, top, True, src, None, zr, np.zeros(3), depth)
+            v0, _ = _probe(
+                tree, ports, buses, top, True, np.zeros((n, 3, 1), complex), None, zr, er, depth
+            )
+            z, w = read(v), read(v0)[:, 0]
+            h, kmat = np.zeros((m, 3), complex), np.zeros((3, m), complex)
         else:
-            v, e = _probe(tree, ports, buses, top, False, src, np.zeros((3, m)), None, None)
+            v, e = _probe(tree, ports, buses, top, False, src, np.zeros((3, m)), None, None, depth)
             vt, _ = _probe(
                 tree,
                 ports,
@@ -161,30 +222,39 @@ def build_dense(tree, ports, slots, rows_of, root_y3, e_full3, o_nodes, ideal_ed
                 np.eye(3, dtype=complex),
                 None,
                 None,
+                depth,
             )
-            hv = np.stack([pick(vt, s) for s in range(3)], axis=1) if m else np.zeros((0, 3))
-            w = np.zeros(m, complex)
-            kmat = e
-        z = np.stack([pick(v, k) for k in range(m)], axis=1) if m else np.zeros((0, 0))
-        parent_o = np.zeros(3, dtype=np.int64)
-        group = np.zeros(3, dtype=np.int64)
-        inverse = np.zeros(3, dtype=bool)
-        valid = np.zeros(3, dtype=bool)
-        if not root:
-            g, inv = ideal_child[top]
-            p = tree.parent[top]
-            for s in slots[top]:
-                parent_o[s] = o_index[(p, slots[p].index(s))]
-                group[s], inverse[s], valid[s] = g[s], inv, True
+            z, h, w, kmat = read(v), read(vt), np.zeros(m, complex), e
+        edge = edge_of_top.get(top, -1)
         infos.append(
             DenseRegion(
-                o=np.asarray([o_index[x] for x in o_r], dtype=np.int64),
-                parent_o=parent_o,
-                group=group,
-                inverse=inverse,
-                valid=valid,
-                root=root,
+                rows=np.asarray(rows_in[r], dtype=np.int64),
+                lags=np.asarray(lags_in[r], dtype=np.int64),
+                edges=np.asarray(edges_in[r], dtype=np.int64),
+                y_start=starts[r],
+                y_size=m,
+                edge=edge,
             )
         )
-        params.append(tuple(jnp.asarray(x, dtype=cdt) for x in (z, hv, kmat, w)))
-    return o_nodes, tuple(infos), tuple(params)
+        params.append(tuple(jnp.asarray(x, dtype=cdt) for x in (z.T, h.T, kmat.T, w)))
+    edges = []
+    for k, (c, g, inv) in enumerate(ideal_edges):
+        valid = np.asarray([s in slots[c] for s in range(3)])
+        edges.append(
+            (
+                starts[region[tree.parent[c]]],
+                edge_off[k],
+                np.where(valid, g, 0),
+                np.full(3, bool(inv)),
+                valid,
+            )
+        )
+    plan = DensePlan(
+        regions=tuple(infos),
+        edges=tuple(edges),
+        n_y=y_pos,
+        row_pos=row_pos,
+        lag_pos=lag_pos,
+        y_base=np.where(y_base > 0, y_base, 1.0),
+    )
+    return plan, tuple(params)

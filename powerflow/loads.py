@@ -14,17 +14,19 @@ model                  |v| <= VL    VL < |v| <= V95                      |v| > V
 1 constant PQ          z            z (VL + m (|v| - VL)) / |v|,         z / vmax^2    1 / |v|^2
                                     m = (vb / vmin - VL) / (V95 - VL)
 2 constant Z           z            z                                    z             z
-5 constant |I|         z            (VL + m (|v| - VL)) / (|v| vb^2),    z / vmax      1 / (|v| vb)
+5 constant |I|         z            z (VL + m (|v| - VL)) / |v|,         z / vmax      z vb / |v|
                                     m = (vb - VL) / (V95 - VL)
 generator, model 1     (V95 row)    z / vmin^2 (for all |v| <= V95)      z / vmax^2    1 / |v|^2
 =====================  ===========  ===================================  ============  ==========
 
-so each model is continuous in ``|v|``. Shapes: ``[R, ...]`` per injection row, trailing axes
-(the batch) broadcast.
+so each model is continuous in ``|v|``. Every regime is ``a + b / |v| + c / |v|^2`` with
+per-row constants, so one reciprocal per element serves them all. Shapes: ``[R, ...]`` per
+injection row, other axes (the batch) broadcast.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["MODEL_GENERATOR", "kappa", "row_currents"]
@@ -37,6 +39,34 @@ def _safe(x):
     return jnp.where(x > 0, x, 1.0)
 
 
+def _regime_coefficients(vbase, vmin, vmax, vlow, model):
+    """Per row: thresholds (VL, V95, V105) and ``(a, b, c)`` of ``a + b/|v| + c/|v|^2`` in
+    each regime (low, mid, high, band)."""
+    z = 1.0 / (vbase * vbase)
+    vl, v95, v105 = vlow * vbase, vmin * vbase, vmax * vbase
+    span = _safe(v95 - vl)
+    zero = jnp.zeros_like(z)
+    model = jnp.asarray(model)
+    is1, is2, is5 = model == 1, model == 2, model == 5
+    gen = jnp.logical_not(is1 | is2 | is5)
+    # slope of |I| / |Yeq vb| in the VL..V95 band: z (VL + m (|v| - VL)) / |v|
+    m1 = (vbase / _safe(vmin) - vl) / span
+    m5 = (vbase - vl) / span
+    m = jnp.where(is1, m1, m5)
+    low = (jnp.where(gen, z / _safe(vmin * vmin), z), zero, zero)
+    mid_lin = (z * m, z * (vl - m * vl), zero)
+    mid = tuple(jnp.where(is2 | gen, lo, ml) for lo, ml in zip(low, mid_lin, strict=True))
+    high = (jnp.where(is5, z / _safe(vmax), jnp.where(is2, z, z / _safe(vmax * vmax))), zero, zero)
+    band = (
+        jnp.where(is2, z, zero),
+        jnp.where(is5, z * vbase, zero),
+        jnp.where(is1 | gen, 1.0 + zero, zero),
+    )
+    # constant Z (model 2) has one regime; generators have no Vlow regime
+    vl = jnp.where(gen, zero, vl)
+    return vl, v95, v105, low, mid, high, band
+
+
 def kappa(vmag, vbase, vmin, vmax, vlow, model):
     """The real factor ``kappa(|v|)`` of every row (see the module table).
 
@@ -44,33 +74,12 @@ def kappa(vmag, vbase, vmin, vmax, vlow, model):
       vmag: [R, ...] voltage magnitude across each row (V).
       vbase, vmin, vmax, vlow, model: [R, 1...] row constants (V, pu, pu, pu, code).
     """
-    z = 1.0 / (vbase * vbase)
-    vl = vlow * vbase
-    v95 = vmin * vbase
-    v105 = vmax * vbase
-    m = _safe(vmag)
-    span = _safe(v95 - vl)
-    pq = 1.0 / (m * m)
-    low1 = z * (vl + (vbase / _safe(vmin) - vl) * (vmag - vl) / span) / m
-    load1 = jnp.where(
-        vmag <= vl,
-        z,
-        jnp.where(vmag <= v95, low1, jnp.where(vmag > v105, z / _safe(vmax * vmax), pq)),
+    vl, v95, v105, low, mid, high, band = _regime_coefficients(vbase, vmin, vmax, vlow, model)
+    inv = 1.0 / _safe(vmag)
+    pick = lambda k: jnp.where(  # noqa: E731
+        vmag <= vl, low[k], jnp.where(vmag <= v95, mid[k], jnp.where(vmag > v105, high[k], band[k]))
     )
-    low5 = (vl + (vbase - vl) * (vmag - vl) / span) / (m * vbase * vbase)
-    load5 = jnp.where(
-        vmag <= vl,
-        z,
-        jnp.where(vmag <= v95, low5, jnp.where(vmag > v105, z / _safe(vmax), 1.0 / (m * vbase))),
-    )
-    gen = jnp.where(
-        vmag <= v95, z / _safe(vmin * vmin), jnp.where(vmag > v105, z / _safe(vmax * vmax), pq)
-    )
-    return jnp.where(
-        model == 1,
-        load1,
-        jnp.where(model == 2, z, jnp.where(model == 5, load5, gen)),
-    )
+    return pick(0) + inv * (pick(1) + inv * pick(2))
 
 
 def row_currents(v, p, q, vbase, vmin, vmax, vlow, model, sign):
@@ -80,8 +89,10 @@ def row_currents(v, p, q, vbase, vmin, vmax, vlow, model, sign):
       v: [R, ...] complex voltage across the row (V).
       p, q: [R, ...] the row's nominal active and reactive power (W, var): consumed for loads,
         produced for generators.
-      vbase, vmin, vmax, vlow, model, sign: [R, 1...] row constants.
+      vbase, vmin, vmax, vlow, model, sign: row constants broadcasting against ``v``.
     """
-    vmag = jnp.abs(v)
-    k = kappa(vmag, vbase, vmin, vmax, vlow, model)
-    return (sign * k) * ((p - 1j * q) * v)
+    re, im = jnp.real(v), jnp.imag(v)
+    vmag = jnp.sqrt(re * re + im * im)
+    k = sign * kappa(vmag, vbase, vmin, vmax, vlow, model)
+    # conj(S) v = (p - jq)(re + j im)
+    return jax.lax.complex(k * (p * re + q * im), k * (p * im - q * re))

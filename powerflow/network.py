@@ -206,9 +206,8 @@ class Network:
     def scale_source(self, factor) -> Network:
         """The same feeder with the source EMF scaled by ``factor`` (e.g. its per-unit
         setting); jittable and vmappable, and it keeps the compiled plan."""
-        dense = tuple(
-            (z, h, k, w * factor) for z, h, k, w in self.dense_params
-        )  # only the root region has no-load voltages
+        # only the root region has no-load voltages W
+        dense = tuple((z, h, k, w * factor) for z, h, k, w in self.dense_params)
         return self.replace(
             root_e=self.root_e * factor, src_e=self.src_e * factor, dense_params=dense
         )
@@ -365,7 +364,7 @@ def from_arrays(
     dtype=jnp.float64,
     width: int = 16,
     block_min: int = 48,
-    dense_max: int = 512,
+    dense_max: int = 400,
 ) -> Network:
     """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
     tree = build_tree(fa, label=name)
@@ -522,8 +521,8 @@ def from_arrays(
     sign = np.r_[np.ones(L.model.size), -np.ones(G.model.size)]
 
     # lagged shunts: switched capacitors and regulator ppm/magnetising terms
-    lag_rows, lag_y, lag_unit = [], [], []
-    sh_rows, sh_y, sh_unit = [], [], []
+    lag_rows, lag_y, lag_unit, lag_bus = [], [], [], []
+    sh_rows, sh_y, sh_unit, sh_bus = [], [], [], []
 
     def add(lists, b, y, unit):
         s = slots[b]
@@ -533,22 +532,23 @@ def from_arrays(
         r[: len(s)] = [row(b, c) for c in range(len(s))]
         m = np.zeros((3, 3), complex)
         m[: len(s), : len(s)] = y[np.ix_(s, s)]
-        for lst, item in zip(lists, (r, m, unit), strict=True):
+        for lst, item in zip(lists, (r, m, unit, b), strict=True):
             lst.append(item)
 
     for b in range(n):
-        add((lag_rows, lag_y, lag_unit), b, lag_norton[b], -1)
+        add((lag_rows, lag_y, lag_unit, lag_bus), b, lag_norton[b], -1)
     for b in range(nbus_f):
-        add((sh_rows, sh_y, sh_unit), b, fa.shunt[b], -1)
+        add((sh_rows, sh_y, sh_unit, sh_bus), b, fa.shunt[b], -1)
     for u in range(fa.cap_delta.shape[0]):
         for b in np.flatnonzero(np.abs(fa.cap_delta[u]).reshape(nbus_f, -1).max(axis=1) > 0):
-            add((lag_rows, lag_y, lag_unit), int(b), fa.cap_delta[u, b], u)
-            add((sh_rows, sh_y, sh_unit), int(b), fa.cap_delta[u, b], u)
-    for lists in ((lag_rows, lag_y, lag_unit), (sh_rows, sh_y, sh_unit)):
-        if not lists[0]:
+            add((lag_rows, lag_y, lag_unit, lag_bus), int(b), fa.cap_delta[u, b], u)
+            add((sh_rows, sh_y, sh_unit, sh_bus), int(b), fa.cap_delta[u, b], u)
+    for lists in ((lag_rows, lag_y, lag_unit, lag_bus), (sh_rows, sh_y, sh_unit, sh_bus)):
+        if not lists[0]:  # one inert entry keeps the arrays non-empty
             lists[0].append(np.full(3, ground))
             lists[1].append(np.zeros((3, 3)))
             lists[2].append(-1)
+            lists[3].append(tree.root)
 
     base = np.ones(n_rows)
     real_rows = []
@@ -570,32 +570,36 @@ def from_arrays(
 
     # dense kernel for small feeders (see powerflow.dense)
     dense_plan, dense_params = None, ()
-    row_node = {r: (b, c) for b, rr in rows_of.items() for c, r in enumerate(rr)}
-    o_set = {row_node[r] for r in k_rows}
-    for r in np.asarray(lag_rows).reshape(-1):
-        if r != ground:
-            o_set.add(row_node[int(r)])
-    ideal_edges = []
-    for st in plan_stages:
-        if isinstance(st, IdealStage):
-            for r in st.parent:
-                o_set.add(row_node[int(r)])
-    for b in range(n):
-        if tree.ideal[b][0] != -2:
-            ideal_edges.append((b, tree.ideal[b], bool(tree.ideal_inverse[b])))
-    if dense_max and len(o_set) <= dense_max:
-        o_nodes, regions, dense_params = build_dense(
-            tree, ports, slots, rows_of, root_y, e_full, o_set, ideal_edges, dtype
-        )
-        o_index = {row_of: i for i, row_of in enumerate(rows_of[b][c] for b, c in o_nodes)}
-        n_o = len(o_nodes)
-        to_o = lambda r: o_index.get(int(r), n_o)  # noqa: E731
-        dense_plan = DensePlan(
-            o_rows=np.asarray([rows_of[b][c] for b, c in o_nodes], dtype=np.int64),
-            regions=regions,
-            row_a=np.asarray([to_o(r) for r in ra], dtype=np.int64),
-            row_b=np.asarray([to_o(r) for r in rb], dtype=np.int64),
-            lag_o=np.vectorize(to_o)(np.asarray(lag_rows, dtype=np.int64)),
+    ideal_edges = [
+        (b, tree.ideal[b], bool(tree.ideal_inverse[b])) for b in range(n) if tree.ideal[b][0] != -2
+    ]
+    lag_buses = lag_bus
+    n_o = len(ra) + 3 * len(lag_buses) + 3 * len(ideal_edges)
+    if dense_max and n_o <= dense_max:
+
+        def node(x):
+            if x >= 3 * nbus_f:
+                return None
+            return divmod(int(x), 3)
+
+        row_nodes = [
+            (node(x), node(y))
+            for x, y in zip(np.r_[L.node_a, G.node_a], np.r_[L.node_b, G.node_b], strict=True)
+        ]
+        bus_base = np.zeros(n)
+        for b in range(n):
+            bus_base[b] = base[row(b, 0)] if slots[b] and b in rows_of else 1.0
+        dense_plan, dense_params = build_dense(
+            tree,
+            ports,
+            slots,
+            root_y,
+            e_full,
+            row_nodes,
+            lag_buses,
+            ideal_edges,
+            bus_base,
+            dtype,
         )
 
     plan = Plan(
@@ -652,7 +656,7 @@ def from_arrays(
 
 
 def from_opendss(
-    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 512
+    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 400
 ) -> Network:
     """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
 
@@ -665,8 +669,8 @@ def from_opendss(
       dtype: float64 (default) or float32 for the numeric leaves and the solve.
       width: bus slots per scan step for narrow tree heights.
       block_min: tree heights with more buses than this become one exact-width block.
-      dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when the
-        iteration needs at most this many nodes (0: never).
+      dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when its state
+        (load rows plus lagged and regulator nodes) has at most this many entries (0: never).
 
     Raises:
       UnsupportedElementError: naming an element the surrogate cannot represent.

@@ -192,13 +192,14 @@ def _sweep(net: Network, j, v, ratio):
     return sweep.forward(net, j, v, ratio)
 
 
-def _iterate(step, x0, wk, opts: SolverOptions):
-    """Fixed point ``x = step(x)`` with Anderson mixing, per scenario; ``x0`` [K, B]."""
-    b = x0.shape[-1]
+def _iterate(step, x0, wk, opts: SolverOptions, *, batch_first: bool = False):
+    """Fixed point ``x = step(x)`` with Anderson mixing, per scenario."""
+    b = x0.shape[0] if batch_first else x0.shape[-1]
+    bdim = (slice(None), None) if batch_first else (None, slice(None))
     state = (
         jnp.zeros((), jnp.int32),
         x0,
-        anderson_init(x0, opts.memory),
+        anderson_init(x0, opts.memory, batch_first=batch_first),
         jnp.zeros((b,), bool),
         jnp.zeros((b,), jnp.int32),
         jnp.full((b,), jnp.inf, wk.dtype),
@@ -211,12 +212,12 @@ def _iterate(step, x0, wk, opts: SolverOptions):
     def body(s):
         it, x, astate, conv, iters, res = s
         g, err = step(x)
-        x_next, astate = anderson_step(astate, x, g, wk, opts.memory)
+        x_next, astate = anderson_step(astate, x, g, wk, opts.memory, batch_first=batch_first)
         done = conv | (err <= opts.tol)
         # A converged scenario keeps its input, so later iterations of the batch give it the
         # same voltages again (and mixing of its vanishing residuals cannot upset it).
-        x_next = jnp.where(done[None, :], g, x_next)
-        x_next = jnp.where(conv[None, :], x, x_next)
+        x_next = jnp.where(done[bdim], g, x_next)
+        x_next = jnp.where(conv[bdim], x, x_next)
         iters = jnp.where(conv, iters, it + 1)
         res = jnp.where(conv, res, err)
         return it + 1, x_next, astate, done, iters, res
@@ -226,59 +227,92 @@ def _iterate(step, x0, wk, opts: SolverOptions):
 
 
 def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, opts: SolverOptions):
-    """Batch-last solve with the dense region matrices (small feeders, see :mod:`.dense`)."""
+    """Solve with the dense row-space region matrices (small feeders, :mod:`.dense`).
+
+    Inputs batch-last like :func:`_kernel`; the iteration runs batch-major (its products are
+    ``[B, n] @ [n, n]``) and the result returns batch-last.
+    """
     plan, dp = net.plan, net.plan.dense
     cdt = net.root_e.dtype
     b = inj.load_kw.shape[-1]
-    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)
+    ratio = (ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)).T  # [B, R]
     cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), net.dtype)
     p, q = _row_powers(net, inj)
-    n_o = dp.o_rows.size
-    wk = (1.0 / jnp.concatenate([net.base[dp.o_rows], jnp.ones((1,), net.dtype)]))[:, None]
     unit = np.maximum(plan.lag_unit, 0)
-    lag_scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0)
-    lag_o = dp.lag_o.reshape(-1)
-    regions = list(zip(dp.regions, net.dense_params, strict=True))
-    scales = []
-    for reg, _ in regions:
-        t = ratio[reg.group]
-        scales.append(jnp.where(jnp.asarray(reg.inverse)[:, None], 1.0 / t, t))
+    lag_scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0).T
+    consts = (net.row_vbase, net.row_vmin, net.row_vmax, net.row_vlow, net.row_model, net.row_sign)
+    per_region = []
+    for reg in dp.regions:
+        rows = reg.rows
+        per_region.append(
+            (
+                p.T[:, rows],
+                q.T[:, rows],
+                tuple(c[rows][None, :] for c in consts),
+                lag_scale[:, reg.lags],
+                net.lag_y[reg.lags],
+            )
+        )
+    # per edge: tap scale per slot [B, 3] (1/t when the tap is on the parent side)
+    sigma = []
+    for _parent, _off, group, inverse, valid in dp.edges:
+        t = ratio[:, group]
+        s_ = jnp.where(jnp.asarray(inverse)[None, :], 1.0 / t, t)
+        sigma.append(jnp.where(jnp.asarray(valid)[None, :], s_, 0.0))
+    wy = jnp.asarray(1.0 / dp.y_base, net.dtype)[None, :]  # per unit of each entry's bus
 
-    def step(x):
-        i_rows = _row_currents(net, x[dp.row_a] - x[dp.row_b], p, q)
-        src = jnp.zeros((n_o + 1, b), cdt).at[dp.row_a].add(i_rows).at[dp.row_b].add(-i_rows)
-        vl = x[lag_o].reshape(-1, 3, b)
-        il = sum(net.lag_y[:, :, k, None] * vl[:, k][:, None, :] for k in range(3))
-        src = src.at[lag_o].add((il * lag_scale[:, None, :]).reshape(-1, b))
-        # bottom-up: each region's draw at its top, scaled by the tap into its parent
-        for (reg, (_z, _h, kmat, _w)), sc in zip(regions, scales, strict=True):
-            s_r = src[reg.o[0] : reg.o[-1] + 1] if reg.o.size else src[:0]
-            if not reg.root and reg.o.size:
-                e = kmat @ s_r
-                ok = np.flatnonzero(reg.valid)
-                src = src.at[reg.parent_o[ok]].add(sc[ok] * e[ok])
-        # top-down: each region from its top voltage (the tap times its parent node)
-        v = jnp.zeros((n_o + 1, b), cdt)
-        for (reg, (z, h, _k, w)), sc in list(zip(regions, scales, strict=True))[::-1]:
-            if not reg.o.size:
-                continue
-            s_r = src[reg.o[0] : reg.o[-1] + 1]
-            out = z @ s_r + w[:, None]
-            if not reg.root:
-                ok = np.flatnonzero(reg.valid)
-                vt = sc[ok] * v[reg.parent_o[ok]]
-                out = out + h[:, ok] @ vt
-            v = jax.lax.dynamic_update_slice_in_dim(v, out, int(reg.o[0]), 0)
-        err = jnp.max(jnp.abs(v - x) * wk, axis=0)
-        return v, err
+    def sources(y, k, draws):
+        reg = dp.regions[k]
+        pr, qr, cr, ls, ly = per_region[k]
+        nr, nl = reg.rows.size, reg.lags.size
+        blk = y[:, reg.y_start : reg.y_start + reg.y_size]
+        parts = []
+        if nr:
+            parts.append(row_currents(blk[:, :nr], pr, qr, *cr))
+        if nl:
+            vl = blk[:, nr : nr + 3 * nl].reshape(b, nl, 3)
+            il = sum(ly[None, :, :, i] * vl[:, :, i][:, :, None] for i in range(3))
+            parts.append((il * ls[:, :, None]).reshape(b, 3 * nl))
+        for e in reg.edges:
+            parts.append(draws[int(e)])
+        return jnp.concatenate(parts, axis=1) if parts else jnp.zeros((b, 0), cdt)
 
-    x0 = jnp.zeros((n_o + 1, b), cdt)
-    x, iters, conv, res = _iterate(step, x0, wk, opts)
-    # voltages of every node: one sweep with the converged injections
-    i_rows = _row_currents(net, x[dp.row_a] - x[dp.row_b], p, q)
-    lag_v = x[lag_o].reshape(-1, 3, b)
-    j = _injected(net, i_rows, lag_v, cap_on)
-    v_full = _sweep(net, j, jnp.zeros((plan.n_rows, b), cdt), ratio)
+    def step(y):
+        draws, srcs = {}, {}
+        for k, (reg, (_zt, _ht, kt, _w)) in enumerate(
+            zip(dp.regions, net.dense_params, strict=True)
+        ):
+            srcs[k] = sources(y, k, draws)
+            if reg.edge >= 0:
+                draws[reg.edge] = sigma[reg.edge] * (srcs[k] @ kt)
+        out = {}
+        for k in reversed(range(len(dp.regions))):
+            reg = dp.regions[k]
+            zt, ht, _kt, w = net.dense_params[k]
+            o = srcs[k] @ zt + w[None, :]
+            if reg.edge >= 0:
+                parent_start, off, *_ = dp.edges[reg.edge]
+                vp = out[parent_start][:, off : off + 3]
+                o = o + (sigma[reg.edge] * vp) @ ht
+            out[reg.y_start] = o
+        y_new = jnp.concatenate([out[s_] for s_ in sorted(out)], axis=1)
+        err = jnp.max(jnp.abs(y_new - y) * wy, axis=1)
+        return y_new, err
+
+    y0 = jnp.zeros((b, dp.n_y), cdt)
+    y, iters, conv, res = _iterate(step, y0, wy, opts, batch_first=True)
+    # voltages of every node: one sweep with the converged injections (batch-last)
+    i_rows = []
+    for k, reg in enumerate(dp.regions):
+        if reg.rows.size:
+            pr, qr, cr, _ls, _ly = per_region[k]
+            blk = y[:, reg.y_start : reg.y_start + reg.rows.size]
+            i_rows.append((reg.rows, row_currents(blk, pr, qr, *cr)))
+    order = np.concatenate([r for r, _ in i_rows])
+    cur = jnp.concatenate([c for _, c in i_rows], axis=1)[:, np.argsort(order)].T
+    lag_v = y[:, dp.lag_pos.reshape(-1)].T.reshape(-1, 3, b)
+    j = _injected(net, cur, lag_v, cap_on)
+    v_full = _sweep(net, j, jnp.zeros((plan.n_rows, b), cdt), ratio.T)
     return v_full, iters, conv, res
 
 
