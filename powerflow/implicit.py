@@ -1,7 +1,7 @@
 """Gradients of the power-flow solution by implicit differentiation of its fixed point.
 
 The solve returns ``V*`` with ``V* = Phi(V*, theta)``, ``Phi`` one plain sweep
-(:func:`powerflow.solver.iteration_map`) and ``theta`` the network's numeric leaves, the
+(:func:`powerflow.kernels.iteration_map`) and ``theta`` the network's numeric leaves, the
 injections and the controls. Differentiating the identity gives, for a cotangent ``g`` of
 ``V*``, the adjoint ``w = g + (dPhi/dV)^T w`` and ``theta_bar = (dPhi/dtheta)^T w``: one linear
 solve with the transposed sweep per gradient, whatever the number of iterations (and whether
@@ -29,19 +29,19 @@ def _to_complex(r, n):
 
 
 def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxiter: int = 20):
-    """Wrap ``core(net, inj, ctrl) -> (V*, stats)`` with the implicit-function VJP."""
-    from powerflow.solver import iteration_map
+    """Wrap ``core(net, inj, ctrl, tol) -> (V*, stats)`` with the implicit-function VJP."""
+    from powerflow.kernels import iteration_map
 
     @jax.custom_vjp
-    def fixed_point(net, inj, ctrl):
-        return core(net, inj, ctrl)
+    def fixed_point(net, inj, ctrl, tol):
+        return core(net, inj, ctrl, tol)
 
-    def fwd(net, inj, ctrl):
-        v, stats = core(net, inj, ctrl)
-        return (v, stats), (net, inj, ctrl, v)
+    def fwd(net, inj, ctrl, tol):
+        v, stats = core(net, inj, ctrl, tol)
+        return (v, stats), (net, inj, ctrl, tol, v)
 
     def bwd(res, cot):
-        net, inj, ctrl, v = res
+        net, inj, ctrl, tol, v = res
         g = cot[0]
         n = v.shape[0]
         _, vjp_v = jax.vjp(lambda vv: iteration_map(net, inj, ctrl, vv), v)
@@ -63,7 +63,7 @@ def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxit
         )
         w = _to_complex(r, n).astype(v.dtype)
         _, vjp_t = jax.vjp(lambda a, b_, c: iteration_map(a, b_, c, v), net, inj, ctrl)
-        return vjp_t(w)
+        return (*vjp_t(w), jnp.zeros_like(tol))
 
     fixed_point.defvjp(fwd, bwd)
     return fixed_point

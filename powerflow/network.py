@@ -9,139 +9,23 @@ serves every scenario of a network, and the numeric leaves can be vmapped (pertu
 Layout (batch-last, one row per node): each bus keeps its nodes in compact slots
 ``c = 0..p-1`` (its present nodes 1..3 in order), each node is one row of every state array
 ``[NR, B]``, and the last row is ground (always zero). Every sweep step owns a contiguous
-range of rows, so it reads and writes its state with one slice each.
-
-Sweep plan: buses are grouped by *height* (longest distance to a leaf below them), so the
-backward sweep runs height 0, 1, ... and the forward sweep the reverse, and all leaves are one
-stage however deep they sit. Wide heights are single *blocks* with exact node counts per class
-``(p_u, p_d)``; runs of narrow heights become *runs*, scanned step by step with a fixed width,
-a one-node class and a three-node class. Regulators are ideal-transformer *stages* in between.
+range of rows (:mod:`powerflow.plan`), so it reads and writes its state with one slice each.
+The two-ports are Norton-folded (:func:`powerflow.topology.fold`) and computed in float64 on
+the host, then stored in the network's dtype.
 """
 
 from __future__ import annotations
-
-import math
-from dataclasses import dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from powerflow.dense import DensePlan, build_dense
+from powerflow.dense import build_dense
 from powerflow.extract import FeederArrays, UnsupportedElementError, extract
-from powerflow.topology import Tree, build_tree, two_port
+from powerflow.plan import Block, IdealStage, Plan, Run, plan_stages, run_layout
+from powerflow.topology import build_tree, fold
 
-__all__ = [
-    "Block",
-    "IdealStage",
-    "Network",
-    "Plan",
-    "Run",
-    "from_arrays",
-    "from_opendss",
-]
-
-
-# --------------------------------------------------------------------------- static plan
-@dataclass(frozen=True, eq=False)
-class Block:
-    """One sweep step with exact node counts: ``width`` buses of class ``(pu, pd)``.
-
-    The step owns rows ``start + c * width + i`` (slot ``c`` of bus ``i``); ``up_rows``
-    [pu, width] are the parent rows each branch touches (ground-padded).
-    """
-
-    pu: int
-    pd: int
-    width: int
-    start: int
-    up_rows: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class Run:
-    """``steps`` sweep steps of a one-node class (``w1`` wide) and a three-node class (``w3``).
-
-    Step ``k`` owns rows ``start + k * unit + ...`` (``unit = w1 + 3 * w3``): the one-node
-    buses, then slot ``c`` of the three-node buses at ``w1 + c * w3 + i``. ``up`` [K, unit]
-    are the parent rows in the same order.
-    """
-
-    steps: int
-    w1: int
-    w3: int
-    start: int
-    up: np.ndarray
-
-    @property
-    def unit(self) -> int:
-        return self.w1 + 3 * self.w3
-
-
-@dataclass(frozen=True, eq=False)
-class IdealStage:
-    """Ideal-transformer edges (regulators), one entry per regulated node.
-
-    ``child`` / ``parent`` [n] rows, ``group`` [n] regulator group, ``inverse`` [n] (scale by
-    ``1/t`` instead of ``t``).
-    """
-
-    child: np.ndarray
-    parent: np.ndarray
-    group: np.ndarray
-    inverse: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class Plan:
-    """Static structure of a network (hashed by identity: one compile per network).
-
-    Attributes:
-      name: the circuit's name.
-      n_rows: rows of every state array ``NR``; the last one is ground.
-      stages: backward-sweep order of :class:`Block`, :class:`Run`, :class:`IdealStage`.
-      root_rows: [3] the root's rows (ground-padded).
-      k_rows: [K] rows of the nodes loads and generators connect to.
-      row_a, row_b: [R] per injection row, index into ``k_rows`` (``K``: ground).
-      inj_a, inj_b: [R] the same nodes as state rows.
-      lag_rows: [n, 3] rows of lagged shunts (capacitors, regulator ppm).
-      lag_unit: [n] capacitor unit of each lagged shunt, ``-1`` for fixed.
-      shunt_rows: [s, 3] rows of shunt elements (OpenDSS leaves them out of circuit losses).
-      shunt_unit: [s] their capacitor unit, ``-1`` for fixed shunts.
-      real_rows: [M] rows that carry a node (for the convergence test).
-      out_rows: [N] row of each output node (``engine.nodes`` order).
-      recovery: per eliminated node ``(position, rows [m], coef [m])``.
-      n_loads, n_pvs, n_groups, n_caps: input sizes L, G, R, C.
-      nodes: output node names.
-      dense: the dense kernel's plan (:mod:`powerflow.dense`), ``None`` for large feeders.
-    """
-
-    name: str
-    n_rows: int
-    stages: tuple
-    root_rows: np.ndarray
-    k_rows: np.ndarray
-    row_a: np.ndarray
-    row_b: np.ndarray
-    inj_a: np.ndarray
-    inj_b: np.ndarray
-    lag_rows: np.ndarray
-    lag_unit: np.ndarray
-    shunt_rows: np.ndarray
-    shunt_unit: np.ndarray
-    real_rows: np.ndarray
-    out_rows: np.ndarray
-    recovery: tuple
-    n_loads: int
-    n_pvs: int
-    n_groups: int
-    n_caps: int
-    nodes: tuple = field(default=())
-    dense: DensePlan | None = None
-
-    @property
-    def ground(self) -> int:
-        return self.n_rows - 1
+__all__ = ["Block", "IdealStage", "Network", "Plan", "Run", "from_arrays", "from_opendss"]
 
 
 @struct.dataclass
@@ -214,144 +98,6 @@ class Network:
 
 
 # --------------------------------------------------------------------------- building
-def _heights(parent: np.ndarray, root: int) -> np.ndarray:
-    n = parent.size
-    children = [[] for _ in range(n)]
-    for b in range(n):
-        if parent[b] >= 0:
-            children[parent[b]].append(b)
-    order, stack = [], [root]
-    while stack:
-        b = stack.pop()
-        order.append(b)
-        stack.extend(children[b])
-    h = np.zeros(n, dtype=np.int64)
-    for b in reversed(order):
-        if children[b]:
-            h[b] = 1 + max(h[c] for c in children[b])
-    return h
-
-
-@dataclass
-class _Bus:
-    index: int
-    pu: int
-    pd: int
-    up_slots: np.ndarray  # parent compact slots touched
-    ports: tuple  # (A, B, C, D) compact
-
-
-def _fold(tree: Tree, shunt: np.ndarray):
-    """Two-ports with every subtree's Norton admittance folded into its parent (exact).
-
-    Bottom-up, each bus's ``Ydd`` gains its fixed shunts and its children's ``D`` (the
-    admittance a child's subtree presents to the bus), so the backward sweep only carries
-    current sources and never iterates on the linear network. Buses fed by an ideal
-    transformer (regulators) cannot absorb their subtree (it scales with ``t^2``): their
-    Norton admittance is returned as a lagged shunt instead.
-
-    Returns (ports per bus or None, lag_y [nb, 3, 3], root_y [3, 3]).
-    """
-    n = tree.parent.size
-    h = _heights(tree.parent, tree.root)
-    own = np.array(shunt, dtype=complex)
-    own += tree.lag_y
-    extra = np.zeros((n, 3, 3), complex)  # children's D on each bus's slots
-    ports: list = [None] * n
-    lag = np.zeros((n, 3, 3), complex)
-    for b in np.argsort(h, kind="stable"):
-        if b == tree.root:
-            continue
-        if tree.ideal[b][0] != -2:
-            lag[b] = own[b] + extra[b]
-            continue
-        y = tree.y[b].copy()
-        y[3:, 3:] += own[b] + extra[b]
-        name = ", ".join(tree.elements[b]) or tree.names[b]
-        a, bb, c, d = two_port(y, tree.slots[b], name=name)
-        ports[b] = (a, bb, c, d)
-        extra[tree.parent[b]] += d
-    root_y = tree.root_y + own[tree.root] - shunt[tree.root] + extra[tree.root]
-    return ports, lag, root_y
-
-
-def _compact_ports(tree: Tree, b: int, slots: list, ports) -> _Bus:
-    p = tree.parent[b]
-    a, bb, c, d = ports
-    ds = slots[b]
-    touched = [s for s in slots[p] if np.abs(tree.y[b][s]).max() > 0]
-    if not touched:
-        raise UnsupportedElementError(f"bus {tree.names[b]!r}: its branch carries no current")
-    us = touched
-    return _Bus(
-        index=b,
-        pu=len(us),
-        pd=len(ds),
-        up_slots=np.asarray([slots[p].index(s) for s in us]),
-        ports=(a[np.ix_(ds, us)], bb[np.ix_(ds, ds)], c[np.ix_(us, ds)], d[np.ix_(us, us)]),
-    )
-
-
-def _plan_stages(tree: Tree, ports, *, width: int, block_min: int):
-    """Group buses by height into blocks, runs and ideal stages (backward order)."""
-    n = tree.parent.size
-    slots = [list(np.flatnonzero(tree.slots[b])) for b in range(n)]
-    h = _heights(tree.parent, tree.root)
-    buses = {}
-    ideal = {}
-    for b in range(n):
-        if b == tree.root:
-            continue
-        if tree.ideal[b][0] != -2:
-            ideal.setdefault(h[b], []).append(b)
-        else:
-            buses.setdefault(h[b], []).append(_compact_ports(tree, b, slots, ports[b]))
-    stages = []  # ("block", [bus...]) | ("run", [[bus per height]...]) | ("ideal", [b])
-    run: list = []
-    for level in range(h.max() + 1):
-        group = buses.get(level, [])
-        if len(group) > block_min:
-            if run:
-                stages.append(("run", run))
-                run = []
-            by_class = {}
-            for bus in group:
-                by_class.setdefault((bus.pu, bus.pd), []).append(bus)
-            for key in sorted(by_class):
-                stages.append(("block", by_class[key]))
-        elif group:
-            run.append(group)
-        if level in ideal:
-            if run:
-                stages.append(("run", run))
-                run = []
-            stages.append(("ideal", ideal[level]))
-    if run:
-        stages.append(("run", run))
-    return stages, slots, h
-
-
-def _run_layout(levels, width):
-    """Steps of one run: per height, chunks of one-node and three-node buses."""
-    steps = []
-    for group in levels:
-        ones = [b for b in group if b.pu == 1 and b.pd == 1]
-        many = [b for b in group if not (b.pu == 1 and b.pd == 1)]
-        k = max(math.ceil(len(ones) / width), math.ceil(len(many) / width), 1)
-        w1 = math.ceil(len(ones) / k) if ones else 0
-        w3 = math.ceil(len(many) / k) if many else 0
-        for i in range(k):
-            steps.append(
-                (
-                    ones[i * w1 : (i + 1) * w1] if w1 else [],
-                    many[i * w3 : (i + 1) * w3] if w3 else [],
-                )
-            )
-    w1 = max(len(s[0]) for s in steps)
-    w3 = max(len(s[1]) for s in steps)
-    return steps, w1, w3
-
-
 def from_arrays(
     fa: FeederArrays,
     *,
@@ -364,15 +110,15 @@ def from_arrays(
     dtype=jnp.float64,
     width: int = 16,
     block_min: int = 48,
-    dense_max: int = 400,
+    dense_max: int = 64,
 ) -> Network:
     """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
     tree = build_tree(fa, label=name)
     n = tree.parent.size
     shunt = np.zeros((n, 3, 3), complex)
     shunt[: len(fa.bus_names)] = fa.shunt
-    ports, lag_norton, root_y = _fold(tree, shunt)
-    stages, slots, _h = _plan_stages(tree, ports, width=width, block_min=block_min)
+    ports, lag_norton, root_y = fold(tree, shunt)
+    stages, slots, _h = plan_stages(tree, ports, width=width, block_min=block_min)
 
     # rows: root first, then stage by stage (backward order); every sweep step owns one
     # contiguous range of rows so that it reads and writes its state with single slices
@@ -392,7 +138,7 @@ def from_arrays(
                 nxt += len(slots[b])
             laid.append((kind, content, None))
         else:
-            steps, w1, w3 = _run_layout(content, width)
+            steps, w1, w3 = run_layout(content, width)
             unit = w1 + 3 * w3
             for k, (ones, many) in enumerate(steps):
                 base = nxt + k * unit
@@ -413,7 +159,7 @@ def from_arrays(
     def cz(x):
         return np.asarray(x, dtype=np.complex128)
 
-    plan_stages, params = [], []
+    stage_list, params = [], []
     for kind, content, start in laid:
         if kind == "block":
             w = len(content)
@@ -426,7 +172,7 @@ def from_arrays(
                 dtype=np.int64,
             )
             mats = [np.stack([bus.ports[m] for bus in content], axis=-1) for m in range(4)]
-            plan_stages.append(Block(pu=pu, pd=pd, width=w, start=start, up_rows=up))
+            stage_list.append(Block(pu=pu, pd=pd, width=w, start=start, up_rows=up))
             params.append(tuple(jnp.asarray(cz(m), dtype=cdt) for m in mats[:3]))
         elif kind == "ideal":
             child, parent, group, inverse = [], [], [], []
@@ -439,7 +185,7 @@ def from_arrays(
                     parent.append(row(p, slots[p].index(s)))
                     group.append(tree.ideal[b][s])
                     inverse.append(bool(tree.ideal_inverse[b]))
-            plan_stages.append(
+            stage_list.append(
                 IdealStage(
                     child=np.asarray(child),
                     parent=np.asarray(parent),
@@ -470,7 +216,7 @@ def from_arrays(
                     m3[2][i, : bus.pu, : bus.pd, j] = pc
                     m3[3][i, : bus.pu, : bus.pu, j] = pdm
             up_all = np.concatenate([up1[:, :w1], up3[:, :, :w3].reshape(k, 3 * w3)], axis=1)
-            plan_stages.append(Run(steps=k, w1=w1, w3=w3, start=start, up=up_all))
+            stage_list.append(Run(steps=k, w1=w1, w3=w3, start=start, up=up_all))
             params.append(
                 (
                     tuple(jnp.asarray(m, dtype=cdt) for m in m1[:3]),
@@ -605,7 +351,7 @@ def from_arrays(
     plan = Plan(
         name=name,
         n_rows=n_rows,
-        stages=tuple(plan_stages),
+        stages=tuple(stage_list),
         root_rows=root_rows,
         k_rows=k_rows,
         row_a=row_a,
@@ -656,7 +402,7 @@ def from_arrays(
 
 
 def from_opendss(
-    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 400
+    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 64
 ) -> Network:
     """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
 
@@ -671,6 +417,8 @@ def from_opendss(
       block_min: tree heights with more buses than this become one exact-width block.
       dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when its state
         (load rows plus lagged and regulator nodes) has at most this many entries (0: never).
+        Above a few dozen its dense products cost more than the sweep (123-bus: 140 entries,
+        1.6x slower than the sweep); below, it needs far fewer operations per iteration.
 
     Raises:
       UnsupportedElementError: naming an element the surrogate cannot represent.

@@ -32,7 +32,7 @@ import numpy as np
 
 from powerflow.extract import FeederArrays, UnsupportedElementError
 
-__all__ = ["Tree", "build_tree", "two_port"]
+__all__ = ["Bus", "Tree", "build_tree", "compact_ports", "fold", "heights", "two_port"]
 
 _STRUCT_RTOL = 1e-9
 
@@ -268,3 +268,81 @@ def two_port(y: np.ndarray, slots_d: np.ndarray, name: str = "branch"):
     c = -yud @ inv
     d = yuu + yud @ a
     return a, b, c, d
+
+
+@dataclass
+class Bus:
+    index: int
+    pu: int
+    pd: int
+    up_slots: np.ndarray  # parent compact slots touched
+    ports: tuple  # (A, B, C, D) compact
+
+
+def fold(tree: Tree, shunt: np.ndarray):
+    """Two-ports with every subtree's Norton admittance folded into its parent (exact).
+
+    Bottom-up, each bus's ``Ydd`` gains its fixed shunts and its children's ``D`` (the
+    admittance a child's subtree presents to the bus), so the backward sweep only carries
+    current sources and never iterates on the linear network. Buses fed by an ideal
+    transformer (regulators) cannot absorb their subtree (it scales with ``t^2``): their
+    Norton admittance is returned as a lagged shunt instead.
+
+    Returns (ports per bus or None, lag_y [nb, 3, 3], root_y [3, 3]).
+    """
+    n = tree.parent.size
+    h = heights(tree.parent, tree.root)
+    own = np.array(shunt, dtype=complex)
+    own += tree.lag_y
+    extra = np.zeros((n, 3, 3), complex)  # children's D on each bus's slots
+    ports: list = [None] * n
+    lag = np.zeros((n, 3, 3), complex)
+    for b in np.argsort(h, kind="stable"):
+        if b == tree.root:
+            continue
+        if tree.ideal[b][0] != -2:
+            lag[b] = own[b] + extra[b]
+            continue
+        y = tree.y[b].copy()
+        y[3:, 3:] += own[b] + extra[b]
+        name = ", ".join(tree.elements[b]) or tree.names[b]
+        a, bb, c, d = two_port(y, tree.slots[b], name=name)
+        ports[b] = (a, bb, c, d)
+        extra[tree.parent[b]] += d
+    root_y = tree.root_y + own[tree.root] - shunt[tree.root] + extra[tree.root]
+    return ports, lag, root_y
+
+
+def compact_ports(tree: Tree, b: int, slots: list, ports) -> Bus:
+    p = tree.parent[b]
+    a, bb, c, d = ports
+    ds = slots[b]
+    touched = [s for s in slots[p] if np.abs(tree.y[b][s]).max() > 0]
+    if not touched:
+        raise UnsupportedElementError(f"bus {tree.names[b]!r}: its branch carries no current")
+    us = touched
+    return Bus(
+        index=b,
+        pu=len(us),
+        pd=len(ds),
+        up_slots=np.asarray([slots[p].index(s) for s in us]),
+        ports=(a[np.ix_(ds, us)], bb[np.ix_(ds, ds)], c[np.ix_(us, ds)], d[np.ix_(us, us)]),
+    )
+
+
+def heights(parent: np.ndarray, root: int) -> np.ndarray:
+    n = parent.size
+    children = [[] for _ in range(n)]
+    for b in range(n):
+        if parent[b] >= 0:
+            children[parent[b]].append(b)
+    order, stack = [], [root]
+    while stack:
+        b = stack.pop()
+        order.append(b)
+        stack.extend(children[b])
+    h = np.zeros(n, dtype=np.int64)
+    for b in reversed(order):
+        if children[b]:
+            h[b] = 1 + max(h[c] for c in children[b])
+    return h

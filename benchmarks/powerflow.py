@@ -1,0 +1,214 @@
+"""Speed and memory of the JAX power flow against OpenDSS, one CPU core each, same scenarios.
+
+    python benchmarks/powerflow.py [--quick] [--json] [--feeders ieee13,ieee123,ieee8500]
+
+For each feeder: random scenarios as ``jaxvvo crosscheck`` draws them (every load x U[0.3,
+1.4], taps anywhere, random capacitors, PV and inverter Q), a reference solution (OpenDSS at
+Tolerance=1e-12), then
+
+* OpenDSS: the loosest tolerance of 1e-4 ... 1e-8 whose worst error against the reference is
+  at most 1e-6 pu ("equal accuracy"), timed over the scenarios (``Solution.Solve`` alone, and
+  with setting the scenario's loads, PV, taps and capacitors through the API); also with the
+  taps and capacitors held at their compiled settings, where OpenDSS need not rebuild Y;
+* the surrogate at the loosest of tolerances 1e-5 ... 1e-8 whose worst error is at most 1e-6
+  pu (or ``--tol``), solves per second at batch sizes 1 ... 4096, and the peak memory XLA
+  plans for each batch (compiled memory analysis).
+
+The process pins itself to one core before JAX starts. The table gives ratios (surrogate
+solves per second over OpenDSS's); with ``--json`` the last line is
+``{feeder: {"best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s"}}``.
+Times are CPU time of this process (``time.process_time``, all threads, one core), the best
+of a few repeats, so that other work on a shared machine inflates neither side; the load
+average is printed beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+ACCURACY_PU = 1e-6
+DSS_TOLERANCES = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
+SURROGATE_TOLERANCES = (1e-5, 1e-6, 1e-7, 1e-8)
+
+
+def _load() -> str:
+    try:
+        return " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def _dss_times(engine, scenarios, refs, *, fixed_controls: bool, repeats: int):
+    """(tolerance, max error, solve-only s/scenario, with-setting s/scenario)."""
+    base = np.asarray([1.0])
+    dss = engine.dss
+    best = None
+    for tol in DSS_TOLERANCES:
+        dss.Text.Command(f"Set Tolerance={tol:g}")
+        err, t_solve, t_all = 0.0, [], []
+        for _ in range(repeats):
+            ts = ta = 0.0
+            for s, ref in zip(scenarios, refs, strict=True):
+                t0 = time.process_time()
+                engine._restore_fixed()
+                engine._set_injections(s)
+                if not fixed_controls:
+                    engine._set_controls(s.taps, s.caps)
+                t1 = time.process_time()
+                dss.Solution.Solve()
+                t2 = time.process_time()
+                ts += t2 - t1
+                ta += t2 - t0
+                v = np.asarray(dss.Circuit.AllBusVolts())
+                v = v[0::2] + 1j * v[1::2]
+                base = ref[1]
+                err = max(err, float(np.max(np.abs(v - ref[0]) / base)))
+            t_solve.append(ts / len(scenarios))
+            t_all.append(ta / len(scenarios))
+        best = (tol, err, min(t_solve), min(t_all))
+        if err <= ACCURACY_PU:
+            break
+    dss.Text.Command("Set Tolerance=1e-10")
+    return best
+
+
+def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
+    import jax
+    import jax.numpy as jnp
+
+    import powerflow as pf
+    from jaxvvo.crosscheck import random_scenarios
+    from jaxvvo.opendss import OpenDSSCase, Scenario
+
+    engine = OpenDSSCase(name, tolerance=1e-12, max_iterations=500)
+    t0 = time.process_time()
+    net = pf.from_opendss(engine)
+    t_build = time.process_time() - t0
+    rng = np.random.default_rng(2024)
+    scen = random_scenarios(engine, n_dss, rng)
+    base = np.asarray(net.out_base, dtype=float)
+    refs = [(engine.solve(s).voltages, base) for s in scen]
+    fixed = [s._replace(taps=engine.default_scenario().taps, caps=engine.default_scenario().caps)
+             for s in scen]
+    refs_fixed = [(engine.solve(s).voltages, base) for s in fixed]
+    dss = _dss_times(engine, scen, refs, fixed_controls=False, repeats=repeats)
+    s0 = engine.default_scenario()
+    engine._set_controls(s0.taps, s0.caps)
+    dss_fixed = _dss_times(engine, fixed, refs_fixed, fixed_controls=True, repeats=repeats)
+
+    stacked = Scenario(*(np.stack(c) for c in zip(*scen, strict=True)))
+    inj0, ctrl0 = pf.from_scenario(stacked, engine.case)
+    solve = jax.jit(lambda i, c, t: pf.solve_batch(net, i, c, tol=t, max_iter=100))
+    # the surrogate's tolerance at equal accuracy: the loosest whose worst error is <= 1e-6
+    err = None
+    for t in (tol,) if tol else SURROGATE_TOLERANCES:
+        v = np.asarray(solve(inj0, ctrl0, t).voltages)
+        e = max(float(np.max(np.abs(v[k] - refs[k][0]) / base)) for k in range(n_dss))
+        tol_used, err = t, e
+        if e <= ACCURACY_PU:
+            break
+    tol = jnp.asarray(tol_used, jnp.float64)
+    rows = []
+    for b in batches:
+        idx = np.arange(b) % n_dss
+        inj = jax.tree_util.tree_map(lambda a, idx=idx: a[idx], inj0)
+        ctrl = jax.tree_util.tree_map(lambda a, idx=idx: a[idx], ctrl0)
+        t0 = time.process_time()
+        compiled = solve.lower(inj, ctrl, tol).compile()
+        t_compile = time.process_time() - t0
+        mem = compiled.memory_analysis()
+        peak = None
+        if mem is not None:
+            peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes
+                    + mem.output_size_in_bytes - mem.alias_size_in_bytes)
+        r = jax.block_until_ready(compiled(inj, ctrl, tol))
+        ts = []
+        for _ in range(repeats if b < 1024 else max(1, repeats // 2)):
+            t0 = time.process_time()
+            jax.block_until_ready(compiled(inj, ctrl, tol))
+            ts.append(time.process_time() - t0)
+        t = min(ts)
+        rows.append(dict(batch=b, per_s=b / t, us=t / b * 1e6, compile_s=t_compile,
+                         peak_mb=None if peak is None else peak / 2**20,
+                         iters=float(np.mean(r.iterations)),
+                         conv=bool(np.all(r.converged))))
+    dss_per_s = 1.0 / dss[2]
+    best = max(rows, key=lambda x: x["per_s"])
+    return dict(
+        name=name, nodes=len(engine.nodes), build_s=t_build, err=err, tol=tol_used,
+        dss=dss, dss_fixed=dss_fixed, rows=rows,
+        best_ratio=best["per_s"] / dss_per_s, best_batch=best["batch"],
+        surrogate_solves_per_s=best["per_s"], opendss_solves_per_s=dss_per_s,
+        method="dense" if net.plan.dense is not None else "sweep",
+    )
+
+
+def report(res) -> None:
+    d, df = res["dss"], res["dss_fixed"]
+    print(f"\n{res['name']} ({res['nodes']} nodes, {res['method']} kernel, build "
+          f"{res['build_s']:.1f} s, load {_load()})")
+    print(f"  OpenDSS, random taps/caps: Tolerance={d[0]:g} (max err {d[1]:.1e} pu): "
+          f"{d[2] * 1e3:.3f} ms/solve, {d[3] * 1e3:.3f} ms with setting the scenario")
+    print(f"  OpenDSS, compiled taps/caps: Tolerance={df[0]:g} (max err {df[1]:.1e} pu): "
+          f"{df[2] * 1e3:.3f} ms/solve, {df[3] * 1e3:.3f} ms with setting the scenario")
+    print(f"  surrogate tol={res['tol']:g}: max err {res['err']:.1e} pu")
+    head = (f"  {'batch':>6} {'us/solve':>10} {'solves/s':>10} {'x solve':>8} {'x set+solve':>11}"
+            f" {'x fixed':>8} {'iters':>6} {'peak MB':>8} {'compile s':>9}")
+    print(head)
+    for r in res["rows"]:
+        ratio = r["per_s"] * d[2]
+        peak = f"{r['peak_mb']:8.1f}" if r["peak_mb"] is not None else f"{'n/a':>8}"
+        print(f"  {r['batch']:>6} {r['us']:>10.2f} {r['per_s']:>10.0f} {ratio:>8.2f}"
+              f" {r['per_s'] * d[3]:>11.2f} {r['per_s'] * df[2]:>8.2f} {r['iters']:>6.1f}"
+              f" {peak} {r['compile_s']:>9.1f}" + ("" if r["conv"] else "  (not converged)"))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help="a run under two minutes")
+    p.add_argument("--json", action="store_true", help="end with one JSON line")
+    p.add_argument("--feeders", default="ieee13,ieee123,ieee8500")
+    p.add_argument("--tol", type=float, default=0.0,
+                   help="surrogate tolerance (pu); default: the loosest giving <= 1e-6 pu")
+    args = p.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # a program, not library code
+    plan = {
+        "ieee13": ([1, 64, 256, 1024, 4096], 200),
+        "ieee123": ([1, 16, 64, 256, 1024], 200),
+        "ieee8500": ([1, 16, 64, 256, 1024], 40),
+    }
+    quick = {"ieee13": ([64, 1024], 50), "ieee123": ([64, 256], 40), "ieee8500": ([16], 8)}
+    print(f"powerflow benchmark: one core (affinity {sorted(os.sched_getaffinity(0))}), "
+          f"load average {_load()}, jax {jax.__version__}")
+    out = {}
+    for name in args.feeders.split(","):
+        batches, n = (quick if args.quick else plan).get(name, ([1, 64, 256], 50))
+        res = bench_feeder(name, batches=batches, n_dss=n, tol=args.tol,
+                           repeats=2 if args.quick else 3, quick=args.quick)
+        report(res)
+        out[name] = {k: res[k] for k in ("best_ratio", "best_batch", "surrogate_solves_per_s",
+                                          "opendss_solves_per_s")}
+    print(f"\nload average at the end {_load()}; x solve: ratio to OpenDSS's Solution.Solve at "
+          "equal accuracy on the same random scenarios; x set+solve: to setting the scenario "
+          "and solving; x fixed: to OpenDSS with the compiled taps and capacitors (no Y rebuild)")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""Inputs, outputs and settings of a power-flow solve (one scenario; leading batch axes under
+vmap)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+__all__ = ["Controls", "Injections", "PowerFlowResult", "SolverOptions"]
+
+
+class Injections(NamedTuple):
+    """Power injections of one scenario.
+
+    Attributes:
+      load_kw, load_kvar: [L] per load element (kW, kvar consumed), ``network.plan`` order.
+      pv_kw, pv_kvar: [G] per PV unit (kW, kvar produced; kvar > 0 injects).
+    """
+
+    load_kw: jnp.ndarray
+    load_kvar: jnp.ndarray
+    pv_kw: jnp.ndarray
+    pv_kvar: jnp.ndarray
+
+
+class Controls(NamedTuple):
+    """Volt-VAR controls of one scenario.
+
+    Attributes:
+      tap_ratio: [R] turns ratio per regulator group (``1 + (tap - 16) * 0.00625``); a group's
+        ratio applies to all its transformers at the group's winding.
+      cap_on: [C] per capacitor unit, 1 on, 0 off (fractions interpolate the admittance).
+    """
+
+    tap_ratio: jnp.ndarray
+    cap_on: jnp.ndarray
+
+
+class PowerFlowResult(NamedTuple):
+    """Solution of one scenario (leading batch axes under vmap / :func:`solve_batch`).
+
+    Attributes:
+      voltages: [N] complex node voltages (V, line-to-neutral), ``engine.nodes`` order.
+      vpu: [N] magnitudes in per unit of each bus's line-to-neutral base.
+      p_loss_kw, q_loss_kvar: total losses of the series power-delivery elements (lines,
+        transformers, regulators), shunt capacitors and reactors left out as in OpenDSS's
+        ``Circuit.Losses``.
+      source_kw, source_kvar: power the source delivers into the circuit.
+      converged: ``max |dV|/Vbase <= tol`` was reached.
+      iterations: sweeps done.
+      residual: last ``max |dV|/Vbase`` (pu).
+    """
+
+    voltages: jnp.ndarray
+    vpu: jnp.ndarray
+    p_loss_kw: jnp.ndarray
+    q_loss_kvar: jnp.ndarray
+    source_kw: jnp.ndarray
+    source_kvar: jnp.ndarray
+    converged: jnp.ndarray
+    iterations: jnp.ndarray
+    residual: jnp.ndarray
+
+
+class SolverOptions(NamedTuple):
+    """Iteration settings (hashable; static under jit). The tolerance is not among them: it is
+    an ordinary input, so changing it does not recompile.
+
+    Attributes:
+      max_iter: iteration limit.
+      memory: Anderson memory (0: plain sweeps).
+      method: ``"auto"`` (the dense kernel where the network has one, else the sweep),
+        ``"dense"`` or ``"sweep"``.
+    """
+
+    max_iter: int = 100
+    memory: int = 3
+    method: str = "auto"
