@@ -14,7 +14,13 @@ import sys
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("jaxvvo.info", "jaxvvo.crosscheck")
+COMMANDS: tuple[str, ...] = (
+    "jaxvvo.info",
+    "jaxvvo.crosscheck",
+    "jaxvvo.conformal_cli",
+    "jaxvvo.dataset",
+    "jaxvvo.micp.cli",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -203,6 +203,9 @@ class OpenDSSCase:
         _run(dss, "Set ControlMode=OFF", where)
         _run(dss, f"Set Tolerance={tolerance:g} MaxIterations={max_iterations:d}", where)
         _run(dss, f"Set MaxControlIter={max_control_iterations:d}", where)
+        # A first solve rebuilds the bus list after the modifications (disabled elements can
+        # reorder it), so the node order read below is the one every later solve reports.
+        self._solve()
 
         self.loads: tuple[str, ...] = tuple(_iterate(dss.Loads))
         kw, kvar, buses = [], [], []
@@ -215,6 +218,10 @@ class OpenDSSCase:
         self.load_kvar0 = np.asarray(kvar, dtype=float)
         self.load_buses: tuple[str, ...] = tuple(buses)
         self.nodes: tuple[str, ...] = tuple(n.lower() for n in dss.Circuit.AllNodeNames())
+        dss.Vsources.First()
+        source = dss.CktElement.BusNames()[0].split(".")[0].lower()
+        #: [N] bool: the phase voltages that count for limits and VVR (every node but the source's).
+        self.monitored = np.array([n.split(".")[0] != source for n in self.nodes])
 
         self._check_devices(where)
         self._fixed_regs = self._snapshot_taps(
