@@ -162,12 +162,31 @@ def _bcast(tree, flags, n):
     )
 
 
+def _check_shapes(network: Network, inj: Injections, ctrl: Controls) -> None:
+    plan = network.plan
+    want = {
+        "load_kw": plan.n_loads,
+        "load_kvar": plan.n_loads,
+        "pv_kw": plan.n_pvs,
+        "pv_kvar": plan.n_pvs,
+        "tap_ratio": plan.n_groups,
+        "cap_on": plan.n_caps,
+    }
+    got = {**inj._asdict(), **ctrl._asdict()}
+    for name, n in want.items():
+        shape = jnp.shape(got[name])
+        if shape != (n,):
+            raise ValueError(
+                f"network {plan.name!r}: {name} has shape {shape} per scenario, expected ({n},)"
+            )
+
+
 def solve(
     network: Network,
     injections: Injections,
     controls: Controls | None = None,
     *,
-    tol: float = 1e-10,
+    tol: float | None = None,
     max_iter: int = 100,
     memory: int = 3,
     method: str = "auto",
@@ -179,7 +198,7 @@ def solve(
       injections: :class:`Injections` of the scenario.
       controls: :class:`Controls`; the compiled taps and capacitors when ``None``.
       tol: ``max |dV| / Vbase`` between iterations at which a scenario has converged (pu);
-        an input, not a compile-time constant.
+        an input, not a compile-time constant. Default 1e-10 in float64, 1e-6 in float32.
       max_iter: iteration limit; scenarios still above ``tol`` report ``converged=False``.
       memory: Anderson memory (0: plain backward/forward sweeps).
       method: ``"auto"``, ``"dense"`` or ``"sweep"`` (see :class:`SolverOptions`); both give
@@ -193,7 +212,10 @@ def solve(
         controls = default_controls(network)
     if method not in ("auto", "dense", "sweep"):
         raise ValueError(f"method must be 'auto', 'dense' or 'sweep', not {method!r}")
+    _check_shapes(network, injections, controls)
     opts = SolverOptions(int(max_iter), int(memory), method)
+    if tol is None:
+        tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
     tol = jnp.asarray(tol, dtype=network.dtype)
     v, stats = _fixed_point(opts)(network, injections, controls, tol)
     return _results(network, injections, controls, v, stats)

@@ -253,21 +253,41 @@ def two_port(y: np.ndarray, slots_d: np.ndarray, name: str = "branch"):
     """
     yuu, yud, ydu, ydd = y[:3, :3], y[:3, 3:], y[3:, :3], y[3:, 3:]
     s = np.flatnonzero(slots_d)
-    inv = np.zeros((3, 3), dtype=complex)
+    cond = np.linalg.cond(ydd[np.ix_(s, s)]) if s.size else 1.0
+    if not np.isfinite(cond) or cond > 1e13:
+        raise UnsupportedElementError(
+            f"{name}: the branch does not determine every node of its downstream bus "
+            f"(condition number of Ydd {cond:.2g})"
+        )
+    # Ill-conditioned blocks (an ungrounded delta winding held only by ppm_antifloat: cond ~1e8)
+    # lose cond * 1e-16 of their accuracy in float64; extended precision keeps the two-port
+    # consistent with Kirchhoff's laws there.
+    ext = cond > 1e5
+    dt = np.clongdouble if ext else complex
+    yuu, yud, ydu, ydd = (m.astype(dt) for m in (yuu, yud, ydu, ydd))
+    inv = np.zeros((3, 3), dtype=dt)
     if s.size:
-        sub = ydd[np.ix_(s, s)]
-        cond = np.linalg.cond(sub)
-        if not np.isfinite(cond) or cond > 1e13:
-            raise UnsupportedElementError(
-                f"{name}: the branch does not determine every node of its downstream bus "
-                f"(condition number of Ydd {cond:.2g})"
-            )
-        inv[np.ix_(s, s)] = np.linalg.inv(sub)
+        inv[np.ix_(s, s)] = _inverse(ydd[np.ix_(s, s)]) if ext else np.linalg.inv(ydd[np.ix_(s, s)])
     a = -inv @ ydu
     b = -inv
     c = -yud @ inv
     d = yuu + yud @ a
-    return a, b, c, d
+    return tuple(m.astype(complex) for m in (a, b, c, d))
+
+
+def _inverse(m: np.ndarray) -> np.ndarray:
+    """Gauss-Jordan inverse with partial pivoting, in the dtype of ``m`` (numpy's LAPACK has
+    no extended-precision complex)."""
+    n = m.shape[0]
+    aug = np.concatenate([m.copy(), np.eye(n, dtype=m.dtype)], axis=1)
+    for k in range(n):
+        p = k + int(np.argmax(np.abs(aug[k:, k])))
+        aug[[k, p]] = aug[[p, k]]
+        aug[k] = aug[k] / aug[k, k]
+        for i in range(n):
+            if i != k:
+                aug[i] = aug[i] - aug[i, k] * aug[k]
+    return aug[:, n:]
 
 
 @dataclass

@@ -224,3 +224,11 @@ def test_ieee8500_including_every_load_x14(feeders):
     dv, loss = f.errors()
     assert dv <= TOL_PU
     assert loss <= TOL_LOSS
+
+
+def test_wrong_input_shapes_are_named(ieee13):
+    inj, ctrl = pf.from_scenario(ieee13.scenarios[0], ieee13.engine.case)
+    with pytest.raises(ValueError, match="load_kw has shape"):
+        pf.solve(ieee13.net, inj._replace(load_kw=inj.load_kw[:-1]), ctrl)
+    with pytest.raises(ValueError, match="tap_ratio has shape"):
+        pf.solve(ieee13.net, inj, ctrl._replace(tap_ratio=jnp.ones(2)))
