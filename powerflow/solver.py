@@ -141,11 +141,47 @@ def _fixed_point(opts: SolverOptions):
         )
         inj_l = jax.tree_util.tree_map(last, inj, inj_b)
         ctrl_l = jax.tree_util.tree_map(last, ctrl, ctrl_b)
-        v, it, conv, res = kernel(net, inj_l, ctrl_l, tol, opts)  # tol scalar or [B]
+        tol_l = tol if tol_b else jnp.broadcast_to(tol, (axis_size,))
+        v, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size)
         out = (jnp.moveaxis(v, -1, 0), (it, conv, res))
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return attach_vjp(core, opts)
+
+
+def chunk_size(net: Network, opts: SolverOptions) -> int:
+    """Scenarios per kernel call: ``opts.chunk``, or as many as keep the per-chunk state
+    (about 1 MB) in cache."""
+    if opts.chunk:
+        return int(opts.chunk)
+    plan = net.plan
+    itemsize = jnp.dtype(net.root_e.dtype).itemsize
+    if plan.dense is not None and opts.method != "sweep":
+        per = plan.dense.n_y * itemsize * (2 * opts.memory + 8)
+    else:
+        per = plan.n_rows * itemsize * 3 + plan.k_rows.size * itemsize * (2 * opts.memory + 6)
+    return max(1, min(1024, (1 << 20) // max(per, 1)))
+
+
+def _chunked(net, inj, ctrl, tol, opts, b):
+    """The batch-last kernel over a batch of ``b``, one cache-sized chunk after another."""
+    c = chunk_size(net, opts)
+    if b <= c:
+        return kernel(net, inj, ctrl, tol, opts)
+    n = -(-b // c)
+    pad = n * c - b
+
+    def split(a):  # [..., b] -> [n, ..., c], padding with the last scenario
+        a = jnp.concatenate([a, jnp.repeat(a[..., -1:], pad, axis=-1)], axis=-1) if pad else a
+        return jnp.moveaxis(a.reshape(*a.shape[:-1], n, c), -2, 0)
+
+    def merge(a):  # [n, ..., c] -> [..., b]
+        a = jnp.moveaxis(a, 0, -2)
+        return a.reshape(*a.shape[:-2], n * c)[..., :b]
+
+    xs = jax.tree_util.tree_map(split, (inj, ctrl, tol))
+    out = jax.lax.map(lambda x: kernel(net, *x, opts), xs)
+    return jax.tree_util.tree_map(merge, out)
 
 
 def _single(net, inj, ctrl, tol, opts):
@@ -190,6 +226,7 @@ def solve(
     max_iter: int = 100,
     memory: int = 3,
     method: str = "auto",
+    chunk: int = 0,
 ) -> PowerFlowResult:
     """Solve one scenario (vmap it for a batch).
 
@@ -203,6 +240,8 @@ def solve(
       memory: Anderson memory (0: plain backward/forward sweeps).
       method: ``"auto"``, ``"dense"`` or ``"sweep"`` (see :class:`SolverOptions`); both give
         the same iterates.
+      chunk: scenarios per kernel call under vmap (0: sized to the cache; see
+        :class:`SolverOptions`).
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -213,7 +252,7 @@ def solve(
     if method not in ("auto", "dense", "sweep"):
         raise ValueError(f"method must be 'auto', 'dense' or 'sweep', not {method!r}")
     _check_shapes(network, injections, controls)
-    opts = SolverOptions(int(max_iter), int(memory), method)
+    opts = SolverOptions(int(max_iter), int(memory), method, int(chunk))
     if tol is None:
         tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
     tol = jnp.asarray(tol, dtype=network.dtype)

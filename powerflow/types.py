@@ -72,8 +72,12 @@ class SolverOptions(NamedTuple):
       memory: Anderson memory (0: plain sweeps).
       method: ``"auto"`` (the dense kernel where the network has one, else the sweep),
         ``"dense"`` or ``"sweep"``.
+      chunk: scenarios per kernel call under vmap; larger batches run chunk after chunk
+        (``lax.map``), so each chunk's state stays in cache. 0: as many as keep it within
+        about 1 MB (8500-node: 1, 123-node: about 30, 13-node: a few hundred).
     """
 
     max_iter: int = 100
     memory: int = 3
     method: str = "auto"
+    chunk: int = 0
