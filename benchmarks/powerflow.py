@@ -36,7 +36,7 @@ if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 ACCURACY_PU = 1e-6
 DSS_TOLERANCES = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
@@ -100,8 +100,10 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
     scen = random_scenarios(engine, n_dss, rng)
     base = np.asarray(net.out_base, dtype=float)
     refs = [(engine.solve(s).voltages, base) for s in scen]
-    fixed = [s._replace(taps=engine.default_scenario().taps, caps=engine.default_scenario().caps)
-             for s in scen]
+    fixed = [
+        s._replace(taps=engine.default_scenario().taps, caps=engine.default_scenario().caps)
+        for s in scen
+    ]
     refs_fixed = [(engine.solve(s).voltages, base) for s in fixed]
     dss = _dss_times(engine, scen, refs, fixed_controls=False, repeats=repeats)
     s0 = engine.default_scenario()
@@ -131,8 +133,12 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
         mem = compiled.memory_analysis()
         peak = None
         if mem is not None:
-            peak = (mem.temp_size_in_bytes + mem.argument_size_in_bytes
-                    + mem.output_size_in_bytes - mem.alias_size_in_bytes)
+            peak = (
+                mem.temp_size_in_bytes
+                + mem.argument_size_in_bytes
+                + mem.output_size_in_bytes
+                - mem.alias_size_in_bytes
+            )
         r = jax.block_until_ready(compiled(inj, ctrl, tol))
         ts = []
         for _ in range(repeats if b < 1024 else max(1, repeats // 2)):
@@ -140,39 +146,64 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
             jax.block_until_ready(compiled(inj, ctrl, tol))
             ts.append(time.process_time() - t0)
         t = min(ts)
-        rows.append(dict(batch=b, per_s=b / t, us=t / b * 1e6, compile_s=t_compile,
-                         peak_mb=None if peak is None else peak / 2**20,
-                         iters=float(np.mean(r.iterations)),
-                         conv=bool(np.all(r.converged))))
+        rows.append(
+            dict(
+                batch=b,
+                per_s=b / t,
+                us=t / b * 1e6,
+                compile_s=t_compile,
+                peak_mb=None if peak is None else peak / 2**20,
+                iters=float(np.mean(r.iterations)),
+                conv=bool(np.all(r.converged)),
+            )
+        )
     dss_per_s = 1.0 / dss[2]
     best = max(rows, key=lambda x: x["per_s"])
     return dict(
-        name=name, nodes=len(engine.nodes), build_s=t_build, err=err, tol=tol_used,
-        dss=dss, dss_fixed=dss_fixed, rows=rows,
-        best_ratio=best["per_s"] / dss_per_s, best_batch=best["batch"],
-        surrogate_solves_per_s=best["per_s"], opendss_solves_per_s=dss_per_s,
+        name=name,
+        nodes=len(engine.nodes),
+        build_s=t_build,
+        err=err,
+        tol=tol_used,
+        dss=dss,
+        dss_fixed=dss_fixed,
+        rows=rows,
+        best_ratio=best["per_s"] / dss_per_s,
+        best_batch=best["batch"],
+        surrogate_solves_per_s=best["per_s"],
+        opendss_solves_per_s=dss_per_s,
         method="dense" if net.plan.dense is not None else "sweep",
     )
 
 
 def report(res) -> None:
     d, df = res["dss"], res["dss_fixed"]
-    print(f"\n{res['name']} ({res['nodes']} nodes, {res['method']} kernel, build "
-          f"{res['build_s']:.1f} s, load {_load()})")
-    print(f"  OpenDSS, random taps/caps: Tolerance={d[0]:g} (max err {d[1]:.1e} pu): "
-          f"{d[2] * 1e3:.3f} ms/solve, {d[3] * 1e3:.3f} ms with setting the scenario")
-    print(f"  OpenDSS, compiled taps/caps: Tolerance={df[0]:g} (max err {df[1]:.1e} pu): "
-          f"{df[2] * 1e3:.3f} ms/solve, {df[3] * 1e3:.3f} ms with setting the scenario")
+    print(
+        f"\n{res['name']} ({res['nodes']} nodes, {res['method']} kernel, build "
+        f"{res['build_s']:.1f} s, load {_load()})"
+    )
+    print(
+        f"  OpenDSS, random taps/caps: Tolerance={d[0]:g} (max err {d[1]:.1e} pu): "
+        f"{d[2] * 1e3:.3f} ms/solve, {d[3] * 1e3:.3f} ms with setting the scenario"
+    )
+    print(
+        f"  OpenDSS, compiled taps/caps: Tolerance={df[0]:g} (max err {df[1]:.1e} pu): "
+        f"{df[2] * 1e3:.3f} ms/solve, {df[3] * 1e3:.3f} ms with setting the scenario"
+    )
     print(f"  surrogate tol={res['tol']:g}: max err {res['err']:.1e} pu")
-    head = (f"  {'batch':>6} {'us/solve':>10} {'solves/s':>10} {'x solve':>8} {'x set+solve':>11}"
-            f" {'x fixed':>8} {'iters':>6} {'peak MB':>8} {'compile s':>9}")
+    head = (
+        f"  {'batch':>6} {'us/solve':>10} {'solves/s':>10} {'x solve':>8} {'x set+solve':>11}"
+        f" {'x fixed':>8} {'iters':>6} {'peak MB':>8} {'compile s':>9}"
+    )
     print(head)
     for r in res["rows"]:
         ratio = r["per_s"] * d[2]
         peak = f"{r['peak_mb']:8.1f}" if r["peak_mb"] is not None else f"{'n/a':>8}"
-        print(f"  {r['batch']:>6} {r['us']:>10.2f} {r['per_s']:>10.0f} {ratio:>8.2f}"
-              f" {r['per_s'] * d[3]:>11.2f} {r['per_s'] * df[2]:>8.2f} {r['iters']:>6.1f}"
-              f" {peak} {r['compile_s']:>9.1f}" + ("" if r["conv"] else "  (not converged)"))
+        print(
+            f"  {r['batch']:>6} {r['us']:>10.2f} {r['per_s']:>10.0f} {ratio:>8.2f}"
+            f" {r['per_s'] * d[3]:>11.2f} {r['per_s'] * df[2]:>8.2f} {r['iters']:>6.1f}"
+            f" {peak} {r['compile_s']:>9.1f}" + ("" if r["conv"] else "  (not converged)")
+        )
 
 
 def main(argv=None) -> int:
@@ -180,8 +211,12 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="a run under two minutes")
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     p.add_argument("--feeders", default="ieee13,ieee123,ieee8500")
-    p.add_argument("--tol", type=float, default=0.0,
-                   help="surrogate tolerance (pu); default: the loosest giving <= 1e-6 pu")
+    p.add_argument(
+        "--tol",
+        type=float,
+        default=0.0,
+        help="surrogate tolerance (pu); default: the loosest giving <= 1e-6 pu",
+    )
     args = p.parse_args(argv)
     import jax
 
@@ -192,19 +227,31 @@ def main(argv=None) -> int:
         "ieee8500": ([1, 16, 64, 256, 1024], 40),
     }
     quick = {"ieee13": ([64, 1024], 50), "ieee123": ([64, 256], 40), "ieee8500": ([16], 8)}
-    print(f"powerflow benchmark: one core (affinity {sorted(os.sched_getaffinity(0))}), "
-          f"load average {_load()}, jax {jax.__version__}")
+    print(
+        f"powerflow benchmark: one core (affinity {sorted(os.sched_getaffinity(0))}), "
+        f"load average {_load()}, jax {jax.__version__}"
+    )
     out = {}
     for name in args.feeders.split(","):
         batches, n = (quick if args.quick else plan).get(name, ([1, 64, 256], 50))
-        res = bench_feeder(name, batches=batches, n_dss=n, tol=args.tol,
-                           repeats=2 if args.quick else 3, quick=args.quick)
+        res = bench_feeder(
+            name,
+            batches=batches,
+            n_dss=n,
+            tol=args.tol,
+            repeats=2 if args.quick else 3,
+            quick=args.quick,
+        )
         report(res)
-        out[name] = {k: res[k] for k in ("best_ratio", "best_batch", "surrogate_solves_per_s",
-                                          "opendss_solves_per_s")}
-    print(f"\nload average at the end {_load()}; x solve: ratio to OpenDSS's Solution.Solve at "
-          "equal accuracy on the same random scenarios; x set+solve: to setting the scenario "
-          "and solving; x fixed: to OpenDSS with the compiled taps and capacitors (no Y rebuild)")
+        out[name] = {
+            k: res[k]
+            for k in ("best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s")
+        }
+    print(
+        f"\nload average at the end {_load()}; x solve: ratio to OpenDSS's Solution.Solve at "
+        "equal accuracy on the same random scenarios; x set+solve: to setting the scenario "
+        "and solving; x fixed: to OpenDSS with the compiled taps and capacitors (no Y rebuild)"
+    )
     if args.json:
         print(json.dumps(out))
     return 0
