@@ -16,6 +16,7 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 #: Subcommand modules, in the order ``--help`` lists them.
 COMMANDS: tuple[str, ...] = (
     "jaxvvo.info",
+    "jaxvvo.crosscheck",
     "jaxvvo.conformal_cli",
     "jaxvvo.dataset",
     "jaxvvo.micp.cli",

@@ -1,0 +1,275 @@
+"""The power-flow solve: inputs, the fixed-point iteration, results.
+
+:func:`solve` is written for one scenario and meant to be :func:`jax.vmap`-ed at the call site;
+under ``vmap`` (over injections and controls) it switches to a kernel that carries the batch as
+the last, contiguous axis of every array (``custom_vmap``), which is what makes large batches
+fast on a CPU. :func:`solve_batch` is that, for leading-batch inputs. Gradients come from
+implicit differentiation of the converged fixed point (:mod:`powerflow.implicit`).
+
+Iteration: load and generator currents from the voltages ``x`` of the nodes they connect to
+(:mod:`powerflow.loads`); lagged shunt currents (switched capacitors, and the admittance of the
+subtree behind each regulator, which scales with the tap) from the previous voltages; the
+linear network solved exactly, by a backward/forward sweep (:mod:`powerflow.sweep`) or, on
+small feeders, by dense region matrices (:mod:`powerflow.dense`); then Anderson mixing of ``x``
+(:mod:`powerflow.anderson`). Starting from zero voltages, the first iteration is the no-load
+solution. A scenario has converged when ``max |dV| / Vbase <= tol`` between two iterations
+(OpenDSS's test) at the nodes the iteration depends on, which fixes all others; it then keeps
+its inputs while the rest of the batch goes on. Non-convergence is reported in ``converged``
+and ``residual``, never raised.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from powerflow import sweep
+from powerflow.kernels import _injected, _row_currents, _row_powers, _row_voltages, kernel
+from powerflow.network import Network
+from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
+
+__all__ = [
+    "Controls",
+    "Injections",
+    "PowerFlowResult",
+    "SolverOptions",
+    "default_controls",
+    "from_scenario",
+    "solve",
+    "solve_batch",
+]
+
+
+def default_controls(net: Network) -> Controls:
+    """The compiled taps and capacitor states."""
+    return Controls(tap_ratio=net.tap_ratio0, cap_on=net.cap_on0)
+
+
+def from_scenario(scenario, case, dtype=jnp.float64) -> tuple[Injections, Controls]:
+    """Turn a :class:`jaxvvo.opendss.Scenario` (tap positions) into ``(Injections, Controls)``.
+
+    Works on leading batch axes too. ``case`` is the :class:`jaxvvo.cases.VVOCase` (its tap
+    range maps positions to ratios).
+    """
+    f = lambda x: jnp.asarray(np.asarray(x, dtype=float), dtype=dtype)  # noqa: E731
+    inj = Injections(
+        f(scenario.load_kw), f(scenario.load_kvar), f(scenario.pv_kw), f(scenario.pv_kvar)
+    )
+    ctrl = Controls(f(case.taps.ratio(np.asarray(scenario.taps))), f(scenario.caps))
+    return inj, ctrl
+
+
+# --------------------------------------------------------------------------- results
+def _results(net: Network, inj: Injections, ctrl: Controls, v, stats) -> PowerFlowResult:
+    """Outputs of one scenario from its converged row voltages ``v`` [NR]."""
+    plan = net.plan
+    iters, conv, res = stats
+    volts = v[plan.out_rows]
+    for pos, rows, coef in plan.recovery:
+        volts = volts.at[pos].set(jnp.sum(jnp.asarray(coef, dtype=v.dtype) * v[rows]))
+    vpu = jnp.abs(volts) / net.out_base
+    add = lambda a: a[..., None]  # noqa: E731
+    p, q = _row_powers(net, jax.tree_util.tree_map(add, inj))
+    v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]][:, None])
+    i_rows = _row_currents(net, v_rows, p, q)
+    s_rows = jnp.sum(v_rows * jnp.conj(i_rows))
+    # The source's power from the currents the network draws at the root (summed by one
+    # backward sweep), not from E - V across its stiff impedance, which cancels in float32.
+    ratio = add(ctrl.tap_ratio) if plan.n_groups else jnp.ones((1, 1), net.dtype)
+    cap_on = add(ctrl.cap_on) if plan.n_caps else jnp.ones((1, 1), net.dtype)
+    vb = v[:, None]
+    j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
+    jr = sweep.backward(net, j, ratio)[plan.root_rows, 0]
+    vr = v[plan.root_rows]
+    s_src = jnp.sum(vr * jnp.conj(net.root_yf @ vr + jr))
+    vs = v[plan.shunt_rows]  # [s, 3]
+    on = jnp.where(
+        jnp.asarray(plan.shunt_unit >= 0),
+        ctrl.cap_on[np.maximum(plan.shunt_unit, 0)] if plan.n_caps else 1.0,
+        1.0,
+    )
+    s_shunt = jnp.sum(
+        on * jnp.sum(vs * jnp.conj(jnp.einsum("sij,sj->si", net.shunt_y, vs)), axis=1)
+    )
+    # OpenDSS's circuit losses leave shunt elements (capacitors, shunt reactors) out
+    s_loss = s_src - s_rows - s_shunt
+    return PowerFlowResult(
+        voltages=volts,
+        vpu=vpu,
+        p_loss_kw=jnp.real(s_loss) / 1e3,
+        q_loss_kvar=jnp.imag(s_loss) / 1e3,
+        source_kw=jnp.real(s_src) / 1e3,
+        source_kvar=jnp.imag(s_src) / 1e3,
+        converged=conv,
+        iterations=iters,
+        residual=res,
+    )
+
+
+# --------------------------------------------------------------------------- public API
+@cache
+def _fixed_point(opts: SolverOptions):
+    """``(net, inj, ctrl, tol) -> (V* [NR], (iterations, converged, residual))`` for one
+    scenario, batch-last under vmap, implicitly differentiated."""
+    from powerflow.implicit import attach_vjp
+
+    @jax.custom_batching.custom_vmap
+    def core(net, inj, ctrl, tol):
+        return _single(net, inj, ctrl, tol, opts)
+
+    @core.def_vmap
+    def _core_vmap(axis_size, in_batched, net, inj, ctrl, tol):
+        net_b, inj_b, ctrl_b, tol_b = in_batched
+        if any(jax.tree_util.tree_leaves(net_b)):
+            # Perturbed feeders: per-scenario two-ports under generic batching (slower, but
+            # general); the dense matrices derive from the two-ports, so this takes the sweep.
+            sweep_opts = opts._replace(method="sweep")
+            out = jax.vmap(lambda n, i, c, t: _single(n, i, c, t, sweep_opts))(
+                *[
+                    _bcast(t, flag, axis_size)
+                    for t, flag in ((net, net_b), (inj, inj_b), (ctrl, ctrl_b), (tol, tol_b))
+                ]
+            )
+            return out, jax.tree_util.tree_map(lambda _: True, out)
+        last = lambda a, flag: (  # noqa: E731
+            jnp.moveaxis(a, 0, -1)
+            if flag
+            else jnp.broadcast_to(a[..., None], (*a.shape, axis_size))
+        )
+        inj_l = jax.tree_util.tree_map(last, inj, inj_b)
+        ctrl_l = jax.tree_util.tree_map(last, ctrl, ctrl_b)
+        tol_l = tol if tol_b else jnp.broadcast_to(tol, (axis_size,))
+        v, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size)
+        out = (jnp.moveaxis(v, -1, 0), (it, conv, res))
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return attach_vjp(core, opts)
+
+
+def chunk_size(net: Network, opts: SolverOptions) -> int:
+    """Scenarios per kernel call: ``opts.chunk``, or as many as keep the per-chunk state
+    (about 1 MB) in cache."""
+    if opts.chunk:
+        return int(opts.chunk)
+    plan = net.plan
+    itemsize = jnp.dtype(net.root_e.dtype).itemsize
+    if plan.dense is not None and opts.method != "sweep":
+        per = plan.dense.n_y * itemsize * (2 * opts.memory + 8)
+    else:
+        per = plan.n_rows * itemsize * 3 + plan.k_rows.size * itemsize * (2 * opts.memory + 6)
+    return max(1, min(1024, (1 << 20) // max(per, 1)))
+
+
+def _chunked(net, inj, ctrl, tol, opts, b):
+    """The batch-last kernel over a batch of ``b``, one cache-sized chunk after another."""
+    c = chunk_size(net, opts)
+    if b <= c:
+        return kernel(net, inj, ctrl, tol, opts)
+    n = -(-b // c)
+    pad = n * c - b
+
+    def split(a):  # [..., b] -> [n, ..., c], padding with the last scenario
+        a = jnp.concatenate([a, jnp.repeat(a[..., -1:], pad, axis=-1)], axis=-1) if pad else a
+        return jnp.moveaxis(a.reshape(*a.shape[:-1], n, c), -2, 0)
+
+    def merge(a):  # [n, ..., c] -> [..., b]
+        a = jnp.moveaxis(a, 0, -2)
+        return a.reshape(*a.shape[:-2], n * c)[..., :b]
+
+    xs = jax.tree_util.tree_map(split, (inj, ctrl, tol))
+    out = jax.lax.map(lambda x: kernel(net, *x, opts), xs)
+    return jax.tree_util.tree_map(merge, out)
+
+
+def _single(net, inj, ctrl, tol, opts):
+    add = lambda a: a[..., None]  # noqa: E731
+    v, it, conv, res = kernel(
+        net, jax.tree_util.tree_map(add, inj), jax.tree_util.tree_map(add, ctrl), tol, opts
+    )
+    return v[:, 0], (it[0], conv[0], res[0])
+
+
+def _bcast(tree, flags, n):
+    return jax.tree_util.tree_map(
+        lambda a, f: a if f else jnp.broadcast_to(a, (n, *jnp.shape(a))), tree, flags
+    )
+
+
+def _check_shapes(network: Network, inj: Injections, ctrl: Controls) -> None:
+    plan = network.plan
+    want = {
+        "load_kw": plan.n_loads,
+        "load_kvar": plan.n_loads,
+        "pv_kw": plan.n_pvs,
+        "pv_kvar": plan.n_pvs,
+        "tap_ratio": plan.n_groups,
+        "cap_on": plan.n_caps,
+    }
+    got = {**inj._asdict(), **ctrl._asdict()}
+    for name, n in want.items():
+        shape = jnp.shape(got[name])
+        if shape != (n,):
+            raise ValueError(
+                f"network {plan.name!r}: {name} has shape {shape} per scenario, expected ({n},)"
+            )
+
+
+def solve(
+    network: Network,
+    injections: Injections,
+    controls: Controls | None = None,
+    *,
+    tol: float | None = None,
+    max_iter: int = 100,
+    memory: int = 3,
+    method: str = "auto",
+    chunk: int = 0,
+) -> PowerFlowResult:
+    """Solve one scenario (vmap it for a batch).
+
+    Args:
+      network: from :func:`powerflow.from_opendss`.
+      injections: :class:`Injections` of the scenario.
+      controls: :class:`Controls`; the compiled taps and capacitors when ``None``.
+      tol: ``max |dV| / Vbase`` between iterations at which a scenario has converged (pu);
+        an input, not a compile-time constant. Default 1e-10 in float64, 1e-6 in float32.
+      max_iter: iteration limit; scenarios still above ``tol`` report ``converged=False``.
+      memory: Anderson memory (0: plain backward/forward sweeps).
+      method: ``"auto"``, ``"dense"`` or ``"sweep"`` (see :class:`SolverOptions`); both give
+        the same iterates.
+      chunk: scenarios per kernel call under vmap (0: sized to the cache; see
+        :class:`SolverOptions`).
+
+    Returns:
+      :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
+      network's numeric leaves (implicit differentiation of the fixed point).
+    """
+    if controls is None:
+        controls = default_controls(network)
+    if method not in ("auto", "dense", "sweep"):
+        raise ValueError(f"method must be 'auto', 'dense' or 'sweep', not {method!r}")
+    _check_shapes(network, injections, controls)
+    opts = SolverOptions(int(max_iter), int(memory), method, int(chunk))
+    if tol is None:
+        tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
+    tol = jnp.asarray(tol, dtype=network.dtype)
+    v, stats = _fixed_point(opts)(network, injections, controls, tol)
+    return _results(network, injections, controls, v, stats)
+
+
+def solve_batch(
+    network: Network,
+    injections: Injections,
+    controls: Controls | None = None,
+    **options,
+) -> PowerFlowResult:
+    """:func:`solve` over leading batch axes of ``injections``/``controls`` (same as vmap)."""
+    if controls is None:
+        b = injections.load_kw.shape[0]
+        controls = jax.tree_util.tree_map(
+            lambda a: jnp.broadcast_to(a, (b, *a.shape)), default_controls(network)
+        )
+    return jax.vmap(lambda i, c: solve(network, i, c, **options))(injections, controls)
