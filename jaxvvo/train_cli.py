@@ -52,7 +52,8 @@ def build_setup(case: str, *, algo: str, history_path=None, progress: bool = Tru
     """The default setup: the case's profiles (:mod:`jaxvvo.data`), the JAX power flow, the
     historical controllers' transitions; costs with Table II's reward scale."""
     from agents import get_config, uses_robust_obs
-    from jaxvvo.dataset import _case_series, historical_dataset, history_transitions, read_dataset
+    from jaxvvo.data import build_case_series
+    from jaxvvo.dataset import historical_dataset, history_transitions, read_dataset
     from jaxvvo.env import make_costs, make_env, make_params, split_rows
     from jaxvvo.opendss import OpenDSSCase
 
@@ -63,7 +64,7 @@ def build_setup(case: str, *, algo: str, history_path=None, progress: bool = Tru
             "the JAX power flow (package powerflow) is not available in this checkout"
         ) from err
     engine = OpenDSSCase(case)
-    data = _case_series(engine, progress)
+    data = build_case_series(engine, progress=progress)
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
