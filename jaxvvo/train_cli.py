@@ -38,7 +38,9 @@ class Setup(NamedTuple):
     ``env`` and ``params``: the training environment and its split; ``history``: pre-training
     transitions (an ``agents.Transition`` of ``[H]`` arrays) or ``None``; ``eval_env(split)``
     returns ``(env, params)`` whose one episode sweeps the split in order from its first
-    midnight (``params.series.starts[0]``), forecasts observed.
+    midnight (``params.series.starts[0]``), forecasts observed. ``series_row0(split)``, where
+    given, is the case-series row of that environment's series row 0, so that the record's
+    ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
     """
 
     case_name: str
@@ -46,6 +48,7 @@ class Setup(NamedTuple):
     params: Any
     history: Any
     eval_env: Callable[[str], tuple[Any, Any]]
+    series_row0: Callable[[str], int] | None = None
 
 
 def build_setup(case: str, *, algo: str, history_path=None, progress: bool = True) -> Setup:
@@ -85,7 +88,11 @@ def build_setup(case: str, *, algo: str, history_path=None, progress: bool = Tru
         p = make_params(long_env, engine, data, split=split, observe="forecast", costs=costs)
         return long_env, p
 
-    return Setup(engine.case.name, env, params, _as_transition(batch), eval_env)
+    def series_row0(split: str) -> int:
+        # jaxvvo.env_obs.build_series keeps the row before the split (its t - 1) as row 0
+        return max(split_rows(data, split)[0] - 1, 0)
+
+    return Setup(engine.case.name, env, params, _as_transition(batch), eval_env, series_row0)
 
 
 def _first_midnight(time, a: int, b: int) -> int:
@@ -186,8 +193,9 @@ def evaluate_run(
 ) -> dict:  # fmt: skip
     """Sweep ``split`` with every seed's deterministic policy; write the record and the metrics.
 
-    Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info`` and, on feeders of at most
-    1000 nodes, node voltages), ``eval_<split>.csv`` (tidy, without voltages),
+    Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info``, ``row`` (the case-series
+    row, where the setup knows it) and, on feeders of at most 1000 nodes, node voltages),
+    ``eval_<split>.csv`` (tidy, without voltages),
     ``metrics_<split>.csv`` (:mod:`jaxvvo.metrics` rows: one per seed, one pooled),
     ``actions.png`` (Fig. 11) and ``voltages.png`` (Fig. 10, seed 0); returns a summary.
     """
@@ -227,6 +235,10 @@ def evaluate_run(
         {k: np.asarray(v) for k, v in jax.device_get(sweep(s, k)).items()}
         for s, k in zip(seeds, keys, strict=True)
     ]
+    if setup.series_row0 is not None:
+        row0 = setup.series_row0(split)
+        for r in records:
+            r["row"] = row0 + r["info/t"].astype(np.int64)
     obs0 = observation(env, params, reset_state(env, None, params, start=params.series.starts[0]))
     ms = decision_time_ms(agent, seeds[0], obs0)
     costs = params.costs

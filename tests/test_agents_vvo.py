@@ -63,8 +63,12 @@ def stand_in():
             p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
             return long_env, p
 
-        return Setup("ieee13", env, params, _as_transition(batch), eval_env)
+        def series_row0(split):
+            return max(split_rows(data, split)[0] - 1, 0)
 
+        return Setup("ieee13", env, params, _as_transition(batch), eval_env, series_row0)
+
+    setup.data = data
     return setup, len(frame), engine
 
 
@@ -110,6 +114,15 @@ def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):
     assert record["vpu"].shape == (2, 40, len(engine.nodes))
     t = record["info/t"]
     np.testing.assert_array_equal(np.diff(t, axis=1), 1)
+    # `row` is the case-series row each step solved: the stand-in's loss is a closed form of
+    # that row's actual loads and PV (an off-by-one against the series' extra row 0 breaks it)
+    data = setup.data
+    row = record["row"]
+    a, _ = split_rows(data, "test")
+    assert row[0, 0] >= a and row[0, 0] % 48 == 0
+    net_kw = np.asarray(data.load_kw)[row].sum(-1) - np.asarray(data.pv_kw)[row].sum(-1)
+    np.testing.assert_allclose(record["info/p_loss_kw"], 1e-5 * net_kw**2, rtol=1e-4)
+    assert (pd.read_csv(tmp_path / "eval_test.csv")["row"].to_numpy() == row.ravel()).all()
     assert ((record["taps"] >= 0) & (record["taps"] <= 32)).all()
     # the robust observation carries the bounds: [s, y_L, y_U] is wider than s
     plain, robust = (make_env(engine, physics=None, robust=r) for r in (False, True))
