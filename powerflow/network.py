@@ -16,6 +16,7 @@ the host, then stored in the network's dtype.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -98,6 +99,15 @@ class Network:
 
 
 # --------------------------------------------------------------------------- building
+def default_float(dtype=None):
+    """``dtype``, or float64 when x64 is enabled and float32 otherwise."""
+    return (
+        jnp.dtype(dtype)
+        if dtype is not None
+        else jnp.dtype(jax.dtypes.canonicalize_dtype(jnp.float64))
+    )
+
+
 def from_arrays(
     fa: FeederArrays,
     *,
@@ -107,12 +117,13 @@ def from_arrays(
     tap_ratio0: np.ndarray,
     cap_on0: np.ndarray,
     name: str = "circuit",
-    dtype=jnp.float64,
+    dtype=None,
     width: int = 16,
     block_min: int = 48,
     dense_max: int = 64,
 ) -> Network:
     """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
+    dtype = default_float(dtype)
     tree = build_tree(fa, label=name)
     n = tree.parent.size
     shunt = np.zeros((n, 3, 3), complex)
@@ -402,7 +413,7 @@ def from_arrays(
 
 
 def from_opendss(
-    engine, *, dtype=jnp.float64, width: int = 16, block_min: int = 48, dense_max: int = 64
+    engine, *, dtype=None, width: int = 16, block_min: int = 48, dense_max: int = 64
 ) -> Network:
     """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
 
@@ -412,7 +423,8 @@ def from_opendss(
 
     Args:
       engine: the compiled case (its ``.dss`` context is read).
-      dtype: float64 (default) or float32 for the numeric leaves and the solve.
+      dtype: float64 or float32 for the numeric leaves and the solve; default float64 when
+        ``jax_enable_x64`` is on, else float32 (as ``jnp.asarray`` would truncate it).
       width: bus slots per scan step for narrow tree heights.
       block_min: tree heights with more buses than this become one exact-width block.
       dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when its state

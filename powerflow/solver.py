@@ -28,7 +28,7 @@ import numpy as np
 
 from powerflow import sweep
 from powerflow.kernels import _injected, _row_currents, _row_powers, _row_voltages, kernel
-from powerflow.network import Network
+from powerflow.network import Network, default_float
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
@@ -48,12 +48,13 @@ def default_controls(net: Network) -> Controls:
     return Controls(tap_ratio=net.tap_ratio0, cap_on=net.cap_on0)
 
 
-def from_scenario(scenario, case, dtype=jnp.float64) -> tuple[Injections, Controls]:
+def from_scenario(scenario, case, dtype=None) -> tuple[Injections, Controls]:
     """Turn a :class:`jaxvvo.opendss.Scenario` (tap positions) into ``(Injections, Controls)``.
 
     Works on leading batch axes too. ``case`` is the :class:`jaxvvo.cases.VVOCase` (its tap
     range maps positions to ratios).
     """
+    dtype = default_float(dtype)
     f = lambda x: jnp.asarray(np.asarray(x, dtype=float), dtype=dtype)  # noqa: E731
     inj = Injections(
         f(scenario.load_kw), f(scenario.load_kvar), f(scenario.pv_kw), f(scenario.pv_kvar)
