@@ -8,14 +8,15 @@ the model's monitored nodes, each compared with every OpenDSS node it stands for
 Exact power flows are plain functions ``(engine, scenario) -> Exact`` in :data:`BACKENDS`:
 
 * ``"opendss"``: :meth:`jaxvvo.opendss.OpenDSSCase.solve` (Tolerance 1e-10, controls off).
-* ``"surrogate"``: the JAX power flow of issue 3 through the contract of ``DESIGN.md``
-  (``powerflow.from_opendss(engine)``, ``powerflow.solve(network, Injections, Controls)``).
-  Written against that contract but untested until ``powerflow`` lands on main; the lead
-  validates it against ``"opendss"`` (both must agree to the surrogate's tolerance).
+* ``"surrogate"``: the JAX power flow (:func:`powerflow.solve` on
+  :func:`powerflow.from_opendss` of the same engine, float64, tolerance 1e-10 pu). It agrees
+  with ``"opendss"`` to about 1e-9 pu and 1e-8 in relative loss (``tests/test_micp_judge.py``);
+  its network is extracted once per engine and its solve compiled once per network.
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -40,38 +41,39 @@ def _opendss(engine, scenario) -> Exact:
     return Exact(vpu=r.vpu, loss_kw=float(r.p_loss_kw), converged=bool(r.converged))
 
 
-_SURROGATE_CACHE: dict[int, object] = {}
+# One extracted network per engine, dropped with the engine (an id() key could be reused).
+_SURROGATE_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_SURROGATE_SOLVE: list = []  # powerflow.solve under jax.jit, made on first use
+
+
+def _jitted_solve():
+    # powerflow.solve run eagerly dispatches its output stage op by op (~2 s per call on the
+    # 13-bus case); jitted it is one call of about a millisecond.
+    if not _SURROGATE_SOLVE:
+        import jax
+
+        import powerflow
+
+        _SURROGATE_SOLVE.append(jax.jit(powerflow.solve))
+    return _SURROGATE_SOLVE[0]
 
 
 def _surrogate(engine, scenario) -> Exact:
     try:
         import powerflow
-    except ImportError as err:  # pragma: no cover - until issue 3 lands
-        raise ValueError(
-            "judge 'surrogate' needs the powerflow package (issue 3), which is "
-            "not installed in this checkout"
-        ) from err
-    key = id(engine)
-    if key not in _SURROGATE_CACHE:
-        _SURROGATE_CACHE[key] = powerflow.from_opendss(engine)
-    net = _SURROGATE_CACHE[key]
-    taps = engine.case.taps
-    res = powerflow.solve(
-        net,
-        powerflow.Injections(
-            load_kw=np.asarray(scenario.load_kw),
-            load_kvar=np.asarray(scenario.load_kvar),
-            pv_kw=np.asarray(scenario.pv_kw),
-            pv_kvar=np.asarray(scenario.pv_kvar),
-        ),
-        powerflow.Controls(
-            tap_ratio=np.asarray(taps.ratio(np.asarray(scenario.taps)), dtype=float),
-            cap_on=np.asarray(scenario.caps, dtype=float),
-        ),
-    )
-    return Exact(
-        vpu=np.asarray(res.vpu), loss_kw=float(res.p_loss_kw), converged=bool(res.converged)
-    )
+    except ImportError as err:  # pragma: no cover - powerflow ships with the repository
+        raise ValueError("judge 'surrogate' needs the powerflow package") from err
+    import jax
+
+    # float64 whatever the caller's setting: the verdict must match OpenDSS to ~1e-9 pu
+    with jax.enable_x64(True):
+        net = _SURROGATE_NETWORKS.get(engine)
+        if net is None:
+            net = _SURROGATE_NETWORKS[engine] = powerflow.from_opendss(engine)
+        inj, ctrl = powerflow.from_scenario(scenario, engine.case)
+        res = _jitted_solve()(net, inj, ctrl)
+        vpu, loss, ok = np.asarray(res.vpu), float(res.p_loss_kw), bool(res.converged)
+    return Exact(vpu=vpu, loss_kw=loss, converged=ok)
 
 
 #: Exact power flows by name; add one function here to judge with another engine.

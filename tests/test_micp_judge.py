@@ -1,0 +1,51 @@
+"""The two exact judges (OpenDSS and the JAX power flow) give the same verdict on MICP
+decisions of the built-in IEEE 13-node case."""
+
+import numpy as np
+import pytest
+
+from jaxvvo.micp import SolverOptions, StepInput, from_opendss, judge, linearize, solve_step
+from jaxvvo.opendss import OpenDSSCase
+
+pytest.importorskip("powerflow")
+
+V_TOL_PU = 1e-6  # powerflow reproduces OpenDSS to ~4e-9 pu on this feeder (README)
+LOSS_RTOL = 1e-6  # and its loss to ~4e-8 relative
+
+
+@pytest.fixture(scope="module")
+def ieee13():
+    engine = OpenDSSCase("builtin:ieee13")
+    net = from_opendss(engine)
+    return engine, net, linearize(net)
+
+
+@pytest.mark.parametrize(
+    "load, pv",
+    [(0.8, (300.0, 450.0, 100.0)), (1.15, (0.0, 0.0, 0.0)), (0.4, (500.0, 500.0, 500.0))],
+)
+def test_surrogate_and_opendss_judges_agree(ieee13, load, pv):
+    engine, net, lin = ieee13
+    s = engine.default_scenario()
+    step = StepInput(s.load_kw * load, s.load_kvar * load, np.array(pv))
+    res = solve_step(net, lin, step, options=SolverOptions(method="rrf", corrections=0))
+    # judge at injections other than the planned ones, as the baseline does (actual != forecast)
+    actual = (step.load_kw * 1.05, step.load_kvar * 0.97, step.pv_kw * 0.9)
+    a = judge(engine, net, res, *actual, backend="opendss")
+    b = judge(engine, net, res, *actual, backend="surrogate")
+    assert a.converged and b.converged and b.backend == "surrogate"
+    assert b.vpu.dtype == np.float64 and b.vpu.shape == a.vpu.shape
+    np.testing.assert_allclose(b.vpu, a.vpu, rtol=0, atol=V_TOL_PU)
+    assert b.loss_kw == pytest.approx(a.loss_kw, rel=LOSS_RTOL)
+    assert b.violations == a.violations
+    assert b.v_error_max == pytest.approx(a.v_error_max, abs=V_TOL_PU)
+    assert b.loss_error_pct == pytest.approx(a.loss_error_pct, abs=1e-4)
+
+
+def test_unknown_judge_is_named(ieee13):
+    engine, net, lin = ieee13
+    s = engine.default_scenario()
+    step = StepInput(s.load_kw, s.load_kvar, np.zeros(3))
+    res = solve_step(net, lin, step, options=SolverOptions(method="rrf", corrections=0))
+    with pytest.raises(ValueError, match="unknown judge 'pandapower'"):
+        judge(engine, net, res, *step, backend="pandapower")
