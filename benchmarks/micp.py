@@ -5,7 +5,8 @@ Usage::
     python benchmarks/micp.py ieee13 --steps 6
     python benchmarks/micp.py ieee123 --steps 4 --stride 12 --scip-time-limit 120
 
-For each test-split half-hour of the synthetic series it solves the hard-limit MICP twice,
+For test-split half-hours of the case's profile series (:func:`jaxvvo.micp.half_hour_series`,
+planning on the forecasts) it solves the hard-limit MICP twice,
 relax-round-fix alone and SCIP warm-started by it, and prints per step: wall seconds of each,
 their objectives, SCIP's dual bound, relax-round-fix's distance from that bound, and the time of
 one OpenDSS power flow of the same case measured in the same run (so that times on this shared
@@ -15,9 +16,13 @@ machine can be read as ratios). The machine is shared: absolute times are noisy.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout under test
 
 
 def main() -> None:

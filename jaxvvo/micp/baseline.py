@@ -1,11 +1,15 @@
 """The MICP baseline over a series of half-hours: decide on forecasts, judge on actuals.
 
 :func:`run_baseline` walks the chosen steps of a :class:`~jaxvvo.micp.series.HalfHourSeries`:
-each step's MICP is built from the forecast loads and PV (linearised at balanced angles, or
-calibrated at the previous step's settings in OpenDSS), solved by :func:`solve_step`, and its
-decision judged with the actual injections by an exact power flow (:mod:`jaxvvo.micp.judge`).
-:func:`metrics_row` turns the records into the shared metrics table row
-(:mod:`jaxvvo.metrics`) plus the MICP's own columns (gap, fallbacks, model error).
+each step's MICP is built from the forecast loads and PV (``plan="forecast"``, the default:
+the online setting) or from the actual ones (``plan="actual"``: an oracle with perfect
+forecasts, the MICP alone), linearised at balanced angles or calibrated at the previous step's
+settings in OpenDSS, solved by :func:`solve_step`, and its decision judged twice by an exact
+power flow (:mod:`jaxvvo.micp.judge`): with the actual injections (the verdict: loss, VVR) and
+with the injections it planned on (the model's own error, free of forecast error; the same
+judgement when planning on the actuals). :func:`metrics_row` turns the records into the shared
+metrics table row (:mod:`jaxvvo.metrics`) plus the MICP's own columns (gap, fallbacks, model
+error, VVR at the planned injections).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxvvo.metrics import MetricsRow, summarize
+from jaxvvo.metrics import MetricsRow, summarize, vvr
 from jaxvvo.micp.judge import Judgement, exact_squared_voltages, judge, scenario_of
 from jaxvvo.micp.linearize import linearize, reference_from_opendss
 from jaxvvo.micp.model import MICPConfig, StepInput
@@ -38,6 +42,7 @@ class BaselineConfig:
       coupling: ``"effective"`` or ``"self"`` impedance in loss and quadratic terms.
       secondaries: split-phase secondaries as ``"equivalent"`` nodes or lumped on the ``"primary"``.
       judge: exact power flow for the verdict (:data:`jaxvvo.micp.judge.BACKENDS`).
+      plan: plan on the ``"forecast"`` injections (online) or the ``"actual"`` ones (oracle).
     """
 
     micp: MICPConfig = field(default_factory=MICPConfig)
@@ -46,15 +51,18 @@ class BaselineConfig:
     coupling: str = "effective"
     secondaries: str = "equivalent"
     judge: str = "opendss"
+    plan: str = "forecast"
 
 
 class StepRecord(NamedTuple):
-    """One step: its index and time (h), the MICP's answer and the exact verdict."""
+    """One step: its index and time (h), the MICP's answer, the exact verdict at the actual
+    injections (``judgement``) and at the injections the MICP planned on (``planned``)."""
 
     index: int
     time: float
     result: StepResult
     judgement: Judgement
+    planned: Judgement
 
 
 def run_baseline(
@@ -71,6 +79,8 @@ def run_baseline(
         raise ValueError(
             f"linearization must be 'balanced' or 'calibrated', not {config.linearization!r}"
         )
+    if config.plan not in ("forecast", "actual"):
+        raise ValueError(f"plan must be 'forecast' or 'actual', not {config.plan!r}")
     case = engine.case
     net = from_opendss(engine, secondaries=config.secondaries)
     lin = linearize(net, coupling=config.coupling)
@@ -84,7 +94,11 @@ def run_baseline(
         it = tqdm(steps, desc=f"micp {case.name}", unit="step")
     records = []
     for t in it:
-        fc = (series.load_kw_hat[t], series.load_kvar_hat[t], series.pv_kw_hat[t])
+        actual = (series.load_kw[t], series.load_kvar[t], series.pv_kw[t])
+        if config.plan == "actual":
+            fc = actual
+        else:
+            fc = (series.load_kw_hat[t], series.load_kvar_hat[t], series.pv_kw_hat[t])
         step = StepInput(*fc)
         if config.linearization == "calibrated":
             ref, _ = reference_from_opendss(net, engine, scenario_of(prev, *fc))
@@ -104,23 +118,16 @@ def run_baseline(
             v_max=case.v_max,
             exact=exact if config.options.corrections else None,
         )
-        verdict = judge(
-            engine,
-            net,
-            res,
-            series.load_kw[t],
-            series.load_kvar[t],
-            series.pv_kw[t],
-            backend=config.judge,
-            v_min=case.v_min,
-            v_max=case.v_max,
-        )
-        if not verdict.converged:
-            raise RuntimeError(
-                f"case {case.name!r} step {t}: the exact power flow did not "
-                "converge at the MICP's decision"
-            )
-        records.append(StepRecord(int(t), float(series.time[t]), res, verdict))
+        kw = dict(backend=config.judge, v_min=case.v_min, v_max=case.v_max)
+        verdict = judge(engine, net, res, *actual, **kw)
+        planned = verdict if config.plan == "actual" else judge(engine, net, res, *fc, **kw)
+        for j, what in ((verdict, "actual"), (planned, "planned")):
+            if not j.converged:
+                raise RuntimeError(
+                    f"case {case.name!r} step {t}: the exact power flow ({config.judge}) did "
+                    f"not converge at the MICP's decision with the {what} injections"
+                )
+        records.append(StepRecord(int(t), float(series.time[t]), res, verdict, planned))
         prev = res.decision
     return records
 
@@ -130,6 +137,7 @@ def metrics_row(name: str, records: list[StepRecord], engine) -> MetricsRow:
     if not records:
         raise ValueError("no steps to summarise")
     j = [r.judgement for r in records]
+    planned = [r.planned for r in records]
     s = [r.result for r in records]
     gaps = np.array([x.gap for x in s])
     fallback = [r.index for r in records if r.result.mode != "hard"]
@@ -146,8 +154,15 @@ def metrics_row(name: str, records: list[StepRecord], engine) -> MetricsRow:
         scip_steps=sum(1 for x in s if x.method == "scip"),
         fallback_steps=len(fallback),
         corrected_steps=sum(1 for x in s if x.corrections),
-        model_loss_err_pct=float(np.mean([x.loss_error_pct for x in j])),
-        model_v_err_max_pu=float(np.max([x.v_error_max for x in j])),
-        model_v_err_mean_pu=float(np.mean([x.v_error_mean for x in j])),
+        vvr_planned_pct=vvr(
+            np.stack([x.vpu for x in planned]),
+            engine.monitored,
+            v_min=engine.case.v_min,
+            v_max=engine.case.v_max,
+        ),
+        model_loss_err_pct=float(np.mean([x.loss_error_pct for x in planned])),
+        model_loss_err_abs_pct=float(np.mean(np.abs([x.loss_error_pct for x in planned]))),
+        model_v_err_max_pu=float(np.max([x.v_error_max for x in planned])),
+        model_v_err_mean_pu=float(np.mean([x.v_error_mean for x in planned])),
         cone_gap_max=float(np.max([x.cone_gap for x in s])),
     )

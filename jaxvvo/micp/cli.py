@@ -1,9 +1,10 @@
 """``jaxvvo micp CASE``: the MICP baseline over a case's test half-hours, judged by OpenDSS.
 
 Prints the shared metrics table (loss mean/std, VVR, voltage min/max/mean, seconds per step)
-with the MICP's columns (gap, fallbacks to violation binaries, model error against the exact
-power flow), says where the half-hours came from, and names every step that needed the
-violation binaries. ``--out DIR`` writes ``metrics.csv``, ``steps.csv`` and a plot.
+with the MICP's columns (gap, fallbacks to violation binaries, VVR at the injections it
+planned on, model error against the exact power flow at those injections), says where the
+half-hours came from, and names every step that needed the violation binaries. ``--out DIR``
+writes ``metrics.csv``, ``steps.csv`` and a plot.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
         linearization=args.linearization,
         secondaries=args.secondaries,
         judge=args.judge,
+        plan=args.plan,
     )
     records = run_baseline(engine, series, steps, config, progress=not args.json)
     row = metrics_row("MICP", records, engine)
@@ -75,11 +77,13 @@ def _run(args: argparse.Namespace) -> int:
             taps=r.result.decision.taps.tolist(),
             caps=r.result.decision.caps.tolist(),
             q_kvar=np.round(r.result.decision.q_kvar, 3).tolist(),
-            model_loss_kw=r.judgement.model_loss_kw,
             exact_loss_kw=r.judgement.loss_kw,
-            loss_error_pct=r.judgement.loss_error_pct,
-            v_error_max=r.judgement.v_error_max,
             violations=r.judgement.violations,
+            model_loss_kw=r.planned.model_loss_kw,
+            planned_exact_loss_kw=r.planned.loss_kw,
+            planned_violations=r.planned.violations,
+            loss_error_pct=r.planned.loss_error_pct,
+            v_error_max=r.planned.v_error_max,
             cone_gap=r.result.cone_gap,
             corrections=r.result.corrections,
             rrf_evaluations=r.result.rrf["evaluations"],
@@ -103,6 +107,8 @@ def _run(args: argparse.Namespace) -> int:
                     "case": engine.case.name,
                     "source": series.source,
                     "split": args.split,
+                    "plan": args.plan,
+                    "judge": args.judge,
                     "metrics": row.as_dict(),
                     "steps": per_step,
                     "fallback_steps": fallbacks,
@@ -113,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     print(
         f"case {engine.case.name}: {len(steps)} half-hours of split {args.split!r} "
-        f"({series.source})"
+        f"({series.source}), planned on the {args.plan} injections, judged by {args.judge}"
     )
     print(write_table([row]))
     if fallbacks:
@@ -145,8 +151,9 @@ def _write(out, name, row, per_step, records, engine) -> None:
     mon = engine.monitored
     v = np.stack([r.judgement.vpu[mon] for r in records])
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    a.plot(hours, [r.judgement.loss_kw for r in records], label="exact (OpenDSS)")
-    a.plot(hours, [r.judgement.model_loss_kw for r in records], "--", label="DistFlow model")
+    a.plot(hours, [r.judgement.loss_kw for r in records], label="exact, actual injections")
+    a.plot(hours, [r.planned.loss_kw for r in records], ":", label="exact, planned injections")
+    a.plot(hours, [r.planned.model_loss_kw for r in records], "--", label="DistFlow model")
     a.set_ylabel("loss (kW)")
     a.legend()
     b.fill_between(hours, v.min(axis=1), v.max(axis=1), alpha=0.3, label="min-max")
@@ -217,7 +224,13 @@ def register(sub) -> None:
         default="profiles",
         help="half-hours: the project's profiles (jaxvvo.data) or a synthetic week",
     )
-    p.add_argument("--days", type=int, default=7, help="length of the synthetic series")
+    p.add_argument(
+        "--plan",
+        choices=("forecast", "actual"),
+        default="forecast",
+        help="plan on the forecasts (online, default) or on the actual injections (oracle)",
+    )
+    p.add_argument("--days", type=int, default=10, help="length of the synthetic series")
     p.add_argument("--out", default=None, help="folder for metrics.csv, steps.csv and a plot")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)
