@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+sys.path.insert(0, str(ROOT))
 
 
 def _timed(fn, repeats: int):
@@ -50,8 +50,8 @@ def _vvo_env(robust: bool):
     except ImportError:
         return None
     import jax.numpy as jnp
-    from _series import synthetic_series
 
+    from jaxvvo.data import synthetic_series
     from jaxvvo.env import make_env, make_params
     from jaxvvo.opendss import OpenDSSCase
 

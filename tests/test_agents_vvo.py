@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from _series import synthetic_series
 
 from agents import ALGORITHMS, load_logs
+from jaxvvo.data import synthetic_series
 from jaxvvo.dataset import historical_dataset, history_transitions
 from jaxvvo.env import PhysicsResult, make_costs, make_env, make_params, split_rows
 from jaxvvo.opendss import OpenDSSCase

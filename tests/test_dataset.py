@@ -3,8 +3,8 @@ engine; the schema round-trips through parquet; pre-training transitions by hand
 
 import numpy as np
 import pytest
-from _series import synthetic_series
 
+from jaxvvo.data import synthetic_series
 from jaxvvo.dataset import (
     baseline_metrics,
     historical_dataset,

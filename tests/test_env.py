@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _series import synthetic_series
 
+from jaxvvo.data import synthetic_series
 from jaxvvo.env import EnvParams, PhysicsResult, VVOAction, make_costs, make_env, make_params
 from jaxvvo.env_core import observation, reset_state
 from jaxvvo.opendss import OpenDSSCase

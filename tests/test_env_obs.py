@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from _series import synthetic_series
 
+from jaxvvo.data import synthetic_series
 from jaxvvo.env import make_env, make_params, split_rows
 from jaxvvo.env_core import observation, reset_state
 from jaxvvo.env_obs import time_features

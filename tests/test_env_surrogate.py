@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _series import synthetic_series
 
+from jaxvvo.data import synthetic_series
 from jaxvvo.env import VVOAction, make_env, make_params
 from jaxvvo.env_core import pre_physics
 from jaxvvo.env_twin import OpenDSSVVOEnv

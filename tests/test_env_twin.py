@@ -4,9 +4,9 @@ import gymnasium
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _series import synthetic_series
 from gymnasium.utils.env_checker import check_env
 
+from jaxvvo.data import synthetic_series
 from jaxvvo.env_spaces import VVOAction
 from jaxvvo.env_twin import OpenDSSVVOEnv
 from jaxvvo.opendss import OpenDSSCase

@@ -6,19 +6,21 @@ import numpy as np
 import pytest
 
 from jaxvvo.cli import main
-from jaxvvo.micp.series import half_hour_series, load_shape, pv_shape
+from jaxvvo.data import synthetic_series
+from jaxvvo.micp.series import half_hour_series
 from jaxvvo.opendss import OpenDSSCase
 
 
-def test_synthetic_series_shapes_and_splits():
+def test_synthetic_series_is_the_data_package_one():
     engine = OpenDSSCase("builtin:ieee13")
-    s = half_hour_series(engine, source="synthetic", days=7)
-    assert s.load_kw.shape == (336, len(engine.loads)) and s.pv_kw.shape == (336, 3)
-    assert s.splits["train"] == range(0, 235) and s.splits["test"] == range(235, 336)
-    assert load_shape(np.arange(48) / 2 + 0.25).max() == pytest.approx(1.0)
-    assert pv_shape(np.array([3.0, 12.0, 20.0])) == pytest.approx([0.0, 1.0, 0.0])
-    np.testing.assert_allclose(s.load_kw[0] / engine.load_kw0, s.load_kw[0, 0] / engine.load_kw0[0])
-    assert np.all(s.pv_kw <= 500.0) and np.all(s.pv_kw[s.time % 24 < 6] == 0)
+    s = half_hour_series(engine, source="synthetic", days=10)
+    ref = synthetic_series(engine, days=10)
+    np.testing.assert_array_equal(s.load_kw, ref.load_kw)
+    np.testing.assert_array_equal(s.pv_kw_hat, ref.pv_kw_hat)
+    assert s.load_kw.shape == (480, len(engine.loads)) and s.pv_kw.shape == (480, 3)
+    assert s.splits["train"] == range(96, 364) and s.splits["test"] == range(364, 480)
+    np.testing.assert_allclose(np.diff(s.time), 0.5)
+    assert np.all(s.pv_kw[(s.time % 24 <= 6) | (s.time % 24 >= 18)] < 1e-9)  # night
     with pytest.raises(ValueError, match="unknown"):
         half_hour_series(engine, source="london")
 
@@ -51,14 +53,30 @@ def test_cli_json_on_the_test_split(capsys, tmp_path):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["split"] == "test" and "synthetic" in out["source"]
-    assert [p["step"] for p in out["steps"]] == [235, 236, 237]
+    assert [p["step"] for p in out["steps"]] == [364, 365, 366]
     m = out["metrics"]
     assert m["steps"] == 3 and m["vvr_pct"] == 0.0 and m["fallback_steps"] == 0
     assert 0.95 <= m["v_min_pu"] <= m["v_mean_pu"] <= m["v_max_pu"] <= 1.05
     for p in out["steps"]:
         assert p["mode"] == "hard" and 0 <= min(p["taps"]) and max(p["taps"]) <= 32
         assert p["exact_loss_kw"] > 0 and abs(p["loss_error_pct"]) < 25
+        # planned on the forecasts: the verdict's injections are not the planned ones
+        assert p["planned_exact_loss_kw"] != p["exact_loss_kw"]
+    assert out["plan"] == "forecast" and out["judge"] == "opendss"
     assert {f.name for f in tmp_path.iterdir()} == {"metrics.csv", "steps.csv", "micp_ieee13.png"}
+
+
+def test_cli_oracle_plan_with_the_surrogate_judge(capsys):
+    pytest.importorskip("powerflow")
+    args = ["micp", "builtin:ieee13", "--steps", "2", "--method", "rrf", "--series", "synthetic"]
+    rc = main([*args, "--plan", "actual", "--judge", "surrogate", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["plan"] == "actual" and out["judge"] == "surrogate"
+    for p in out["steps"]:  # one judgement: the planned injections are the actual ones
+        assert p["planned_exact_loss_kw"] == p["exact_loss_kw"]
+        assert p["planned_violations"] == p["violations"]
+    assert out["metrics"]["vvr_planned_pct"] == out["metrics"]["vvr_pct"]
 
 
 def test_cli_rejects_bad_input(capsys):

@@ -15,6 +15,7 @@ from jaxvvo.data.scenario import (
     total_load_intervals,
 )
 from jaxvvo.data.simbench import DEFAULT_GRID, profile_kind, read_simbench, simbench_grids
+from jaxvvo.data.synthetic import SyntheticSeries, synthetic_series
 
 __all__ = [
     "DEFAULT_GRID",
@@ -24,6 +25,7 @@ __all__ = [
     "DataError",
     "Profiles",
     "Split",
+    "SyntheticSeries",
     "assign_profiles",
     "assign_pv",
     "build_case_series",
@@ -39,5 +41,6 @@ __all__ = [
     "resample_mean",
     "series_intervals",
     "simbench_grids",
+    "synthetic_series",
     "total_load_intervals",
 ]
