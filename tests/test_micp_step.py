@@ -90,3 +90,35 @@ def test_corrections_shift_the_model_onto_the_exact_voltages(ieee13):
     )
     assert 1 <= res.corrections <= 3 and "correction 1" in res.message
     assert np.nanmax(biased(res.decision)[net.monitored, 1]) <= 1.05**2
+
+
+def test_inexact_hard_relaxation_tries_the_violation_model(ieee13, ieee13_series):
+    """Half-hour 12700 of the 13-node profiles (1.04x the snapshot load, 224 kW of PV): the
+    hard-limit relaxation meets v_min only with "fake" current (cone gap 0.90, 171 kW, measured);
+    the violation model, which relaxes it, is exact there and cheaper, so it is kept."""
+    engine, net, lin = ieee13
+    t = 12700
+    cs = ieee13_series
+    step = StepInput(*(np.asarray(a[t]) for a in (cs.load_kw, cs.load_kvar, cs.pv_kw)))
+    opts = dict(method="rrf", corrections=0)
+    inexact = solve_step(net, lin, step, options=SolverOptions(**opts, cone_tol=np.inf))
+    res = solve_step(net, lin, step, options=SolverOptions(**opts))
+    assert inexact.mode == "hard" and inexact.cone_gap > 0.5 and inexact.fake_loss_kw > 10
+    assert res.mode == "violations" and "relaxation not exact" in res.message
+    assert res.cone_gap < 1e-3 and res.objective < inexact.objective
+    _check_ranges(engine, res, step.pv_kw)
+    bad, good = (judge(engine, net, r, *step) for r in (inexact, res))
+    # fake current is no physics: OpenDSS's loss is far from the inexact model's, not this one's
+    assert abs(bad.loss_error_pct) > 30 and abs(good.loss_error_pct) < 10
+    assert good.violations < bad.violations
+
+
+def test_inexact_relaxation_is_flagged_when_nothing_cheaper_exists(ieee13):
+    """1.4x the snapshot loads, no PV: both models are inexact (measured cone gaps 0.95 and
+    0.96); the hard answer is kept and the message says the relaxation was not exact."""
+    engine, net, lin = ieee13
+    s = engine.default_scenario()
+    step = StepInput(s.load_kw * 1.4, s.load_kvar * 1.4, np.zeros(3))
+    res = solve_step(net, lin, step, options=SolverOptions(method="rrf", corrections=0))
+    assert res.mode == "hard" and res.cone_gap > 0.5
+    assert "relaxation not exact" in res.message and "did not cost less" in res.message

@@ -7,7 +7,11 @@
    with the relax-round-fix point (``addSol``) under the step's time limit;
 2. if no hard-limit solution exists (the relaxation or SCIP proves it infeasible, or neither finds
    a point), the same with one violation binary per monitored bus, costed ``c_v`` each; the
-   result says so (``mode="violations"`` and a message).
+   result says so (``mode="violations"`` and a message);
+3. if the hard-limit solution is not exact (a cone gap above ``cone_tol``: near the lower
+   limit the relaxation can lift voltages with "fake" current, ``v_j = v_i - 2(rP + xQ) +
+   |z|^2 l``), the violation model is solved too and kept when its objective is lower (it
+   relaxes the hard model, so its optimum never costs more); the message says which.
 
 Optionally (``corrections > 0``) the decision is checked against an exact power flow of the same
 forecast (``exact(decision) -> per-node squared voltages``); if an exact voltage leaves the
@@ -58,6 +62,8 @@ class SolverOptions:
         lands within 1 % of its bound in seconds (SCIP found no feasible point at 1000 buses in
         300 s in the project's measurements).
       corrections: exact-power-flow voltage corrections (re-solves) per step.
+      cone_tol: largest relative cone gap (:func:`~jaxvvo.micp.solvers.cone_gap`) a hard-limit
+        answer may have before the violation model is tried as well (``inf``: never).
     """
 
     method: str = "auto"
@@ -66,6 +72,7 @@ class SolverOptions:
     radius: int = 2
     scip_max_nodes: int = 100
     corrections: int = 1
+    cone_tol: float = 1e-3
 
 
 class StepResult(NamedTuple):
@@ -233,6 +240,33 @@ def solve_step(
                     f"case {net.name!r}: no feasible point even with violation "
                     "binaries (check the voltage range v_physical)"
                 )
+        elif options.cone_tol < np.inf:
+            g, fake = cone_gap(out[0], out[1])
+            if g > options.cone_tol:
+                alt = _solve_mode(
+                    net,
+                    lin,
+                    step,
+                    config,
+                    options,
+                    False,
+                    v_min,
+                    v_max,
+                    max(deadline, time.perf_counter() + 5),
+                    v_shift,
+                )
+                note = (
+                    f"hard-limit relaxation not exact (cone gap {g:.2g}, fake loss {fake:.3g} kW)"
+                )
+                if alt[0] is not None and alt[0][4] < out[4]:
+                    messages.append(
+                        f"{note}: kept the violation model's answer, objective "
+                        f"{alt[0][4]:.6g} < {out[4]:.6g}"
+                    )
+                    mode = "violations"
+                    out, rrf_info, scip_info = alt
+                else:
+                    messages.append(f"{note}; the violation model did not cost less")
         prog, x, method, status, obj, bound = out
         decision = _decision(net, prog, x)
         if exact is None or options.corrections == 0:
