@@ -20,6 +20,7 @@ and ``residual``, never raised.
 
 from __future__ import annotations
 
+import functools
 from functools import cache
 
 import jax
@@ -248,12 +249,28 @@ def solve(
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
       network's numeric leaves (implicit differentiation of the fixed point).
     """
-    if controls is None:
-        controls = default_controls(network)
     if method not in ("auto", "dense", "sweep"):
         raise ValueError(f"method must be 'auto', 'dense' or 'sweep', not {method!r}")
+    # jitted here so that a plain call does not pay op-by-op dispatch (about 2 s per call on
+    # the 13-node feeder, against 1 ms); under an outer jit, vmap or grad this is inlined
+    return _solve_jit(
+        network,
+        injections,
+        controls,
+        tol=tol,
+        max_iter=int(max_iter),
+        memory=int(memory),
+        method=method,
+        chunk=int(chunk),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("max_iter", "memory", "method", "chunk"))
+def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, chunk):
+    if controls is None:
+        controls = default_controls(network)
     _check_shapes(network, injections, controls)
-    opts = SolverOptions(int(max_iter), int(memory), method, int(chunk))
+    opts = SolverOptions(max_iter, memory, method, chunk)
     if tol is None:
         tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
     tol = jnp.asarray(tol, dtype=network.dtype)
