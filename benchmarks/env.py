@@ -7,8 +7,8 @@ same kind of actions for 1 to 4096 environments at once, ``--steps`` steps insid
 ``lax.scan`` (dispatch amortised, as in training). Bare OpenDSS solves (controls off, at the
 engine's default Tolerance=1e-4, loads set per element: what PowerGym-style environments pay)
 are timed too, for reference. Ratios are steps per second over the twin's, measured in the same
-run. Load and PV follow a synthetic daily shape around the feeder's snapshot (speed does not
-depend on the data). Batches stop growing once one call takes longer than ``--budget`` seconds.
+run. Load and PV are :func:`jaxvvo.data.synthetic_series` (speed does not depend on the
+data). Batches stop growing once one call takes longer than ``--budget`` seconds.
 
     python benchmarks/env.py --feeders ieee13 ieee123 ieee8500 --json
 
@@ -22,33 +22,8 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
-
-
-class _Series(NamedTuple):
-    time: np.ndarray
-    load_kw: np.ndarray
-    load_kvar: np.ndarray
-    pv_kw: np.ndarray
-
-
-def synthetic(engine, days: int = 4, seed: int = 0) -> _Series:
-    """Loads: snapshot x a daily shape x noise; PV: a bell up to 80 % of the rating."""
-    rng = np.random.default_rng(seed)
-    t = days * 48
-    hour = (np.arange(t) % 48) / 2
-    shape = 0.6 + 0.3 * np.exp(-(((hour - 19) / 3) ** 2))
-    mult = shape[:, None] * rng.uniform(0.9, 1.1, (t, len(engine.loads)))
-    sun = np.clip(np.sin(np.pi * (hour - 6) / 12), 0, None)
-    kw = np.array([pv.kw_rated for pv in engine.case.pvs])
-    return _Series(
-        time=np.datetime64("2016-01-04T00:00") + np.arange(t) * np.timedelta64(30, "m"),
-        load_kw=engine.load_kw0 * mult,
-        load_kvar=engine.load_kvar0 * mult,
-        pv_kw=0.8 * kw * sun[:, None] * rng.uniform(0.7, 1.0, (t, len(kw))),
-    )
 
 
 def _time(fn, repeat: int) -> float:
@@ -166,6 +141,7 @@ def main(argv=None) -> int:
     if args.x64:
         jax.config.update("jax_enable_x64", True)
 
+    from jaxvvo.data import synthetic_series
     from jaxvvo.opendss import OpenDSSCase
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; float64: "
@@ -173,7 +149,7 @@ def main(argv=None) -> int:
     summary = {}
     for feeder in args.feeders:
         engine = OpenDSSCase(feeder)
-        data = synthetic(engine)
+        data = synthetic_series(engine, days=4)
         twin_steps = args.twin_steps if len(engine.nodes) < 2000 else max(args.twin_steps // 10, 10)
         twin = time_twin(engine, data, twin_steps)
         print(f"{feeder}: OpenDSS twin {twin['twin_steps_per_s']:.0f} steps/s "
