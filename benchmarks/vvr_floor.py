@@ -8,6 +8,7 @@ the historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.dataset`
 utility's own. The grid grows as 33^R 4^C: meant for the 13-bus case (1188 actions per step).
 
     JAXVVO_FEEDERS=... python benchmarks/vvr_floor.py ieee13 [--split test] [--json]
+        [--load-normalization {mean,peak}]
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("case", nargs="?", default="ieee13")
     p.add_argument("--split", default="test")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--load-normalization", choices=("mean", "peak"), default="mean")
     args = p.parse_args(argv)
 
     import jax
@@ -43,7 +45,7 @@ def main(argv=None) -> int:
 
     engine = OpenDSSCase(args.case)
     case = engine.case
-    data = build_case_series(engine)
+    data = build_case_series(engine, load_normalization=args.load_normalization)
     a, b = split_rows(data, args.split)
     mon = np.asarray(engine.monitored, bool)
     t0 = time.perf_counter()
@@ -84,6 +86,7 @@ def main(argv=None) -> int:
     out = {
         "case": case.name,
         "split": args.split,
+        "load_normalization": args.load_normalization,
         "half_hours": int(b - a),
         "grid_actions": int(grid.shape[0]),
         "floor_vvr_pct": float(100 * best.sum() / (best.size * mon.sum())),

@@ -355,7 +355,7 @@ def baseline_metrics(frame: pd.DataFrame) -> dict:
     }
 
 
-def _case_series(engine, progress: bool):
+def _case_series(engine, progress: bool, load_normalization: str = "mean"):
     """The case's profile series from :mod:`jaxvvo.data` (issue 6)."""
     try:
         from jaxvvo.data.scenario import build_case_series
@@ -364,7 +364,7 @@ def _case_series(engine, progress: bool):
             "the case series builder jaxvvo.data.scenario.build_case_series is not available "
             "in this checkout"
         ) from err
-    return build_case_series(engine, progress=progress)
+    return build_case_series(engine, load_normalization=load_normalization, progress=progress)
 
 
 def _run(args) -> int:
@@ -375,7 +375,7 @@ def _run(args) -> int:
     from jaxvvo.opendss import OpenDSSCase
 
     engine = OpenDSSCase(args.case)
-    data = _case_series(engine, progress=not args.quiet)
+    data = _case_series(engine, not args.quiet, args.load_normalization)
     rows = split_rows(data, args.split)
     out = Path(args.out or f"{engine.case.name}-history.parquet")
     start = time.perf_counter()
@@ -411,6 +411,12 @@ def register(sub) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help=f"store every node voltage (default: feeders of <= {MAX_VOLTAGE_COLUMNS} nodes)",
+    )
+    p.add_argument(
+        "--load-normalization",
+        choices=("mean", "peak"),
+        default="mean",
+        help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

@@ -6,6 +6,9 @@ assumption; the EnbPI bounds appended for robust DDPG), the historical dataset's
 transitions (``--history`` parquet from ``jaxvvo dataset CASE``, or computed from the history
 split), and trains ``N`` seeds vmapped, with Table II's hyperparameters for the case, checkpoints
 and per-step logs in ``DIR`` (see :mod:`agents.run`). Run again on the same ``DIR`` it resumes.
+``--load-normalization peak`` builds the loads with the snapshot as their peak instead of their
+mean (:func:`jaxvvo.data.build_case_series`); it is stored in ``DIR/run.json``, so that
+``evaluate`` rebuilds the same data.
 It ends with ``DIR/training.png``: reward and maximum voltage deviation per step (Fig. 9).
 
 ``jaxvvo evaluate DIR`` rebuilds the run's environment on the test split with forecasts in the
@@ -38,7 +41,9 @@ class Setup(NamedTuple):
     ``env`` and ``params``: the training environment and its split; ``history``: pre-training
     transitions (an ``agents.Transition`` of ``[H]`` arrays) or ``None``; ``eval_env(split)``
     returns ``(env, params)`` whose one episode sweeps the split in order from its first
-    midnight (``params.series.starts[0]``), forecasts observed. ``series_row0(split)``, where
+    midnight (``params.series.starts[0]``), forecasts observed. A setup function is called as
+    ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
+    ``load_normalization=...`` when that is not ``"mean"``. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
     """
@@ -51,9 +56,17 @@ class Setup(NamedTuple):
     series_row0: Callable[[str], int] | None = None
 
 
-def build_setup(case: str, *, algo: str, history_path=None, progress: bool = True) -> Setup:
-    """The default setup: the case's profiles (:mod:`jaxvvo.data`), the JAX power flow, the
-    historical controllers' transitions; costs with Table II's reward scale."""
+def build_setup(
+    case: str,
+    *,
+    algo: str,
+    history_path=None,
+    progress: bool = True,
+    load_normalization: str = "mean",
+) -> Setup:
+    """The default setup: the case's profiles (:mod:`jaxvvo.data`, loads normalised by
+    ``load_normalization``), the JAX power flow, the historical controllers' transitions; costs
+    with Table II's reward scale."""
     from agents import get_config, uses_robust_obs
     from jaxvvo.data import build_case_series
     from jaxvvo.dataset import historical_dataset, history_transitions, read_dataset
@@ -67,7 +80,7 @@ def build_setup(case: str, *, algo: str, history_path=None, progress: bool = Tru
             "the JAX power flow (package powerflow) is not available in this checkout"
         ) from err
     engine = OpenDSSCase(case)
-    data = build_case_series(engine, progress=progress)
+    data = build_case_series(engine, load_normalization=load_normalization, progress=progress)
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
@@ -126,6 +139,18 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
+def _setup_kwargs(load_normalization: str) -> dict:
+    from jaxvvo.data import LOAD_NORMALIZATIONS
+
+    if load_normalization not in LOAD_NORMALIZATIONS:
+        raise ValueError(
+            f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, "
+            f"got {load_normalization!r}"
+        )
+    # the default is not passed, so setup functions without the option keep working
+    return {} if load_normalization == "mean" else {"load_normalization": load_normalization}
+
+
 def _keys(seed: int, n: int):
     import jax
 
@@ -146,15 +171,18 @@ def train_run(
     progress: bool = True,
     setup_fn: Callable[..., Setup] = build_setup,
     max_chunks: int | None = None,
+    load_normalization: str = "mean",
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict."""
     from dataclasses import asdict
 
     from agents import fit
+    from agents.checkpoint import load_json
 
     if seeds < 1 or steps < 1:
         raise ValueError(f"--seeds and --steps must be >= 1, got {seeds} and {steps}")
-    setup = setup_fn(case, algo=algo, history_path=history, progress=progress)
+    extra = _setup_kwargs(load_normalization)
+    setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
     trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
     history_batch = setup.history if pretrain else None
     run_info = {
@@ -166,7 +194,11 @@ def train_run(
         "pretrain": pretrain,
         "agent_config": asdict(cfg),
         "obs_dim": setup.env.obs_dim,
+        "load_normalization": load_normalization,
     }
+    old = Path(out) / "run.json"
+    if load_normalization == "mean" and old.exists() and "load_normalization" not in load_json(old):
+        del run_info["load_normalization"]  # a run from before the option resumes as it was
     result = fit(
         trainer,
         _keys(seed, seeds),
@@ -217,7 +249,10 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    setup = setup_fn(run["case"], algo=run["algo"], history_path=run["history"], progress=progress)
+    extra = _setup_kwargs(run.get("load_normalization", "mean"))
+    setup = setup_fn(
+        run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
+    )
     tc = run["train_config"]
     trainer, agent, _ = _trainer(
         setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"]
@@ -308,6 +343,7 @@ def _run_train(args: argparse.Namespace) -> int:
         history=args.history,
         pretrain=not args.no_pretrain,
         progress=not args.quiet,
+        load_normalization=args.load_normalization,
     )
     print(json.dumps(summary))
     return 0
@@ -336,6 +372,13 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--history", help="historical dataset parquet (jaxvvo dataset CASE)")
     p.add_argument("--no-pretrain", action="store_true", help="skip pre-training on the history")
+    p.add_argument(
+        "--load-normalization",
+        choices=("mean", "peak"),
+        default="mean",
+        help="load series normalised to mean 1 (default; snapshot = average load, scaled by "
+        "the case's load scale) or peak 1 (snapshot = peak load, OpenDSS's LoadShape convention)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 

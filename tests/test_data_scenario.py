@@ -185,3 +185,84 @@ def test_case_total_load_and_elements_cover(tmp_path):
     day = cs.pv_kw[te] > 0
     assert coverage(cs.pv_kw[te], cs.pv_kw_lo[te], cs.pv_kw_hi[te], day) >= 0.93
     assert coverage(y[te], lo[te], hi[te]) >= 0.93
+
+
+def test_cache_key_holds_the_compute_precision(monkeypatch, tmp_path):
+    """A float32 and a float64 EnbPI fit differ, so they must not share a cache file: the
+    second build in the other precision recomputes and writes its own file."""
+    import types
+
+    import jaxvvo.data.scenario as sc
+
+    calls = []
+
+    def fake(ys, sow, n_fit, keys, model, progress):
+        dtype = jnp.zeros(()).dtype  # what JAX would compute in
+        calls.append(str(dtype))
+        c = np.full((ys.shape[0], ys.shape[1], 1), 1.0 if dtype == jnp.float64 else 2.0)
+        return types.SimpleNamespace(center=c, lower=c - 1, upper=c + 1)
+
+    monkeypatch.setattr(sc, "_run_keys", fake)
+    prof = _profiles(days=2)
+    model = _small((0.0, None))
+    run = lambda: sc.series_intervals(  # noqa: E731
+        prof, ["hh0"], model, 50, normalize="mean", cache_dir=tmp_path
+    )
+    with jax.enable_x64(True):
+        c64 = run()["hh0"][1]
+        key64 = sc._series_key(np.ones(3), np.zeros(3), model, 50, 0)
+    with jax.enable_x64(False):
+        c32 = run()["hh0"][1]
+        key32 = sc._series_key(np.ones(3), np.zeros(3), model, 50, 0)
+        assert run()["hh0"][1][0] == 2.0  # from its own cache file now
+    assert key64 != key32
+    assert calls == ["float64", "float32"]
+    assert c64[0] == 1.0 and c32[0] == 2.0
+    assert len(list(tmp_path.glob("enbpi-*.npz"))) == 2
+
+
+def test_peak_normalization_makes_the_snapshot_the_peak(built, tmp_path):
+    """Under ``load_normalization="peak"`` each series is divided by its maximum over the data,
+    so every load peaks at ``load_scale`` times its snapshot kW (the series' peaks lie after
+    the lag rows the time axis drops, checked below)."""
+    prof, kw0, kvar0, cache, mean_cs = built
+    kw = {
+        "load_kw0": kw0,
+        "load_kvar0": kvar0,
+        "pv_kw_rated": [500.0],
+        "seed": 3,
+        "history_hours": 100,
+        "load_model": _small((0.0, None)),
+        "pv_model": _small((0.0, 1.0)),
+        "cache_dir": cache,
+    }
+    cs = build_series(prof, load_scale=0.8, load_normalization="peak", **kw)
+    assert cs.load_profile.tolist() == mean_cs.load_profile.tolist()
+    for n in cs.profile_names:
+        assert int(np.argmax(prof.column(n))) >= 4  # the peak is on the case series' time axis
+    load_kw = np.asarray(cs.load_kw)
+    np.testing.assert_allclose(load_kw.max(0), 0.8 * kw0, rtol=1e-9)
+    # the same series as under "mean", rescaled: the mean-1 series times mean / max
+    ratio = np.array([prof.column(n).mean() / prof.column(n).max() for n in cs.profile_names])
+    np.testing.assert_allclose(cs.profile, mean_cs.profile * ratio, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"load_normalization must be one of \['mean', 'peak'\]"):
+        build_series(prof, load_normalization="max", **kw)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("opendssdirect") is None, reason="no OpenDSS")
+def test_case_series_load_scale_defaults_follow_the_normalization(monkeypatch):
+    """``build_case_series``: 0.5 on ieee13 under "mean", 1 under "peak"; a bad value is a
+    clear error before any data is read."""
+    import jaxvvo.data.scenario as sc
+
+    seen = {}
+    monkeypatch.setattr(sc, "build_series", lambda profiles, **kw: seen.update(kw) or kw)
+    prof = _profiles(days=2)
+    sc.build_case_series("builtin:ieee13", prof)
+    assert seen["load_scale"] == 0.5 and seen["load_normalization"] == "mean"
+    sc.build_case_series("builtin:ieee13", prof, load_normalization="peak")
+    assert seen["load_scale"] == 1.0 and seen["load_normalization"] == "peak"
+    sc.build_case_series("builtin:ieee13", prof, load_normalization="peak", load_scale=0.7)
+    assert seen["load_scale"] == 0.7
+    with pytest.raises(ValueError, match="load_normalization must be one of"):
+        sc.build_case_series("builtin:ieee13", prof, load_normalization="Peak")

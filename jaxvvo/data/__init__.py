@@ -6,6 +6,7 @@ from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
 from jaxvvo.data.scenario import (
     DEFAULT_LOAD_SCALE,
     DEFAULT_MIX,
+    LOAD_NORMALIZATIONS,
     assign_profiles,
     assign_pv,
     build_case_series,
@@ -21,6 +22,7 @@ __all__ = [
     "DEFAULT_GRID",
     "DEFAULT_LOAD_SCALE",
     "DEFAULT_MIX",
+    "LOAD_NORMALIZATIONS",
     "CaseSeries",
     "DataError",
     "Profiles",

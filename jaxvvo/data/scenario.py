@@ -7,10 +7,13 @@ How a case gets its time series (seeded, reproducible):
   rest renormalised), then a customer series of that class: the loads of a class take the
   class's series in a seeded random order, cycling when there are more loads than series, so
   no series repeats while unused ones remain (with thousands of smart-meter customers every
-  load gets its own). Each series is normalised to mean 1 over the whole data; the load's kW
+  load gets its own). Each series is normalised over the whole data (``load_normalization``):
+  to mean 1 (``"mean"``, the default: the snapshot is the average load) or to peak 1
+  (``"peak"``, OpenDSS's LoadShape convention: the snapshot is the peak load); the load's kW
   and kvar are ``load_scale`` times its snapshot kW and kvar times that series (constant power
-  factor, as the paper builds its loads). ``load_scale`` defaults to 0.5 on ``ieee13`` and
-  ``ieee8500`` and 1.0 elsewhere (the 13-node snapshot is heavily loaded).
+  factor, as the paper builds its loads). Under ``"mean"``, ``load_scale`` defaults to 0.5 on
+  ``ieee13`` and ``ieee8500`` and 1.0 elsewhere (the 13-node snapshot is heavily loaded);
+  under ``"peak"`` to 1.0.
 * **PV.** The PV units take the PV profiles (per unit of installed capacity) in a seeded
   random order, cycling; a unit's kW is its ``kw_rated`` times its profile.
 * **Split.** The time axis starts after the longest lag of the forecasting models; then
@@ -22,7 +25,7 @@ How a case gets its time series (seeded, reproducible):
   are its series' times its scale (kvar bounds swap where a snapshot kvar is negative), so
   1177 loads sharing 18 series cost 18 EnbPI runs. Results per series are cached on disk
   (``cache_dir``, :func:`default_cache_dir`), keyed by the series values, the model, the
-  split and the seed.
+  split, the seed and the compute precision (float32 and float64 fits differ).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from jaxvvo.data.profiles import DataError, Profiles
 __all__ = [
     "DEFAULT_LOAD_SCALE",
     "DEFAULT_MIX",
+    "LOAD_NORMALIZATIONS",
     "CaseSeries",
     "Split",
     "assign_profiles",
@@ -62,6 +66,8 @@ DEFAULT_MIX: tuple[tuple[str, float], ...] = (
     ("agricultural", 0.1),
 )
 DEFAULT_LOAD_SCALE = {"ieee13": 0.5, "ieee8500": 0.5, "ieee123": 1.0}
+#: How load series are normalised before scaling by the snapshot (see the module docstring).
+LOAD_NORMALIZATIONS = ("mean", "peak")
 _LOAD_KINDS = ("household", "commercial", "agricultural", "load")
 _CACHE_VERSION = "case-series-1"
 
@@ -129,9 +135,24 @@ def default_cache_dir() -> Path:
     return Path(base) / "jaxvvo"
 
 
+def _compute_dtype() -> str:
+    # EnbPI runs in JAX's default float (float64 only under jax_enable_x64): the two fits
+    # differ (by up to ~100 kW on a 13-node load), so they must not share cache files.
+    return str(jax.dtypes.canonicalize_dtype(np.float64))
+
+
+def _check_normalization(value) -> str:
+    if value not in LOAD_NORMALIZATIONS:
+        raise ValueError(
+            f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, got {value!r}"
+        )
+    return value
+
+
 def _series_key(values: np.ndarray, sow: np.ndarray, model: SeriesModel, n_fit: int, seed: int):
     h = hashlib.sha256()
-    for part in (_CACHE_VERSION, model.key, str(n_fit), str(seed), str(values.dtype)):
+    parts = (_CACHE_VERSION, model.key, str(n_fit), str(seed), str(values.dtype), _compute_dtype())
+    for part in parts:
         h.update(part.encode())
     h.update(np.ascontiguousarray(values).tobytes())
     h.update(np.ascontiguousarray(sow).tobytes())
@@ -146,6 +167,7 @@ def series_intervals(
     *,
     seed: int = 0,
     normalize_mean: bool = False,
+    normalize: str | None = None,
     cache_dir: str | Path | bool | None = None,
     progress: bool = False,
 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
@@ -155,19 +177,29 @@ def series_intervals(
     not depend on which others are computed with it, and is cached on its own.
 
     Args:
-      normalize_mean: divide each series by its mean over the whole data first.
+      normalize_mean: divide each series by its mean over the whole data first (the same as
+        ``normalize="mean"``).
+      normalize: ``"mean"`` or ``"peak"``: divide each series by its mean or its maximum over
+        the whole data first; ``None`` (default) leaves it as it is.
       cache_dir: cache folder; ``None`` uses :func:`default_cache_dir`, ``False`` disables.
     """
+    if normalize is None and normalize_mean:
+        normalize = "mean"
+    elif normalize is not None:
+        _check_normalization(normalize)
+        if normalize_mean and normalize != "mean":
+            raise ValueError(f"normalize_mean=True contradicts normalize={normalize!r}")
     sow = profiles.step_of_week
     use_cache = cache_dir is not False
     folder = default_cache_dir() if cache_dir in (None, True) else Path(cache_dir or ".")
     out, todo = {}, []
     for name in dict.fromkeys(names):
         y = profiles.column(name).astype(float)
-        if normalize_mean:
-            m = y.mean()
+        if normalize is not None:
+            m = y.mean() if normalize == "mean" else y.max()
             if not m > 0:
-                raise DataError(f"{profiles.source}: column {name!r} has mean {m:g}, not > 0")
+                stat = "mean" if normalize == "mean" else "maximum"
+                raise DataError(f"{profiles.source}: column {name!r} has {stat} {m:g}, not > 0")
             y = y / m
         key = _series_key(y, sow, model, n_fit, seed) if use_cache else ""
         path = folder / f"enbpi-{key}.npz"
@@ -230,6 +262,7 @@ def build_series(
     pv_names: Sequence[str] | None = None,
     seed: int = 0,
     load_scale: float = 1.0,
+    load_normalization: str = "mean",
     mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
     history_hours: float = 1000.0,
     train_frac: float = 0.7,
@@ -245,7 +278,10 @@ def build_series(
       load_kw0, load_kvar0: [L] snapshot kW and kvar of the loads.
       pv_kw_rated: [G] installed kW of the PV units.
       seed: assignment and EnbPI seed.
-      load_scale: loads average ``load_scale`` times their snapshot.
+      load_scale: loads average (``"mean"``) or peak at (``"peak"``) ``load_scale`` times
+        their snapshot.
+      load_normalization: ``"mean"`` (default) or ``"peak"``: each customer series is divided
+        by its mean or its maximum over the whole data.
       mix: customer class weights.
       history_hours, train_frac: the split (see the module docstring).
       load_model, pv_model: EnbPI models (:mod:`conformal.defaults` by default, at the data's
@@ -253,6 +289,7 @@ def build_series(
       cache_dir: EnbPI cache folder; ``False`` disables caching.
       progress: show progress.
     """
+    _check_normalization(load_normalization)
     load_kw0 = np.asarray(load_kw0, dtype=float)
     load_kvar0 = np.asarray(load_kvar0, dtype=float)
     pv_kw_rated = np.asarray(pv_kw_rated, dtype=float).reshape(-1)
@@ -282,7 +319,7 @@ def build_series(
         load_model,
         n_fit,
         seed=seed,
-        normalize_mean=True,
+        normalize=load_normalization,
         cache_dir=cache_dir,
         progress=progress,
     )
@@ -328,6 +365,7 @@ def build_case_series(
     profiles: Profiles | None = None,
     *,
     load_scale: float | None = None,
+    load_normalization: str = "mean",
     **kwargs,
 ) -> CaseSeries:
     """:func:`build_series` for a case: its loads (OpenDSS order) and PV units.
@@ -336,18 +374,27 @@ def build_case_series(
       case: a case name (``ieee13``, ``ieee123``, ``ieee8500``, ...), a
         :class:`~jaxvvo.cases.VVOCase` or an :class:`~jaxvvo.opendss.OpenDSSCase`.
       profiles: default :func:`jaxvvo.data.read_simbench` (30 minutes).
-      load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case, else 1.
+      load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case (else 1) under ``"mean"``,
+        1 under ``"peak"``.
+      load_normalization: ``"mean"`` (default: the snapshot is the average load) or ``"peak"``
+        (the snapshot is the peak load); see the module docstring.
       kwargs: passed to :func:`build_series`.
     """
     from jaxvvo.opendss import OpenDSSCase
 
+    _check_normalization(load_normalization)
     engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)
     if profiles is None:
         from jaxvvo.data.simbench import read_simbench
 
         profiles = read_simbench()
     name = engine.case.name.lower()
-    scale = DEFAULT_LOAD_SCALE.get(name, 1.0) if load_scale is None else load_scale
+    if load_scale is not None:
+        scale = load_scale
+    elif load_normalization == "mean":
+        scale = DEFAULT_LOAD_SCALE.get(name, 1.0)
+    else:
+        scale = 1.0
     return build_series(
         profiles,
         load_kw0=engine.load_kw0,
@@ -357,6 +404,7 @@ def build_case_series(
         load_buses=engine.load_buses,
         pv_names=engine.pvs,
         load_scale=scale,
+        load_normalization=load_normalization,
         **kwargs,
     )
 
