@@ -84,7 +84,7 @@ def _dss_times(engine, scenarios, refs, *, fixed_controls: bool, repeats: int):
     return best
 
 
-def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
+def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     import jax
     import jax.numpy as jnp
 
@@ -94,7 +94,8 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
 
     engine = OpenDSSCase(name, tolerance=1e-12, max_iterations=500)
     t0 = time.process_time()
-    net = pf.from_opendss(engine)
+    fdt = jnp.float32 if float32 else jnp.float64
+    net = pf.from_opendss(engine, dtype=fdt)
     t_build = time.process_time() - t0
     rng = np.random.default_rng(2024)
     scen = random_scenarios(engine, n_dss, rng)
@@ -111,7 +112,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
     dss_fixed = _dss_times(engine, fixed, refs_fixed, fixed_controls=True, repeats=repeats)
 
     stacked = Scenario(*(np.stack(c) for c in zip(*scen, strict=True)))
-    inj0, ctrl0 = pf.from_scenario(stacked, engine.case)
+    inj0, ctrl0 = pf.from_scenario(stacked, engine.case, dtype=fdt)
     solve = jax.jit(lambda i, c, t: pf.solve_batch(net, i, c, tol=t, max_iter=100))
     # the surrogate's tolerance at equal accuracy: the loosest whose worst error is <= 1e-6
     err = None
@@ -121,7 +122,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick):
         tol_used, err = t, e
         if e <= ACCURACY_PU:
             break
-    tol = jnp.asarray(tol_used, jnp.float64)
+    tol = jnp.asarray(tol_used, fdt)
     rows = []
     for b in batches:
         idx = np.arange(b) % n_dss
@@ -217,6 +218,11 @@ def main(argv=None) -> int:
         default=0.0,
         help="surrogate tolerance (pu); default: the loosest giving <= 1e-6 pu",
     )
+    p.add_argument(
+        "--float32",
+        action="store_true",
+        help="the surrogate in float32 (still held to 1e-6 pu against OpenDSS)",
+    )
     args = p.parse_args(argv)
     import jax
 
@@ -241,6 +247,7 @@ def main(argv=None) -> int:
             tol=args.tol,
             repeats=2 if args.quick else 3,
             quick=args.quick,
+            float32=args.float32,
         )
         report(res)
         out[name] = {
