@@ -204,9 +204,34 @@ def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: Solv
     return v_full, iters, conv, res
 
 
+def _plain_then_mixed(net, inj, ctrl, tol, opts: SolverOptions):
+    """``opts.plain_first`` plain sweeps; the mixed iteration (from scratch) only if some
+    scenario has not converged. The predicate is over the whole batch, so under the batch-last
+    kernels this is a real branch, not a select."""
+    n_plain = min(opts.plain_first, opts.max_iter)
+    plain = opts._replace(memory=0, max_iter=n_plain, plain_first=0)
+    mixed = opts._replace(plain_first=0)
+    first = kernel(net, inj, ctrl, tol, plain)
+
+    def retry(_):
+        v2, it2, conv2, res2 = kernel(net, inj, ctrl, tol, mixed)
+        v1, it1, conv1, res1 = first
+        keep = conv1
+        return (
+            jnp.where(keep[None, :], v1, v2),
+            jnp.where(keep, it1, it2 + n_plain),
+            keep | conv2,
+            jnp.where(keep, res1, res2),
+        )
+
+    return jax.lax.cond(jnp.all(first[2]), lambda _: first, retry, None)
+
+
 def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
     """Batch-last solve. ``inj``/``ctrl`` leaves [*, B], ``tol`` scalar or [B]; returns
     V [NR, B] and stats [B]."""
+    if opts.plain_first and opts.memory:
+        return _plain_then_mixed(net, inj, ctrl, tol, opts)
     if opts.method != "sweep" and net.plan.dense is not None:
         return _dense_kernel(net, inj, ctrl, tol, opts)
     if opts.method == "dense":

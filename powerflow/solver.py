@@ -229,6 +229,7 @@ def solve(
     memory: int = 3,
     method: str = "auto",
     chunk: int = 0,
+    plain_first: int = 0,
 ) -> PowerFlowResult:
     """Solve one scenario (vmap it for a batch).
 
@@ -244,6 +245,8 @@ def solve(
         the same iterates.
       chunk: scenarios per kernel call under vmap (0: sized to the cache; see
         :class:`SolverOptions`).
+      plain_first: try this many plain sweeps before mixing (see :class:`SolverOptions`):
+        on feeders where plain sweeps converge (13-, 123-node at normal load) this is faster.
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -262,15 +265,18 @@ def solve(
         memory=int(memory),
         method=method,
         chunk=int(chunk),
+        plain_first=int(plain_first),
     )
 
 
-@functools.partial(jax.jit, static_argnames=("max_iter", "memory", "method", "chunk"))
-def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, chunk):
+@functools.partial(
+    jax.jit, static_argnames=("max_iter", "memory", "method", "chunk", "plain_first")
+)
+def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, chunk, plain_first):
     if controls is None:
         controls = default_controls(network)
     _check_shapes(network, injections, controls)
-    opts = SolverOptions(max_iter, memory, method, chunk)
+    opts = SolverOptions(max_iter, memory, method, chunk, plain_first)
     if tol is None:
         tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
     tol = jnp.asarray(tol, dtype=network.dtype)

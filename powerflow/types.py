@@ -75,9 +75,14 @@ class SolverOptions(NamedTuple):
       chunk: scenarios per kernel call under vmap; larger batches run chunk after chunk
         (``lax.map``), so each chunk's state stays in cache. 0: as many as keep it within
         about 1 MB (8500-node: 1, 123-node: about 30, 13-node: a few hundred).
+      plain_first: with ``memory > 0``, first try up to this many plain sweeps (cheaper per
+        iteration than mixing) and run the mixed iteration from the start only where they
+        have not converged (0: mix from the first iteration). Batched, the retry runs once
+        per chunk in which any scenario failed; converged scenarios keep their plain result.
     """
 
     max_iter: int = 100
     memory: int = 3
     method: str = "auto"
     chunk: int = 0
+    plain_first: int = 0

@@ -232,3 +232,31 @@ def test_wrong_input_shapes_are_named(ieee13):
         pf.solve(ieee13.net, inj._replace(load_kw=inj.load_kw[:-1]), ctrl)
     with pytest.raises(ValueError, match="tap_ratio has shape"):
         pf.solve(ieee13.net, inj, ctrl._replace(tap_ratio=jnp.ones(2)))
+
+
+@pytest.mark.parametrize("plain_first", [2, 12, 200])
+def test_plain_sweeps_first_then_mixing(ieee13, plain_first):
+    """plain_first=2 always falls back to mixing, 12 for the scenarios plain sweeps do not
+    finish in 12 (10-17 here at tol 1e-10), 200 never: every result matches OpenDSS and
+    reports its iterations."""
+    inj, ctrl = pf.from_scenario(stack(ieee13.scenarios), ieee13.engine.case)
+    kw = dict(max_iter=200, plain_first=plain_first)
+    r = jax.jit(lambda i, c: pf.solve_batch(ieee13.net, i, c, **kw))(inj, ctrl)
+    plain = jax.jit(lambda i, c: pf.solve_batch(ieee13.net, i, c, max_iter=200, memory=0))(
+        inj, ctrl
+    )
+    assert np.all(np.asarray(r.converged))
+    base = np.asarray(ieee13.net.out_base)
+    v = np.asarray(r.voltages)
+    for k, ref in enumerate(ieee13.refs):
+        assert np.max(np.abs(v[k] - ref.voltages) / base) <= TOL_PU
+    it, it_plain = np.asarray(r.iterations), np.asarray(plain.iterations)
+    kept = it_plain <= plain_first  # plain sweeps finished: their result is kept
+    np.testing.assert_array_equal(it[kept], it_plain[kept])
+    assert np.all(it[~kept] > plain_first)
+    if plain_first == 12:
+        assert kept.any() and not kept.all(), "the case should mix kept and retried scenarios"
+    one = pf.solve(
+        ieee13.net, *(jax.tree_util.tree_map(lambda a: a[0], x) for x in (inj, ctrl)), **kw
+    )
+    np.testing.assert_allclose(np.asarray(one.vpu), np.asarray(r.vpu[0]), rtol=0, atol=1e-9)
