@@ -148,7 +148,9 @@ def _surrogate(taps, tol) -> Physics:
             cap_on=jnp.asarray(scenario.caps, dtype),
         )
         f64 = jnp.dtype(dtype) == jnp.float64
-        r = powerflow.solve(net, injections, controls, tol=tol or (1e-10 if f64 else 1e-5))
+        r = powerflow.solve(
+            net, injections, controls, tol=tol or (1e-10 if f64 else 1e-5), plain_first=PLAIN_FIRST
+        )
         return PhysicsResult(
             vpu=r.vpu,
             p_loss_kw=r.p_loss_kw,
@@ -160,6 +162,12 @@ def _surrogate(taps, tol) -> Physics:
     physics.jaxvvo_surrogate = True
     return physics
 
+
+#: Plain sweeps the surrogate tries before Anderson mixing (``powerflow.solve(plain_first=)``):
+#: on the 13-node feeder they converge in 6-8 iterations at the environment's tolerance and cost
+#: less per iteration, which makes the vmapped environment 1.2-1.3x faster; where they do not
+#: converge (heavy load on large feeders) the mixed iteration runs from scratch.
+PLAIN_FIRST = 25
 
 #: The surrogate network of each engine (by id), built once, found again by make_params.
 _NETWORKS: dict[int, Any] = {}
