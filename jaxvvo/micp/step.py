@@ -211,6 +211,22 @@ def solve_step(
     messages: list[str] = []
     done = 0
     best = None
+
+    def with_violations():
+        # the violation-binary model, given at least 5 s even past the deadline
+        return _solve_mode(
+            net,
+            lin,
+            step,
+            config,
+            options,
+            False,
+            v_min,
+            v_max,
+            max(deadline, time.perf_counter() + 5),
+            v_shift,
+        )
+
     while True:
         mode = "hard"
         out, rrf_info, scip_info = _solve_mode(
@@ -223,18 +239,7 @@ def solve_step(
                 f"per monitored bus ({len(np.unique(net.node_bus[net.monitored]))}"
                 " buses)"
             )
-            out, rrf_info, scip_info = _solve_mode(
-                net,
-                lin,
-                step,
-                config,
-                options,
-                False,
-                v_min,
-                v_max,
-                max(deadline, time.perf_counter() + 5),
-                v_shift,
-            )
+            out, rrf_info, scip_info = with_violations()
             if out is None:
                 raise RuntimeError(
                     f"case {net.name!r}: no feasible point even with violation "
@@ -243,18 +248,7 @@ def solve_step(
         elif options.cone_tol < np.inf:
             g, fake = cone_gap(out[0], out[1])
             if g > options.cone_tol:
-                alt = _solve_mode(
-                    net,
-                    lin,
-                    step,
-                    config,
-                    options,
-                    False,
-                    v_min,
-                    v_max,
-                    max(deadline, time.perf_counter() + 5),
-                    v_shift,
-                )
+                alt = with_violations()
                 note = (
                     f"hard-limit relaxation not exact (cone gap {g:.2g}, fake loss {fake:.3g} kW)"
                 )
