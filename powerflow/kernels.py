@@ -215,13 +215,12 @@ def _plain_then_mixed(net, inj, ctrl, tol, opts: SolverOptions):
 
     def retry(_):
         v2, it2, conv2, res2 = kernel(net, inj, ctrl, tol, mixed)
-        v1, it1, conv1, res1 = first
-        keep = conv1
+        v1, it1, conv1, res1 = first  # converged scenarios keep their plain result
         return (
-            jnp.where(keep[None, :], v1, v2),
-            jnp.where(keep, it1, it2 + n_plain),
-            keep | conv2,
-            jnp.where(keep, res1, res2),
+            jnp.where(conv1[None, :], v1, v2),
+            jnp.where(conv1, it1, it2 + n_plain),
+            conv1 | conv2,
+            jnp.where(conv1, res1, res2),
         )
 
     return jax.lax.cond(jnp.all(first[2]), lambda _: first, retry, None)
