@@ -28,6 +28,7 @@ voltages, pu), ``n_violations``, ``converged`` (power-flow status), ``pf_iterati
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -169,16 +170,17 @@ def _surrogate(taps, tol) -> Physics:
 #: converge (heavy load on large feeders) the mixed iteration runs from scratch.
 PLAIN_FIRST = 25
 
-#: The surrogate network of each engine (by id), built once, found again by make_params.
-_NETWORKS: dict[int, Any] = {}
+#: The surrogate network of each engine, built once, found again by make_params; dropped with
+#: the engine (an id() key could be reused by a later engine).
+_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _network(engine):
-    if id(engine) not in _NETWORKS:
+    if engine not in _NETWORKS:
         import powerflow
 
-        _NETWORKS[id(engine)] = powerflow.from_opendss(engine)
-    return _NETWORKS[id(engine)]
+        _NETWORKS[engine] = powerflow.from_opendss(engine)
+    return _NETWORKS[engine]
 
 
 def make_env(

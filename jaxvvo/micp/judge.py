@@ -43,19 +43,6 @@ def _opendss(engine, scenario) -> Exact:
 
 # One extracted network per engine, dropped with the engine (an id() key could be reused).
 _SURROGATE_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-_SURROGATE_SOLVE: list = []  # powerflow.solve under jax.jit, made on first use
-
-
-def _jitted_solve():
-    # powerflow.solve run eagerly dispatches its output stage op by op (~2 s per call on the
-    # 13-bus case); jitted it is one call of about a millisecond.
-    if not _SURROGATE_SOLVE:
-        import jax
-
-        import powerflow
-
-        _SURROGATE_SOLVE.append(jax.jit(powerflow.solve))
-    return _SURROGATE_SOLVE[0]
 
 
 def _surrogate(engine, scenario) -> Exact:
@@ -71,7 +58,7 @@ def _surrogate(engine, scenario) -> Exact:
         if net is None:
             net = _SURROGATE_NETWORKS[engine] = powerflow.from_opendss(engine)
         inj, ctrl = powerflow.from_scenario(scenario, engine.case)
-        res = _jitted_solve()(net, inj, ctrl)
+        res = powerflow.solve(net, inj, ctrl)  # jitted inside: one compiled call
         vpu, loss, ok = np.asarray(res.vpu), float(res.p_loss_kw), bool(res.converged)
     return Exact(vpu=vpu, loss_kw=loss, converged=ok)
 
