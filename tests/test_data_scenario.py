@@ -47,13 +47,8 @@ def _small(clip):
     )
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    prof = _profiles()
-    kw0 = np.array([10.0, 20.0, 5.0, 8.0, 1.0, 3.0, 7.0])
-    kvar0 = np.array([2.0, -4.0, 1.0, 1.0, 0.5, 0.0, 2.0])
-    cache = tmp_path_factory.mktemp("cache")
-    cs = build_series(
+def _build(prof, kw0, kvar0, cache):
+    return build_series(
         prof,
         load_kw0=kw0,
         load_kvar0=kvar0,
@@ -66,6 +61,15 @@ def built(tmp_path_factory):
         pv_model=_small((0.0, 1.0)),
         cache_dir=cache,
     )
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    prof = _profiles()
+    kw0 = np.array([10.0, 20.0, 5.0, 8.0, 1.0, 3.0, 7.0])
+    kvar0 = np.array([2.0, -4.0, 1.0, 1.0, 0.5, 0.0, 2.0])
+    cache = tmp_path_factory.mktemp("cache")
+    cs = _build(prof, kw0, kvar0, cache)
     return prof, kw0, kvar0, cache, cs
 
 
@@ -129,19 +133,7 @@ def test_results_come_from_the_cache(built, monkeypatch):
         raise AssertionError("EnbPI recomputed despite the cache")
 
     monkeypatch.setattr(sc, "enbpi_series", boom)
-    again = build_series(
-        prof,
-        load_kw0=kw0,
-        load_kvar0=kvar0,
-        pv_kw_rated=[500.0, 250.0, 100.0],
-        seed=3,
-        load_scale=0.5,
-        history_hours=100,
-        train_frac=0.7,
-        load_model=_small((0.0, None)),
-        pv_model=_small((0.0, 1.0)),
-        cache_dir=cache,
-    )
+    again = _build(prof, kw0, kvar0, cache)
     np.testing.assert_array_equal(again.profile_hi, cs.profile_hi)
 
 
