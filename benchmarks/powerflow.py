@@ -6,11 +6,12 @@ For each feeder: random scenarios as ``jaxvvo crosscheck`` draws them (every loa
 1.4], taps anywhere, random capacitors, PV and inverter Q), a reference solution (OpenDSS at
 Tolerance=1e-12), then
 
-* OpenDSS: the loosest tolerance of 1e-4 ... 1e-8 whose worst error against the reference is
-  at most 1e-6 pu ("equal accuracy"), timed over the scenarios (``Solution.Solve`` alone, and
-  with setting the scenario's loads, PV, taps and capacitors through the API); also with the
-  taps and capacitors held at their compiled settings, where OpenDSS need not rebuild Y;
-* the surrogate at the loosest of tolerances 1e-5 ... 1e-8 whose worst error is at most 1e-6
+* OpenDSS: the loosest tolerance of 1e-4, 5e-5, 2e-5, ... 1e-9 whose worst error against
+  the reference is at most 1e-6 pu ("equal accuracy"), timed over the scenarios
+  (``Solution.Solve`` alone, and with setting the scenario's loads, PV, taps and capacitors
+  through the API); also with the taps and capacitors held at their compiled settings, where
+  OpenDSS need not rebuild Y;
+* the surrogate at the loosest tolerance of the same grid whose worst error is at most 1e-6
   pu (or ``--tol``), solves per second at batch sizes 1 ... 4096, and the peak memory XLA
   plans for each batch (compiled memory analysis).
 
@@ -39,8 +40,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 
 ACCURACY_PU = 1e-6
-DSS_TOLERANCES = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
-SURROGATE_TOLERANCES = (1e-5, 1e-6, 1e-7, 1e-8)
+#: Both sides get the same grid (1-2-5 steps), loosest first.
+TOLERANCES = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 1e-9)
+DSS_TOLERANCES = TOLERANCES
+SURROGATE_TOLERANCES = TOLERANCES
 
 
 def _load() -> str:
@@ -142,7 +145,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
             )
         r = jax.block_until_ready(compiled(inj, ctrl, tol))
         ts = []
-        for _ in range(repeats if b < 1024 else max(1, repeats // 2)):
+        for _ in range(repeats):
             t0 = time.process_time()
             jax.block_until_ready(compiled(inj, ctrl, tol))
             ts.append(time.process_time() - t0)

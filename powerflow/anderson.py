@@ -79,6 +79,8 @@ def anderson_init(x, memory: int, *, batch_first: bool = False) -> AndersonState
 def _dot(a, b, w2, axis):
     """Re <a, b>_W over the state axis -> [B] (real part only: the mixing coefficients are
     real)."""
+    if not jnp.iscomplexobj(a):
+        return jnp.sum(a * b * w2, axis=axis)
     return jnp.sum((jnp.real(a) * jnp.real(b) + jnp.imag(a) * jnp.imag(b)) * w2, axis=axis)
 
 

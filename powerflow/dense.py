@@ -42,6 +42,8 @@ class DenseRegion:
       y_start, y_size: the region's block of the state ``y``: rows, then 3 per lag entry,
         then 3 per edge (its primary nodes).
       edge: the edge feeding this region (``-1`` at the root).
+      out_rows: [o] the network rows (node voltages) of the region's buses, which the readout
+        matrices ``(Zr, Hr, Wr)`` give once the iteration has converged.
     """
 
     rows: np.ndarray
@@ -50,6 +52,7 @@ class DenseRegion:
     y_start: int
     y_size: int
     edge: int
+    out_rows: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,7 +95,18 @@ def _probe(tree, ports, buses, top, root, src, probes, root_z, root_e, depth):
 
 
 def build_dense(
-    tree, ports, slots, root_y3, e_full3, row_nodes, lag_buses, ideal_edges, bus_base, dtype
+    tree,
+    ports,
+    slots,
+    root_y3,
+    e_full3,
+    row_nodes,
+    lag_buses,
+    ideal_edges,
+    bus_base,
+    dtype,
+    rows_of,
+    n_rows,
 ):
     """Dense row-space matrices of every region.
 
@@ -106,8 +120,12 @@ def build_dense(
       lag_buses: per lagged-shunt entry its bus (3 actual-slot voltages each).
       ideal_edges: per regulator edge ``(child bus, group[3], inverse)``.
       bus_base: [nb] line-to-neutral base voltage (V) per bus.
+      rows_of: per bus with nodes, its network rows (one per present slot, in slot order).
+      n_rows: the network's row count (ground last).
 
-    Returns (DensePlan, params per region ``(Zt, Ht, Kt, W)`` transposed for ``y @ M``).
+    Returns (DensePlan, params per region ``(Zt, Ht, Kt, W, Zrt, Hrt, Wr)`` transposed for
+    ``y @ M``; ``Kt`` is, at the root, the current the sources draw from the source, in the
+    root's compact slots; ``(Zrt, Hrt, Wr)`` read the region's node voltages).
     """
     n = tree.parent.size
     depth = np.zeros(n, dtype=np.int64)
@@ -203,13 +221,26 @@ def build_dense(
                     out[i] += sign * v[b, s]
             return out
 
+        out_rows = [(b, s_) for b in buses if b in rows_of for s_ in slots[b]]
+
+        def read_rows(v, out_rows=out_rows):
+            return (
+                np.stack([v[b, s_] for b, s_ in out_rows])
+                if out_rows
+                else np.zeros((0, *v.shape[2:]), complex)
+            )
+
+        vt = None
         if root:
             v, e = _probe(tree, ports, buses, top, True, src, None, zr, np.zeros(3), depth)
             v0, _ = _probe(
                 tree, ports, buses, top, True, np.zeros((n, 3, 1), complex), None, zr, er, depth
             )
             z, w = read(v), read(v0)[:, 0]
-            h, kmat = np.zeros((m, 3), complex), np.zeros((3, m), complex)
+            h = np.zeros((m, 3), complex)
+            kmat = np.zeros((3, m), complex)
+            kmat[: len(rs)] = e[rs]  # compact slots of the root, as the network's root rows
+            zrd, hrd, wrd = read_rows(v), np.zeros((len(out_rows), 3), complex), read_rows(v0)[:, 0]
         else:
             v, e = _probe(tree, ports, buses, top, False, src, np.zeros((3, m)), None, None, depth)
             vt, _ = _probe(
@@ -225,6 +256,7 @@ def build_dense(
                 depth,
             )
             z, h, w, kmat = read(v), read(vt), np.zeros(m, complex), e
+            zrd, hrd, wrd = read_rows(v), read_rows(vt), np.zeros(len(out_rows), complex)
         edge = edge_of_top.get(top, -1)
         infos.append(
             DenseRegion(
@@ -234,9 +266,14 @@ def build_dense(
                 y_start=starts[r],
                 y_size=m,
                 edge=edge,
+                out_rows=np.asarray(
+                    [rows_of[b][slots[b].index(s_)] for b, s_ in out_rows], dtype=np.int64
+                ),
             )
         )
-        params.append(tuple(jnp.asarray(x, dtype=cdt) for x in (z.T, h.T, kmat.T, w)))
+        params.append(
+            tuple(jnp.asarray(x, dtype=cdt) for x in (z.T, h.T, kmat.T, w, zrd.T, hrd.T, wrd))
+        )
     edges = []
     for k, (c, g, inv) in enumerate(ideal_edges):
         valid = np.asarray([s in slots[c] for s in range(3)])
@@ -249,6 +286,13 @@ def build_dense(
                 valid,
             )
         )
+    present = np.sort([rows_of[b][c] for b in rows_of for c in range(len(slots[b]))])
+    covered = np.sort(np.concatenate([r.out_rows for r in infos]))
+    if (
+        not np.array_equal(covered, np.asarray(present, dtype=np.int64))
+        or max(present) >= n_rows - 1
+    ):
+        raise AssertionError("dense regions must read every node row once")
     plan = DensePlan(
         regions=tuple(infos),
         edges=tuple(edges),

@@ -29,7 +29,9 @@ def _to_complex(r, n):
 
 
 def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxiter: int = 20):
-    """Wrap ``core(net, inj, ctrl, tol) -> (V*, stats)`` with the implicit-function VJP."""
+    """Wrap ``core(net, inj, ctrl, tol) -> (V*, aux, stats)`` with the implicit-function VJP
+    of ``V*`` (``aux``, the source current, gets no cotangent: the solver takes its
+    derivative from ``V*``)."""
     from powerflow.kernels import iteration_map
 
     @jax.custom_vjp
@@ -37,8 +39,8 @@ def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxit
         return core(net, inj, ctrl, tol)
 
     def fwd(net, inj, ctrl, tol):
-        v, stats = core(net, inj, ctrl, tol)
-        return (v, stats), (net, inj, ctrl, tol, v)
+        v, aux, stats = core(net, inj, ctrl, tol)
+        return (v, aux, stats), (net, inj, ctrl, tol, v)
 
     def bwd(res, cot):
         net, inj, ctrl, tol, v = res

@@ -10,13 +10,15 @@ solution is (implicit differentiation uses it).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from powerflow import sweep
 from powerflow.anderson import anderson_init, anderson_step
-from powerflow.loads import row_currents
+from powerflow.loads import kappa, row_currents
 from powerflow.network import Network
 from powerflow.types import Controls, Injections, SolverOptions
 
@@ -70,26 +72,27 @@ def _injected(net: Network, i_rows, lag_v, cap_on):
 
 def _sweep(net: Network, j, v, ratio):
     """Backward sweep, root, forward sweep: the new voltages [NR, B], written over ``v``
-    (every node row is set; the buffer is reused so no iteration clears a state array)."""
+    (every node row is set; the buffer is reused so no iteration clears a state array), and
+    the current the network draws from the source [3, B] (root rows)."""
     plan = net.plan
     j = sweep.backward(net, j, ratio)
-    vr = net.root_e[:, None] - sum(
-        net.root_z[:, k, None] * j[plan.root_rows[k]][None, :] for k in range(3)
-    )
+    jr = j[plan.root_rows]
+    vr = net.root_e[:, None] - sum(net.root_z[:, k, None] * jr[k][None, :] for k in range(3))
     v = v.at[plan.root_rows].set(vr)  # padded entries point at ground and set it to zero
-    return sweep.forward(net, j, v, ratio)
+    return sweep.forward(net, j, v, ratio), jr
 
 
-def iterate(step, x0, wk, tol, opts: SolverOptions, *, batch_first: bool = False):
-    """Fixed point ``x = step(x)`` with Anderson mixing, per scenario."""
+def iterate(step, x0, wk, tol, opts: SolverOptions, *, batch_first: bool = False, it0: int = 0):
+    """Fixed point ``x = step(x)`` with Anderson mixing, per scenario; ``it0`` iterations
+    already done (they count towards ``max_iter`` and the reported iterations)."""
     b = x0.shape[0] if batch_first else x0.shape[-1]
     bdim = (slice(None), None) if batch_first else (None, slice(None))
     state = (
-        jnp.zeros((), jnp.int32),
+        jnp.asarray(it0, jnp.int32),
         x0,
         anderson_init(x0, opts.memory, batch_first=batch_first),
         jnp.zeros((b,), bool),
-        jnp.zeros((b,), jnp.int32),
+        jnp.full((b,), it0, jnp.int32),
         jnp.full((b,), jnp.inf, wk.dtype),
     )
 
@@ -114,110 +117,206 @@ def iterate(step, x0, wk, tol, opts: SolverOptions, *, batch_first: bool = False
     return x, iters, conv, res
 
 
+def _real_block(m):
+    """Complex ``m`` [p, q] as the real [2p, 2q] matrix with ``[Re s, Im s] @ M = [Re(s m),
+    Im(s m)]``."""
+    re, im = jnp.real(m), jnp.imag(m)
+    return jnp.concatenate(
+        [jnp.concatenate([re, im], axis=1), jnp.concatenate([-im, re], axis=1)], axis=0
+    )
+
+
+def _fold_lags(mt, ly, nr, nl):
+    """Rows ``nr:nr + 3 nl`` of a source matrix ``mt`` taken from lag *currents* to lag
+    *voltages*: source ``(e, i)`` is ``sum_j ly[e, i, j] v[e, j]``."""
+    blk = mt[nr : nr + 3 * nl].reshape(nl, 3, -1)
+    return mt.at[nr : nr + 3 * nl].set(jnp.einsum("eij,eik->ejk", ly, blk).reshape(3 * nl, -1))
+
+
 def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
     """Solve with the dense row-space region matrices (small feeders, :mod:`.dense`).
 
-    Inputs batch-last like :func:`_kernel`; the iteration runs batch-major (its products are
-    ``[B, n] @ [n, n]``) and the result returns batch-last.
+    Batch-last like the sweep kernel, in real arithmetic (XLA's real matrix products are
+    about 2.7x faster here than its complex ones): the state is ``[2, n_y, B]`` (real and
+    imaginary parts), each region's product ``[2n, 2m] @ [2m, B]``. Every local entry of a
+    region is a load-model row: a lagged shunt's entry is a constant-Z row whose "power" is
+    its capacitor's state, with its admittance folded into the matrices. The first
+    iteration, the no-load solution, takes no product; the convergence test is a chain of
+    elementwise maxima over the entries (XLA's reductions over them cost more than the
+    iteration's product); the converged state gives every node voltage through the readout
+    matrices (no sweep).
     """
     plan, dp = net.plan, net.plan.dense
-    cdt = net.root_e.dtype
     b = inj.load_kw.shape[-1]
-    ratio = (ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)).T  # [B, R]
-    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), net.dtype)
+    fdt = net.dtype
+    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), fdt)  # [R, B]
+    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), fdt)
     p, q = _row_powers(net, inj)
     unit = np.maximum(plan.lag_unit, 0)
-    lag_scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0).T
-    consts = (net.row_vbase, net.row_vmin, net.row_vmax, net.row_vlow, net.row_model, net.row_sign)
-    per_region = []
-    for reg in dp.regions:
-        rows = reg.rows
-        per_region.append(
-            (
-                p.T[:, rows],
-                q.T[:, rows],
-                tuple(c[rows][None, :] for c in consts),
-                lag_scale[:, reg.lags],
-                net.lag_y[reg.lags],
+    lag_scale = jnp.where(jnp.asarray(plan.lag_unit >= 0)[:, None], cap_on[unit], 1.0)
+    row_consts = (
+        net.row_vbase,
+        net.row_vmin,
+        net.row_vmax,
+        net.row_vlow,
+        net.row_model,
+        net.row_sign,
+    )
+    lag_consts = (1.0, 0.95, 1.05, 0.5, 2, 1.0)  # constant Z with z = 1 / vbase^2 = 1
+    regions = []
+    for reg, (zt, ht, kt, w, zrt, hrt, wr) in zip(dp.regions, net.dense_params, strict=True):
+        nr, nl = reg.rows.size, reg.lags.size
+        if nl:
+            ly = net.lag_y[reg.lags]  # [nl, 3, 3]
+            zt, kt, zrt = (_fold_lags(x, ly, nr, nl) for x in (zt, kt, zrt))
+        ls = jnp.repeat(lag_scale[reg.lags], 3, axis=0)  # [3 nl, B]
+        has_edge = reg.edge >= 0
+        mz = _real_block(zt)
+        if has_edge:  # outputs [Re y, Im y, Re draw, Im draw]
+            mz = jnp.concatenate([mz, _real_block(kt)], axis=1)
+        regions.append(
+            dict(
+                m=reg.y_size,
+                n_loc=nr + 3 * nl,
+                p=jnp.concatenate([p[reg.rows], ls]),
+                q=jnp.concatenate([q[reg.rows], jnp.zeros_like(ls)]),
+                c=tuple(
+                    jnp.concatenate([c[reg.rows], jnp.full((3 * nl,), lc, c.dtype)])[:, None]
+                    for c, lc in zip(row_consts, lag_consts, strict=True)
+                ),
+                mz=mz.T,
+                h=_real_block(ht).T,
+                w=jnp.concatenate([jnp.real(w), jnp.imag(w)])[:, None],
+                mr=_real_block(zrt).T,
+                mj=None if has_edge else _real_block(kt).T,
+                hr=_real_block(hrt).T,
+                wr=jnp.concatenate([jnp.real(wr), jnp.imag(wr)])[:, None],
             )
         )
-    # per edge: tap scale per slot [B, 3] (1/t when the tap is on the parent side)
+    # per edge: tap scale per slot [1, 3, B] (1/t when the tap is on the parent side)
     sigma = []
     for _parent, _off, group, inverse, valid in dp.edges:
-        t = ratio[:, group]
-        s_ = jnp.where(jnp.asarray(inverse)[None, :], 1.0 / t, t)
-        sigma.append(jnp.where(jnp.asarray(valid)[None, :], s_, 0.0))
-    wy = jnp.asarray(1.0 / dp.y_base, net.dtype)[None, :]  # per unit of each entry's bus
+        t = ratio[group]
+        s_ = jnp.where(jnp.asarray(inverse)[:, None], 1.0 / t, t)
+        sigma.append(jnp.where(jnp.asarray(valid)[:, None], s_, 0.0)[None])
+    parent_of = {int(e): k for k, reg in enumerate(dp.regions) for e in reg.edges}
+    order = np.argsort([reg.y_start for reg in dp.regions], kind="stable")  # state order
+    wy = jnp.asarray(1.0 / dp.y_base, fdt)[None, :, None]
 
     def sources(y, k, draws):
-        reg = dp.regions[k]
-        pr, qr, cr, ls, ly = per_region[k]
-        nr, nl = reg.rows.size, reg.lags.size
-        blk = y[:, reg.y_start : reg.y_start + reg.y_size]
-        parts = []
-        if nr:
-            parts.append(row_currents(blk[:, :nr], pr, qr, *cr))
-        if nl:
-            vl = blk[:, nr : nr + 3 * nl].reshape(b, nl, 3)
-            il = sum(ly[None, :, :, i] * vl[:, :, i][:, :, None] for i in range(3))
-            parts.append((il * ls[:, :, None]).reshape(b, 3 * nl))
+        """[2m, B] real sources of region ``k`` from the state ``y`` [2, n_y, B]."""
+        r, reg = regions[k], dp.regions[k]
+        re, im = [], []
+        if r["n_loc"]:
+            blk = y[:, reg.y_start : reg.y_start + r["n_loc"]]
+            vr, vi = blk[0], blk[1]
+            kap = kappa(jnp.sqrt(vr * vr + vi * vi), *r["c"][:5]) * r["c"][5]
+            # conj(S) v = (p - jq)(vr + j vi)
+            re.append(kap * (r["p"] * vr + r["q"] * vi))
+            im.append(kap * (r["p"] * vi - r["q"] * vr))
         for e in reg.edges:
-            parts.append(draws[int(e)])
-        return jnp.concatenate(parts, axis=1) if parts else jnp.zeros((b, 0), cdt)
+            re.append(draws[int(e)][0])
+            im.append(draws[int(e)][1])
+        if not re:
+            return jnp.zeros((0, b), y.dtype)
+        return jnp.concatenate(re + im, axis=0)
 
-    def step(y):
-        draws, srcs = {}, {}
-        for k, (reg, (_zt, _ht, kt, _w)) in enumerate(
-            zip(dp.regions, net.dense_params, strict=True)
-        ):
+    def bottom_up(y):
+        """Per region its sources and ``Z @ sources`` [2m, B] (None for the no-load state);
+        a region's draw on its regulator goes, times the tap, into its parent's sources."""
+        draws, srcs, partial = {}, {}, {}
+        for k, reg in enumerate(dp.regions):
+            if y is None:
+                srcs[k] = partial[k] = None
+                continue
+            m = regions[k]["m"]
             srcs[k] = sources(y, k, draws)
+            o = regions[k]["mz"] @ srcs[k] if m else jnp.zeros((regions[k]["mz"].shape[0], b))
             if reg.edge >= 0:
-                draws[reg.edge] = sigma[reg.edge] * (srcs[k] @ kt)
+                draws[reg.edge] = sigma[reg.edge] * o[2 * m :].reshape(2, 3, b)
+                o = o[: 2 * m]
+            partial[k] = o
+        return srcs, partial
+
+    def top_in(out, k, h):
+        """Region ``k``'s top voltages (its parent's, times the tap) through ``h``."""
+        reg = dp.regions[k]
+        off = dp.edges[reg.edge][1]
+        vp = out[parent_of[reg.edge]][:, off : off + 3] * sigma[reg.edge]
+        return h @ vp.reshape(6, b)
+
+    def new_state(partial):
+        """The state [2, n_y, B] from each region's ``Z @ sources``, top-down: the region's
+        top voltages or, at the root, its no-load voltages added. Also its blocks."""
         out = {}
         for k in reversed(range(len(dp.regions))):
-            reg = dp.regions[k]
-            zt, ht, _kt, w = net.dense_params[k]
-            o = srcs[k] @ zt + w[None, :]
-            if reg.edge >= 0:
-                parent_start, off, *_ = dp.edges[reg.edge]
-                vp = out[parent_start][:, off : off + 3]
-                o = o + (sigma[reg.edge] * vp) @ ht
-            out[reg.y_start] = o
-        y_new = jnp.concatenate([out[s_] for s_ in sorted(out)], axis=1)
-        err = jnp.max(jnp.abs(y_new - y) * wy, axis=1)
-        return y_new, err
+            r = regions[k]
+            add = top_in(out, k, r["h"]) if dp.regions[k].edge >= 0 else r["w"]
+            o = partial[k]
+            o = jnp.broadcast_to(add, (add.shape[0], b)) if o is None else o + add
+            out[k] = o.reshape(2, r["m"], b)
+        return jnp.concatenate([out[k] for k in order], axis=1), out
 
-    y0 = jnp.zeros((b, dp.n_y), cdt)
-    y, iters, conv, res = iterate(step, y0, wy, tol, opts, batch_first=True)
-    # voltages of every node: one sweep with the converged injections (batch-last)
-    i_rows = []
+    def step(x):
+        y = x.reshape(2, dp.n_y, b)
+        y_new, _ = new_state(bottom_up(y)[1])
+        d = (y_new - y) * wy
+        d2 = d[0] * d[0] + d[1] * d[1]
+        # OpenDSS's test, max |dV| / Vbase, on complex entries
+        err = jnp.sqrt(functools.reduce(jnp.maximum, [d2[i] for i in range(dp.n_y)]))
+        return y_new.reshape(2 * dp.n_y, b), err
+
+    # the no-load solution (zero voltages draw nothing): the first iteration, without products
+    y1, _ = new_state(bottom_up(None)[1])
+    w_flat = jnp.broadcast_to(wy, (2, dp.n_y, 1)).reshape(2 * dp.n_y, 1)
+    x1 = y1.reshape(2 * dp.n_y, b)
+
+    def run(o):
+        x, iters, conv, res = iterate(step, x1, w_flat, tol, o, it0=1)
+        return (x,), iters, conv, res
+
+    if opts.plain_first and opts.memory:
+        # the branch on the compact state, before the readout
+        (x,), iters, conv, res = _plain_then_mixed(run, opts)
+    else:
+        (x,), iters, conv, res = run(opts)
+    # every node voltage from the converged state's sources: readout products, and the tops
+    # from the state these sources give (so the voltages solve the linear network exactly)
+    srcs, partial = bottom_up(x.reshape(2, dp.n_y, b))
+    _, state = new_state(partial)
+    v_rows = jnp.zeros((plan.n_rows, b), net.root_e.dtype)
+    jr = None
     for k, reg in enumerate(dp.regions):
-        if reg.rows.size:
-            pr, qr, cr, _ls, _ly = per_region[k]
-            blk = y[:, reg.y_start : reg.y_start + reg.rows.size]
-            i_rows.append((reg.rows, row_currents(blk, pr, qr, *cr)))
-    order = np.concatenate([r for r, _ in i_rows])
-    cur = jnp.concatenate([c for _, c in i_rows], axis=1)[:, np.argsort(order)].T
-    lag_v = y[:, dp.lag_pos.reshape(-1)].T.reshape(-1, 3, b)
-    j = _injected(net, cur, lag_v, cap_on)
-    v_full = _sweep(net, j, jnp.zeros((plan.n_rows, b), cdt), ratio.T)
-    return v_full, iters, conv, res
+        r, n_out = regions[k], reg.out_rows.size
+        o = r["mr"] @ srcs[k] if srcs[k].shape[0] else 0.0
+        if reg.edge >= 0:
+            o = o + top_in(state, k, r["hr"])
+        else:
+            o = o + r["wr"]
+            jr = r["mj"] @ srcs[k] if srcs[k].shape[0] else jnp.zeros((6, b), fdt)
+        o = jnp.broadcast_to(o, (2 * n_out, b))
+        v_rows = v_rows.at[reg.out_rows].set(jax.lax.complex(o[:n_out], o[n_out:]))
+    return v_rows, jax.lax.complex(jr[:3], jr[3:]), iters, conv, res
 
 
-def _plain_then_mixed(net, inj, ctrl, tol, opts: SolverOptions):
-    """``opts.plain_first`` plain sweeps; the mixed iteration (from scratch) only if some
-    scenario has not converged. The predicate is over the whole batch, so under the batch-last
-    kernels this is a real branch, not a select."""
+def _plain_then_mixed(run, opts: SolverOptions):
+    """``opts.plain_first`` plain iterations of ``run(opts) -> (states, iterations,
+    converged, residual)`` (batch-last states); the mixed iteration (from scratch, with the
+    iterations left of ``max_iter``) only if some scenario has not converged. The predicate
+    is over the whole batch, so under the batch-last kernels this is a real branch, not a
+    select; the states should be small (the branch copies them)."""
     n_plain = min(opts.plain_first, opts.max_iter)
     plain = opts._replace(memory=0, max_iter=n_plain, plain_first=0)
-    mixed = opts._replace(plain_first=0)
-    first = kernel(net, inj, ctrl, tol, plain)
+    mixed = opts._replace(plain_first=0, max_iter=opts.max_iter - n_plain)
+    first = run(plain)
+    if mixed.max_iter <= 0:
+        return first
 
     def retry(_):
-        v2, it2, conv2, res2 = kernel(net, inj, ctrl, tol, mixed)
-        v1, it1, conv1, res1 = first  # converged scenarios keep their plain result
+        s2, it2, conv2, res2 = run(mixed)
+        s1, it1, conv1, res1 = first  # converged scenarios keep their plain result
         return (
-            jnp.where(conv1[None, :], v1, v2),
+            tuple(jnp.where(conv1, a, c) for a, c in zip(s1, s2, strict=True)),
             jnp.where(conv1, it1, it2 + n_plain),
             conv1 | conv2,
             jnp.where(conv1, res1, res2),
@@ -228,13 +327,25 @@ def _plain_then_mixed(net, inj, ctrl, tol, opts: SolverOptions):
 
 def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
     """Batch-last solve. ``inj``/``ctrl`` leaves [*, B], ``tol`` scalar or [B]; returns
-    V [NR, B] and stats [B]."""
-    if opts.plain_first and opts.memory:
-        return _plain_then_mixed(net, inj, ctrl, tol, opts)
+    V [NR, B], the current drawn from the source [3, B] (root rows) and stats [B]
+    (iterations, converged, residual)."""
     if opts.method != "sweep" and net.plan.dense is not None:
         return _dense_kernel(net, inj, ctrl, tol, opts)
     if opts.method == "dense":
         raise ValueError(f"network {net.plan.name!r} has no dense kernel (dense_max too small)")
+    if opts.plain_first and opts.memory:
+
+        def run(o):
+            v, jr, it, conv, res = _sweep_kernel(net, inj, ctrl, tol, o)
+            return (v, jr), it, conv, res
+
+        (v, jr), it, conv, res = _plain_then_mixed(run, opts)
+        return v, jr, it, conv, res
+    return _sweep_kernel(net, inj, ctrl, tol, opts)
+
+
+def _sweep_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
+    """The backward/forward sweep kernel (:func:`kernel` without plain-first)."""
     plan = net.plan
     cdt = net.root_e.dtype
     b = inj.load_kw.shape[-1]
@@ -252,6 +363,7 @@ def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptio
     state = (
         jnp.zeros((), jnp.int32),
         v0,
+        jnp.zeros((3, b), cdt),
         x0,
         anderson_init(x0, opts.memory),
         jnp.zeros((b,), bool),
@@ -260,15 +372,15 @@ def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptio
     )
 
     def cond(s):
-        it, _v, _x, _a, conv, _n, _r = s
+        it, _v, _j, _x, _a, conv, _n, _r = s
         return (it < opts.max_iter) & ~jnp.all(conv)
 
     def body(s):
-        it, v, x, astate, conv, iters, res = s
+        it, v, _j, x, astate, conv, iters, res = s
         lag_v = v[lag_rows]
         i_rows = _row_currents(net, _row_voltages(net, x), p, q)
         j = _injected(net, i_rows, lag_v.reshape(-1, 3, b), cap_on)
-        v = _sweep(net, j, v, ratio)
+        v, jr = _sweep(net, j, v, ratio)
         g = v[k_rows]
         # The sweep solves the linear network exactly, so every voltage is a linear function
         # of the injection-node voltages and the lagged ones: when those stop moving
@@ -285,10 +397,10 @@ def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptio
         x_next = jnp.where(conv[None, :], x, x_next)
         iters = jnp.where(conv, iters, it + 1)
         res = jnp.where(conv, res, err)
-        return it + 1, v, x_next, astate, done, iters, res
+        return it + 1, v, jr, x_next, astate, done, iters, res
 
-    _it, v, _x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
-    return v, iters, conv, res
+    _it, v, jr, _x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
+    return v, jr, iters, conv, res
 
 
 def iteration_map(net: Network, inj: Injections, ctrl: Controls, v):
@@ -304,4 +416,4 @@ def iteration_map(net: Network, inj: Injections, ctrl: Controls, v):
     x = vb[np.r_[plan.k_rows, plan.ground]]
     i_rows = _row_currents(net, _row_voltages(net, x), p, q)
     j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
-    return _sweep(net, j, jnp.zeros_like(vb), ratio)[:, 0]
+    return _sweep(net, j, jnp.zeros_like(vb), ratio)[0][:, 0]

@@ -29,7 +29,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["MODEL_GENERATOR", "kappa", "row_currents"]
+__all__ = ["MODEL_GENERATOR", "kappa", "row_current_parts", "row_currents"]
 
 #: Model code of constant-PQ generators in :attr:`powerflow.Network.row_model`.
 MODEL_GENERATOR = 11
@@ -91,8 +91,15 @@ def row_currents(v, p, q, vbase, vmin, vmax, vlow, model, sign):
         produced for generators.
       vbase, vmin, vmax, vlow, model, sign: row constants broadcasting against ``v``.
     """
-    re, im = jnp.real(v), jnp.imag(v)
+    return jax.lax.complex(
+        *row_current_parts(jnp.real(v), jnp.imag(v), p, q, vbase, vmin, vmax, vlow, model, sign)
+    )
+
+
+def row_current_parts(re, im, p, q, vbase, vmin, vmax, vlow, model, sign):
+    """:func:`row_currents` on real and imaginary parts: ``(Re I, Im I)`` from ``(Re v, Im v)``
+    (the dense kernel iterates in real arithmetic)."""
     vmag = jnp.sqrt(re * re + im * im)
     k = sign * kappa(vmag, vbase, vmin, vmax, vlow, model)
     # conj(S) v = (p - jq)(re + j im)
-    return jax.lax.complex(k * (p * re + q * im), k * (p * im - q * re))
+    return k * (p * re + q * im), k * (p * im - q * re)

@@ -37,7 +37,7 @@ class Network:
       stage_params: per stage, its two-port blocks ``(A, B, C)`` (blocks: A [pd, pu, W],
         B [pd, pd, W], C [pu, pd, W]; runs: ``(A1, B1, C1)`` [K, w1] and ``(A3, B3, C3)``
         [K, 3, 3, w3]); ``()`` for ideal stages.
-      dense_params: per dense region ``(Z, H, K, W)`` (see :mod:`powerflow.dense`).
+      dense_params: per dense region ``(Z, H, K, W, Zr, Hr, Wr)`` (see :mod:`powerflow.dense`).
       root_e, root_z: [3] Thevenin EMF (V) and [3, 3] impedance (ohm) at the root (source and
         the root's fixed shunts together).
       src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone.
@@ -92,7 +92,10 @@ class Network:
         """The same feeder with the source EMF scaled by ``factor`` (e.g. its per-unit
         setting); jittable and vmappable, and it keeps the compiled plan."""
         # only the root region has no-load voltages W
-        dense = tuple((z, h, k, w * factor) for z, h, k, w in self.dense_params)
+        dense = tuple(
+            (z, h, k, w * factor, zr, hr, wr * factor)
+            for z, h, k, w, zr, hr, wr in self.dense_params
+        )
         return self.replace(
             root_e=self.root_e * factor, src_e=self.src_e * factor, dense_params=dense
         )
@@ -357,6 +360,8 @@ def from_arrays(
             ideal_edges,
             bus_base,
             dtype,
+            {b: rows_of[b] for b in rows_of},
+            n_rows,
         )
 
     plan = Plan(

@@ -33,6 +33,7 @@ from powerflow.network import Network, default_float
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
+    "DENSE_PLAIN_FIRST",
     "Controls",
     "Injections",
     "PowerFlowResult",
@@ -65,57 +66,101 @@ def from_scenario(scenario, case, dtype=None) -> tuple[Injections, Controls]:
 
 
 # --------------------------------------------------------------------------- results
-def _results(net: Network, inj: Injections, ctrl: Controls, v, stats) -> PowerFlowResult:
-    """Outputs of one scenario from its converged row voltages ``v`` [NR]."""
+def _sum0(x):
+    """``x.sum(axis=0)`` over a small static leading axis, as a chain of adds: XLA's CPU
+    reductions cost more than the elementwise loop they fuse into here."""
+    return functools.reduce(jnp.add, [x[i] for i in range(x.shape[0])]) if x.shape[0] else 0.0
+
+
+def _outputs(net: Network, inj: Injections, ctrl: Controls, v, jr):
+    """Outputs from the converged row voltages ``v`` [NR, B] and the current ``jr`` [3, B]
+    the network draws from the source, batch-last: ``(voltages [N, B], vpu [N, B], p_loss_kw,
+    q_loss_kvar, source_kw, source_kvar [B])``."""
     plan = net.plan
-    iters, conv, res = stats
     volts = v[plan.out_rows]
     for pos, rows, coef in plan.recovery:
-        volts = volts.at[pos].set(jnp.sum(jnp.asarray(coef, dtype=v.dtype) * v[rows]))
-    vpu = jnp.abs(volts) / net.out_base
-    add = lambda a: a[..., None]  # noqa: E731
-    p, q = _row_powers(net, jax.tree_util.tree_map(add, inj))
-    v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]][:, None])
+        c = jnp.asarray(coef, dtype=v.dtype)[:, None]
+        volts = volts.at[pos].set(_sum0(c * v[rows]))
+    vpu = jnp.abs(volts) / net.out_base[:, None]
+    p, q = _row_powers(net, inj)
+    v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]])
     i_rows = _row_currents(net, v_rows, p, q)
-    s_rows = jnp.sum(v_rows * jnp.conj(i_rows))
-    # The source's power from the currents the network draws at the root (summed by one
-    # backward sweep), not from E - V across its stiff impedance, which cancels in float32.
-    ratio = add(ctrl.tap_ratio) if plan.n_groups else jnp.ones((1, 1), net.dtype)
-    cap_on = add(ctrl.cap_on) if plan.n_caps else jnp.ones((1, 1), net.dtype)
-    vb = v[:, None]
-    j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
-    jr = sweep.backward(net, j, ratio)[plan.root_rows, 0]
+    s_rows = _sum0(v_rows * jnp.conj(i_rows))
+    # The source's power from the currents the network draws at the root (what the last
+    # sweep summed), not from E - V across its stiff impedance, which cancels in float32.
     vr = v[plan.root_rows]
-    s_src = jnp.sum(vr * jnp.conj(net.root_yf @ vr + jr))
-    vs = v[plan.shunt_rows]  # [s, 3]
+    yv = [_sum0(net.root_yf[i][:, None] * vr) for i in range(3)]
+    s_src = _sum0(vr * jnp.conj(jnp.stack(yv) + jr))
+    vs = v[plan.shunt_rows]  # [s, 3, B]
     on = jnp.where(
-        jnp.asarray(plan.shunt_unit >= 0),
+        jnp.asarray(plan.shunt_unit >= 0)[:, None],
         ctrl.cap_on[np.maximum(plan.shunt_unit, 0)] if plan.n_caps else 1.0,
         1.0,
     )
-    s_shunt = jnp.sum(
-        on * jnp.sum(vs * jnp.conj(jnp.einsum("sij,sj->si", net.shunt_y, vs)), axis=1)
-    )
+    ys = [_sum0(jnp.moveaxis(net.shunt_y[:, i][..., None] * vs, 1, 0)) for i in range(3)]
+    s_shunt = _sum0(on * _sum0(jnp.moveaxis(vs * jnp.conj(jnp.stack(ys, axis=1)), 1, 0)))
     # OpenDSS's circuit losses leave shunt elements (capacitors, shunt reactors) out
     s_loss = s_src - s_rows - s_shunt
-    return PowerFlowResult(
-        voltages=volts,
-        vpu=vpu,
-        p_loss_kw=jnp.real(s_loss) / 1e3,
-        q_loss_kvar=jnp.imag(s_loss) / 1e3,
-        source_kw=jnp.real(s_src) / 1e3,
-        source_kvar=jnp.imag(s_src) / 1e3,
-        converged=conv,
-        iterations=iters,
-        residual=res,
+    return (
+        volts,
+        vpu,
+        jnp.real(s_loss) / 1e3,
+        jnp.imag(s_loss) / 1e3,
+        jnp.real(s_src) / 1e3,
+        jnp.imag(s_src) / 1e3,
     )
+
+
+def _root_current_of(net: Network, inj: Injections, ctrl: Controls, v):
+    """[3, B] current the network's sources draw from the source (root rows), from the row
+    voltages ``v`` [NR, B]: one backward sweep."""
+    plan = net.plan
+    p, q = _row_powers(net, inj)
+    i_rows = _row_currents(net, _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]]), p, q)
+    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, v.shape[-1]), net.dtype)
+    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, v.shape[-1]), net.dtype)
+    j = _injected(net, i_rows, v[plan.lag_rows.reshape(-1)].reshape(-1, 3, v.shape[-1]), cap_on)
+    return sweep.backward(net, j, ratio)[plan.root_rows]
+
+
+def _outputs_of(net: Network, inj: Injections, ctrl: Controls, v):
+    """:func:`_outputs` of one scenario from ``v`` [NR] alone (the source current from one
+    more backward sweep): the function whose derivative the outputs have."""
+    add = lambda a: a[..., None]  # noqa: E731
+    inj, ctrl, v = jax.tree_util.tree_map(add, (inj, ctrl, v))
+    out = _outputs(net, inj, ctrl, v, _root_current_of(net, inj, ctrl, v))
+    return tuple(o[..., 0] for o in out)
+
+
+@jax.custom_jvp
+def _results_fast(net: Network, inj: Injections, ctrl: Controls, v, outs):
+    """The outputs the kernel computed batch-last, ``outs``, with the derivative of
+    :func:`_outputs_of`: under vmap they cost no generic batching of gathers and sweeps, and
+    gradients still flow through ``v`` (implicitly differentiated) and the inputs."""
+    return outs
+
+
+@_results_fast.defjvp
+def _results_fast_jvp(primals, tangents):
+    net, inj, ctrl, v, outs = primals
+    dnet, dinj, dctrl, dv, _ = tangents
+    _, t = jax.jvp(lambda *a: _outputs_of(*a), (net, inj, ctrl, v), (dnet, dinj, dctrl, dv))
+    return outs, t
+
+
+def _solve_chunk(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
+    """The batch-last kernel and its outputs: ``(V [NR, B], outputs, iterations, converged,
+    residual)``."""
+    v, jr, it, conv, res = kernel(net, inj, ctrl, tol, opts)
+    return v, _outputs(net, inj, ctrl, v, jr), it, conv, res
 
 
 # --------------------------------------------------------------------------- public API
 @cache
 def _fixed_point(opts: SolverOptions):
-    """``(net, inj, ctrl, tol) -> (V* [NR], (iterations, converged, residual))`` for one
-    scenario, batch-last under vmap, implicitly differentiated."""
+    """``(net, inj, ctrl, tol) -> (V* [NR], outputs, (iterations, converged, residual))``
+    for one scenario, batch-last under vmap; ``V*`` implicitly differentiated (the outputs
+    carry no gradient here: :func:`_results_fast` gives their derivative)."""
     from powerflow.implicit import attach_vjp
 
     @jax.custom_batching.custom_vmap
@@ -144,8 +189,9 @@ def _fixed_point(opts: SolverOptions):
         inj_l = jax.tree_util.tree_map(last, inj, inj_b)
         ctrl_l = jax.tree_util.tree_map(last, ctrl, ctrl_b)
         tol_l = tol if tol_b else jnp.broadcast_to(tol, (axis_size,))
-        v, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size)
-        out = (jnp.moveaxis(v, -1, 0), (it, conv, res))
+        v, outs, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size)
+        first = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731
+        out = (first(v), tuple(first(o) for o in outs), (it, conv, res))
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return attach_vjp(core, opts)
@@ -159,7 +205,10 @@ def chunk_size(net: Network, opts: SolverOptions) -> int:
     plan = net.plan
     itemsize = jnp.dtype(net.root_e.dtype).itemsize
     if plan.dense is not None and opts.method != "sweep":
-        per = plan.dense.n_y * itemsize * (2 * opts.memory + 8)
+        # sized for the plain iteration where it runs first (the mixed one is the fallback):
+        # 13-node, batch 4096, float64: chunks of 221 take 4.9 us per solve, of 126 5.4 us
+        memory = 0 if opts.plain_first else opts.memory
+        per = plan.dense.n_y * itemsize * (2 * memory + 8)
     else:
         per = plan.n_rows * itemsize * 3 + plan.k_rows.size * itemsize * (2 * opts.memory + 6)
     return max(1, min(1024, (1 << 20) // max(per, 1)))
@@ -169,8 +218,9 @@ def _chunked(net, inj, ctrl, tol, opts, b):
     """The batch-last kernel over a batch of ``b``, one cache-sized chunk after another."""
     c = chunk_size(net, opts)
     if b <= c:
-        return kernel(net, inj, ctrl, tol, opts)
+        return _solve_chunk(net, inj, ctrl, tol, opts)
     n = -(-b // c)
+    c = -(-b // n)  # balanced chunks: at most n - 1 padded scenarios, not up to c - 1
     pad = n * c - b
 
     def split(a):  # [..., b] -> [n, ..., c], padding with the last scenario
@@ -182,16 +232,16 @@ def _chunked(net, inj, ctrl, tol, opts, b):
         return a.reshape(*a.shape[:-2], n * c)[..., :b]
 
     xs = jax.tree_util.tree_map(split, (inj, ctrl, tol))
-    out = jax.lax.map(lambda x: kernel(net, *x, opts), xs)
+    out = jax.lax.map(lambda x: _solve_chunk(net, *x, opts), xs)
     return jax.tree_util.tree_map(merge, out)
 
 
 def _single(net, inj, ctrl, tol, opts):
     add = lambda a: a[..., None]  # noqa: E731
-    v, it, conv, res = kernel(
+    v, outs, it, conv, res = _solve_chunk(
         net, jax.tree_util.tree_map(add, inj), jax.tree_util.tree_map(add, ctrl), tol, opts
     )
-    return v[:, 0], (it[0], conv[0], res[0])
+    return v[:, 0], tuple(o[..., 0] for o in outs), (it[0], conv[0], res[0])
 
 
 def _bcast(tree, flags, n):
@@ -229,7 +279,7 @@ def solve(
     memory: int = 3,
     method: str = "auto",
     chunk: int = 0,
-    plain_first: int = 0,
+    plain_first: int | None = None,
 ) -> PowerFlowResult:
     """Solve one scenario (vmap it for a batch).
 
@@ -247,6 +297,8 @@ def solve(
         :class:`SolverOptions`).
       plain_first: try this many plain sweeps before mixing (see :class:`SolverOptions`):
         on feeders where plain sweeps converge (13-, 123-node at normal load) this is faster.
+        ``None``: :data:`DENSE_PLAIN_FIRST` on the dense kernel (small feeders), 0 on the
+        sweep.
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -265,8 +317,22 @@ def solve(
         memory=int(memory),
         method=method,
         chunk=int(chunk),
-        plain_first=int(plain_first),
+        plain_first=int(_plain_first(network, method, plain_first)),
     )
+
+
+#: Plain sweeps the dense kernel tries before Anderson mixing by default. On small feeders
+#: plain sweeps converge in a few iterations (13-node: 6.7 on average at 1e-5 pu, against 6.0
+#: mixed) and a mixed iteration costs 2-3x a plain one, so plain-first is about 2x faster;
+#: scenarios they do not converge still get the mixed iteration, from scratch.
+DENSE_PLAIN_FIRST = 25
+
+
+def _plain_first(network: Network, method: str, plain_first: int | None) -> int:
+    if plain_first is not None:
+        return plain_first
+    dense = network.plan.dense is not None and method != "sweep"
+    return DENSE_PLAIN_FIRST if dense else 0
 
 
 @functools.partial(
@@ -280,8 +346,9 @@ def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, 
     if tol is None:
         tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
     tol = jnp.asarray(tol, dtype=network.dtype)
-    v, stats = _fixed_point(opts)(network, injections, controls, tol)
-    return _results(network, injections, controls, v, stats)
+    v, outs, (iters, conv, res) = _fixed_point(opts)(network, injections, controls, tol)
+    outs = _results_fast(network, injections, controls, v, jax.lax.stop_gradient(outs))
+    return PowerFlowResult(*outs, converged=conv, iterations=iters, residual=res)
 
 
 def solve_batch(

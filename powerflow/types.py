@@ -77,8 +77,10 @@ class SolverOptions(NamedTuple):
         about 1 MB (8500-node: 1, 123-node: about 30, 13-node: a few hundred).
       plain_first: with ``memory > 0``, first try up to this many plain sweeps (cheaper per
         iteration than mixing) and run the mixed iteration from the start only where they
-        have not converged (0: mix from the first iteration). Batched, the retry runs once
-        per chunk in which any scenario failed; converged scenarios keep their plain result.
+        have not converged (0: mix from the first iteration); both count towards
+        ``max_iter``. Batched, the retry runs once per chunk in which any scenario failed;
+        converged scenarios keep their plain result. :func:`powerflow.solve` defaults to
+        ``DENSE_PLAIN_FIRST`` on the dense kernel.
     """
 
     max_iter: int = 100

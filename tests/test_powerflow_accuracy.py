@@ -19,21 +19,31 @@ SPECS = [
 
 
 #: Ungrounded secondaries whose zero sequence only ppm_antifloat fixes (a 6 MVA delta winding:
-#: condition ~3e7): float32 rounding of the phase currents is amplified into their
-#: line-to-ground voltages (2-4 %); line-to-line quantities are fine. float64 only.
-FLOAT32_ILL_CONDITIONED = {"4Bus-GrdYD-Bal/4Bus-GrdYD-Bal.DSS", "4Bus-YD-Bal/4Bus-YD-Bal.DSS"}
+#: condition ~3e7). A float32 *sweep* amplifies the rounding of the phase currents into their
+#: line-to-ground voltages (2-4 %); the dense kernel these small feeders get combines each
+#: row's node terms in float64 when it builds its matrices, so float32 holds 1e-5 pu.
+FLOAT32_ILL_CONDITIONED = ["4Bus-GrdYD-Bal/4Bus-GrdYD-Bal.DSS", "4Bus-YD-Bal/4Bus-YD-Bal.DSS"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("spec", SPECS)
 def test_two_hundred_scenarios(feeders, spec, dtype):
-    if dtype == "float32" and spec in FLOAT32_ILL_CONDITIONED:
-        pytest.xfail("floating delta secondary: zero sequence unresolved in float32")
     path = spec if spec.startswith("ieee") else str(feeders / spec)
     s = crosscheck(path, scenarios=200, seed=11, dtype=dtype, progress=False)
     tol_v, tol_loss = TOLERANCES[dtype]
     assert s["missed"] == 0
+    assert s["converged_frac"] == 1.0
+    assert s["max_dv_pu"] <= tol_v
+    assert s["max_loss_rel_err"] <= tol_loss
+
+
+@pytest.mark.parametrize("spec", FLOAT32_ILL_CONDITIONED)
+def test_float32_on_floating_delta_secondaries(feeders, spec):
+    """The fast subset of the float32 runs on the ill-conditioned 4Bus cases (was 4e-2 pu with
+    the sweep's readout)."""
+    s = crosscheck(str(feeders / spec), scenarios=30, seed=11, dtype="float32", progress=False)
+    tol_v, tol_loss = TOLERANCES["float32"]
     assert s["converged_frac"] == 1.0
     assert s["max_dv_pu"] <= tol_v
     assert s["max_loss_rel_err"] <= tol_loss
