@@ -17,7 +17,9 @@ Tolerance=1e-12), then
 
 The process pins itself to one core before JAX starts. The table gives ratios (surrogate
 solves per second over OpenDSS's); with ``--json`` the last line is
-``{feeder: {"best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s"}}``.
+``{feeder: {"best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s",
+"equal_accuracy"}}`` (``equal_accuracy`` false where no surrogate tolerance reaches 1e-6 pu,
+as float32 on the 8500-node feeder).
 Times are CPU time of this process (``time.process_time``, all threads, one core), the best
 of a few repeats, so that other work on a shared machine inflates neither side; the load
 average is printed beside them.
@@ -169,6 +171,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
         build_s=t_build,
         err=err,
         tol=tol_used,
+        equal_accuracy=err <= ACCURACY_PU,
         dss=dss,
         dss_fixed=dss_fixed,
         rows=rows,
@@ -195,6 +198,11 @@ def report(res) -> None:
         f"{df[2] * 1e3:.3f} ms/solve, {df[3] * 1e3:.3f} ms with setting the scenario"
     )
     print(f"  surrogate tol={res['tol']:g}: max err {res['err']:.1e} pu")
+    if not res["equal_accuracy"]:
+        print(
+            f"  (no surrogate tolerance reaches {ACCURACY_PU:g} pu in this precision: the "
+            "ratios below are not at equal accuracy)"
+        )
     head = (
         f"  {'batch':>6} {'us/solve':>10} {'solves/s':>10} {'x solve':>8} {'x set+solve':>11}"
         f" {'x fixed':>8} {'iters':>6} {'peak MB':>8} {'compile s':>9}"
@@ -255,7 +263,13 @@ def main(argv=None) -> int:
         report(res)
         out[name] = {
             k: res[k]
-            for k in ("best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s")
+            for k in (
+                "best_ratio",
+                "best_batch",
+                "surrogate_solves_per_s",
+                "opendss_solves_per_s",
+                "equal_accuracy",
+            )
         }
     print(
         f"\nload average at the end {_load()}; x solve: ratio to OpenDSS's Solution.Solve at "

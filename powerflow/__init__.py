@@ -19,10 +19,17 @@ from powerflow.extract import FeederArrays, UnsupportedElementError, extract
 from powerflow.kernels import iteration_map
 from powerflow.network import Network, from_arrays, from_opendss
 from powerflow.plan import Plan
-from powerflow.solver import default_controls, from_scenario, solve, solve_batch
+from powerflow.solver import (
+    DENSE_PLAIN_FIRST,
+    default_controls,
+    from_scenario,
+    solve,
+    solve_batch,
+)
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
+    "DENSE_PLAIN_FIRST",
     "Controls",
     "FeederArrays",
     "Injections",

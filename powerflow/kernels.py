@@ -22,7 +22,7 @@ from powerflow.loads import kappa, row_currents
 from powerflow.network import Network
 from powerflow.types import Controls, Injections, SolverOptions
 
-__all__ = ["iteration_map", "kernel"]
+__all__ = ["iteration_map", "kernel", "root_current"]
 
 
 def _row_powers(net: Network, inj: Injections):
@@ -399,8 +399,21 @@ def _sweep_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: Solv
         res = jnp.where(conv, res, err)
         return it + 1, v, jr, x_next, astate, done, iters, res
 
+    # the source current of the last sweep (the same sources as v), so no extra sweep
     _it, v, jr, _x, _a, conv, iters, res = jax.lax.while_loop(cond, body, state)
     return v, jr, iters, conv, res
+
+
+def root_current(net: Network, inj: Injections, ctrl: Controls, v):
+    """[3, B] current the network's sources draw from the source (root rows), from the row
+    voltages ``v`` [NR, B]: one backward sweep."""
+    plan = net.plan
+    p, q = _row_powers(net, inj)
+    i_rows = _row_currents(net, _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]]), p, q)
+    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, v.shape[-1]), net.dtype)
+    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, v.shape[-1]), net.dtype)
+    j = _injected(net, i_rows, v[plan.lag_rows.reshape(-1)].reshape(-1, 3, v.shape[-1]), cap_on)
+    return sweep.backward(net, j, ratio)[plan.root_rows]
 
 
 def iteration_map(net: Network, inj: Injections, ctrl: Controls, v):

@@ -27,8 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from powerflow import sweep
-from powerflow.kernels import _injected, _row_currents, _row_powers, _row_voltages, kernel
+from powerflow.kernels import _row_currents, _row_powers, _row_voltages, kernel, root_current
 from powerflow.network import Network, default_float
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
@@ -67,8 +66,11 @@ def from_scenario(scenario, case, dtype=None) -> tuple[Injections, Controls]:
 
 # --------------------------------------------------------------------------- results
 def _sum0(x):
-    """``x.sum(axis=0)`` over a small static leading axis, as a chain of adds: XLA's CPU
-    reductions cost more than the elementwise loop they fuse into here."""
+    """``x.sum(axis=0)``; over a short leading axis as a chain of adds (XLA's CPU reductions
+    cost more than the elementwise loop they fuse into), over a long one as XLA's reduction
+    (pairwise: a float32 chain over the 8500-node feeder's rows loses 5x in the losses)."""
+    if x.shape[0] > 32:
+        return jnp.sum(x, axis=0)
     return functools.reduce(jnp.add, [x[i] for i in range(x.shape[0])]) if x.shape[0] else 0.0
 
 
@@ -111,24 +113,12 @@ def _outputs(net: Network, inj: Injections, ctrl: Controls, v, jr):
     )
 
 
-def _root_current_of(net: Network, inj: Injections, ctrl: Controls, v):
-    """[3, B] current the network's sources draw from the source (root rows), from the row
-    voltages ``v`` [NR, B]: one backward sweep."""
-    plan = net.plan
-    p, q = _row_powers(net, inj)
-    i_rows = _row_currents(net, _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]]), p, q)
-    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, v.shape[-1]), net.dtype)
-    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, v.shape[-1]), net.dtype)
-    j = _injected(net, i_rows, v[plan.lag_rows.reshape(-1)].reshape(-1, 3, v.shape[-1]), cap_on)
-    return sweep.backward(net, j, ratio)[plan.root_rows]
-
-
 def _outputs_of(net: Network, inj: Injections, ctrl: Controls, v):
     """:func:`_outputs` of one scenario from ``v`` [NR] alone (the source current from one
     more backward sweep): the function whose derivative the outputs have."""
     add = lambda a: a[..., None]  # noqa: E731
     inj, ctrl, v = jax.tree_util.tree_map(add, (inj, ctrl, v))
-    out = _outputs(net, inj, ctrl, v, _root_current_of(net, inj, ctrl, v))
+    out = _outputs(net, inj, ctrl, v, root_current(net, inj, ctrl, v))
     return tuple(o[..., 0] for o in out)
 
 
