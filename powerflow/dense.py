@@ -16,9 +16,13 @@ Per region, with ``P`` placing sources on nodes and ``O`` reading outputs off th
 * ``y = W' + Z' s + H' v_top`` (``Z' = O Z P``, ``H' = O H``, ``W' = O W``).
 
 An iteration is the load model, the regions bottom-up (``e``, times the tap, into the parent)
-and top-down (``y``), each one matrix product on batch-major ``[B, n]`` arrays, and Anderson
-mixing. Same fixed point and iterates as the sweep kernel; the converged injections then go
-through one sparse sweep for the voltages of every node.
+and top-down (``y``), each one matrix product (in real arithmetic, batch-last, see
+:func:`powerflow.kernels._dense_kernel`), and Anderson mixing. Same fixed point and iterates as
+the sweep kernel. Readout matrices ``(Zr, Hr, Wr)`` then give every node voltage of a region from
+the converged sources and its top voltages, and the root's ``K`` the current drawn from the
+source, so no sweep runs at all. Built in float64 from row-combined sources and outputs, they
+keep float32 accurate where a sweep is ill-conditioned (a floating delta winding's zero
+sequence, fixed only by ppm_antifloat).
 """
 
 from __future__ import annotations

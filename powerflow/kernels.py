@@ -1,9 +1,11 @@
 """Batch-last kernels of the power flow: the fixed-point iteration for a batch of scenarios.
 
 Arrays carry the batch as their last axis (``[R, B]`` per injection row, ``[NR, B]`` per
-state row) in the sweep kernel, and as their first in the dense kernel, whose products are
-``[B, n] @ [n, n]``. :func:`kernel` picks one per network (``SolverOptions.method``); both run
-:func:`iterate`, Anderson mixing around one step, with per-scenario convergence.
+state row in the sweep kernel; ``[2, n_y, B]``, real and imaginary parts, in the dense kernel,
+whose products are ``[2n, 2m] @ [2m, B]``). :func:`kernel` picks one per network
+(``SolverOptions.method``); both run Anderson mixing around one step, with per-scenario
+convergence, optionally after plain sweeps (:func:`_plain_then_mixed`), and return the node
+voltages and the current drawn from the source.
 :func:`iteration_map` is one plain sweep for one scenario, the map whose fixed point the
 solution is (implicit differentiation uses it).
 """

@@ -11,11 +11,14 @@ Iteration: load and generator currents from the voltages ``x`` of the nodes they
 subtree behind each regulator, which scales with the tap) from the previous voltages; the
 linear network solved exactly, by a backward/forward sweep (:mod:`powerflow.sweep`) or, on
 small feeders, by dense region matrices (:mod:`powerflow.dense`); then Anderson mixing of ``x``
-(:mod:`powerflow.anderson`). Starting from zero voltages, the first iteration is the no-load
-solution. A scenario has converged when ``max |dV| / Vbase <= tol`` between two iterations
-(OpenDSS's test) at the nodes the iteration depends on, which fixes all others; it then keeps
-its inputs while the rest of the batch goes on. Non-convergence is reported in ``converged``
-and ``residual``, never raised.
+(:mod:`powerflow.anderson`), after plain sweeps first on the dense kernel by default. Starting
+from zero voltages, the first iteration is the no-load solution. The outputs (node voltages,
+losses, source power) are computed batch-last beside the kernel and carry the derivative of the
+same formulas on the implicitly differentiated fixed point (:func:`_results_fast`). A
+scenario has converged when ``max |dV| / Vbase <= tol`` between two iterations (OpenDSS's
+test) at the nodes the iteration depends on, which fixes all others; it then keeps its inputs
+while the rest of the batch goes on. Non-convergence is reported in ``converged`` and
+``residual``, never raised.
 """
 
 from __future__ import annotations
