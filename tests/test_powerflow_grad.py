@@ -68,3 +68,30 @@ def test_gradient_matches_finite_differences(setup, which, h):
     fd = _fd(f, inj, ctrl, 1.0, which, h)
     np.testing.assert_allclose(g, fd, rtol=RTOL, atol=1e-9)
     assert np.all(np.abs(g) > 0)
+
+
+@pytest.mark.parametrize("method", ["dense", "sweep"])
+def test_gradient_under_vmap_matches_finite_differences(setup, method):
+    """Under vmap the outputs come from the batch-last kernels (their value) and the tangent
+    formulas (their derivative): the batched gradient of the losses still matches central
+    differences, on both kernels."""
+    _f, _jac, inj, ctrl = setup
+    net = pf.from_opendss(OpenDSSCase("ieee13"))
+    scale = jnp.array([0.6, 1.0, 1.3])
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a, a]), (inj, ctrl))
+    kw = batch[0].load_kw * scale[:, None]
+
+    def total_loss(kw):
+        i = batch[0]._replace(load_kw=kw)
+        r = jax.vmap(lambda a, c: pf.solve(net, a, c, tol=1e-13, max_iter=200, method=method))(
+            i, batch[1]
+        )
+        return jnp.sum(r.p_loss_kw * jnp.array([1.0, 2.0, 3.0]))
+
+    g = np.asarray(jax.jit(jax.grad(total_loss))(kw))
+    f = jax.jit(total_loss)
+    h = 0.5
+    for b, k in ((0, 0), (1, 4), (2, 7)):
+        fd = (float(f(kw.at[b, k].add(h))) - float(f(kw.at[b, k].add(-h)))) / (2 * h)
+        np.testing.assert_allclose(g[b, k], fd, rtol=RTOL, atol=1e-9)
+        assert abs(g[b, k]) > 0
