@@ -233,7 +233,7 @@ def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: Solv
                 continue
             m = regions[k]["m"]
             srcs[k] = sources(y, k, draws)
-            o = regions[k]["mz"] @ srcs[k] if m else jnp.zeros((regions[k]["mz"].shape[0], b))
+            o = regions[k]["mz"] @ srcs[k] if m else jnp.zeros((regions[k]["mz"].shape[0], b), fdt)
             if reg.edge >= 0:
                 draws[reg.edge] = sigma[reg.edge] * o[2 * m :].reshape(2, 3, b)
                 o = o[: 2 * m]
