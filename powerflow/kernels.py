@@ -20,7 +20,7 @@ import numpy as np
 
 from powerflow import sweep
 from powerflow.anderson import anderson_init, anderson_step
-from powerflow.loads import kappa, row_currents
+from powerflow.loads import row_current_parts, row_currents
 from powerflow.network import Network
 from powerflow.types import Controls, Injections, SolverOptions
 
@@ -211,11 +211,9 @@ def _dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: Solv
         re, im = [], []
         if r["n_loc"]:
             blk = y[:, reg.y_start : reg.y_start + r["n_loc"]]
-            vr, vi = blk[0], blk[1]
-            kap = kappa(jnp.sqrt(vr * vr + vi * vi), *r["c"][:5]) * r["c"][5]
-            # conj(S) v = (p - jq)(vr + j vi)
-            re.append(kap * (r["p"] * vr + r["q"] * vi))
-            im.append(kap * (r["p"] * vi - r["q"] * vr))
+            ir, ii = row_current_parts(blk[0], blk[1], r["p"], r["q"], *r["c"])
+            re.append(ir)
+            im.append(ii)
         for e in reg.edges:
             re.append(draws[int(e)][0])
             im.append(draws[int(e)][1])
