@@ -404,29 +404,29 @@ def _sweep_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: Solv
     return v, jr, iters, conv, res
 
 
+def _sources_at(net: Network, inj: Injections, ctrl: Controls, v):
+    """The current sources [NR, B] the row voltages ``v`` [NR, B] give (loads, generators,
+    lagged shunts), and the tap ratios [R, B]: the input of one sweep."""
+    plan = net.plan
+    b = v.shape[-1]
+    p, q = _row_powers(net, inj)
+    i_rows = _row_currents(net, _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]]), p, q)
+    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, b), net.dtype)
+    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, b), net.dtype)
+    return _injected(net, i_rows, v[plan.lag_rows.reshape(-1)].reshape(-1, 3, b), cap_on), ratio
+
+
 def root_current(net: Network, inj: Injections, ctrl: Controls, v):
     """[3, B] current the network's sources draw from the source (root rows), from the row
     voltages ``v`` [NR, B]: one backward sweep."""
-    plan = net.plan
-    p, q = _row_powers(net, inj)
-    i_rows = _row_currents(net, _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]]), p, q)
-    ratio = ctrl.tap_ratio if plan.n_groups else jnp.ones((1, v.shape[-1]), net.dtype)
-    cap_on = ctrl.cap_on if plan.n_caps else jnp.ones((1, v.shape[-1]), net.dtype)
-    j = _injected(net, i_rows, v[plan.lag_rows.reshape(-1)].reshape(-1, 3, v.shape[-1]), cap_on)
-    return sweep.backward(net, j, ratio)[plan.root_rows]
+    j, ratio = _sources_at(net, inj, ctrl, v)
+    return sweep.backward(net, j, ratio)[net.plan.root_rows]
 
 
 def iteration_map(net: Network, inj: Injections, ctrl: Controls, v):
     """One plain sweep ``V -> Phi(V)`` for one scenario (``v`` [NR]); its fixed point is the
     solution. Used for implicit differentiation."""
-    plan = net.plan
     add = lambda a: a[..., None]  # noqa: E731
-    inj_b = jax.tree_util.tree_map(add, inj)
     vb = v[:, None]
-    ratio = add(ctrl.tap_ratio) if plan.n_groups else jnp.ones((1, 1), net.dtype)
-    cap_on = add(ctrl.cap_on) if plan.n_caps else jnp.ones((1, 1), net.dtype)
-    p, q = _row_powers(net, inj_b)
-    x = vb[np.r_[plan.k_rows, plan.ground]]
-    i_rows = _row_currents(net, _row_voltages(net, x), p, q)
-    j = _injected(net, i_rows, vb[plan.lag_rows.reshape(-1)].reshape(-1, 3, 1), cap_on)
+    j, ratio = _sources_at(net, *jax.tree_util.tree_map(add, (inj, ctrl)), vb)
     return _sweep(net, j, jnp.zeros_like(vb), ratio)[0][:, 0]
