@@ -69,16 +69,12 @@ class DensePlan:
         nodes in that block, group[3], inverse[3], valid[3])`` per actual slot of the regulated
         bus.
       n_y: size of the state.
-      row_pos: [R] position of each injection row's voltage in ``y``.
-      lag_pos: [n, 3] positions of the lagged shunts' node voltages in ``y``.
       y_base: [n_y] line-to-neutral base voltage (V) of each entry, for the per-unit test.
     """
 
     regions: tuple
     edges: tuple
     n_y: int
-    row_pos: np.ndarray
-    lag_pos: np.ndarray
     y_base: np.ndarray
 
 
@@ -170,18 +166,14 @@ def build_dense(
     for r in down:
         starts[r] = y_pos
         y_pos += len(rows_in[r]) + 3 * len(lags_in[r]) + 3 * len(edges_in[r])
-    row_pos = np.zeros(len(row_nodes), dtype=np.int64)
-    lag_pos = np.zeros((len(lag_buses), 3), dtype=np.int64)
     y_base = np.ones(y_pos)
     edge_off = {}
     for r in down:
         p = starts[r]
         for k in rows_in[r]:
-            row_pos[k] = p
             y_base[p] = bus_base[(row_nodes[k][0] or row_nodes[k][1])[0]]
             p += 1
         for k in lags_in[r]:
-            lag_pos[k] = p + np.arange(3)
             y_base[p : p + 3] = bus_base[lag_buses[k]]
             p += 3
         for k in edges_in[r]:
@@ -234,7 +226,6 @@ def build_dense(
                 else np.zeros((0, *v.shape[2:]), complex)
             )
 
-        vt = None
         if root:
             v, e = _probe(tree, ports, buses, top, True, src, None, zr, np.zeros(3), depth)
             v0, _ = _probe(
@@ -292,17 +283,12 @@ def build_dense(
         )
     present = np.sort([rows_of[b][c] for b in rows_of for c in range(len(slots[b]))])
     covered = np.sort(np.concatenate([r.out_rows for r in infos]))
-    if (
-        not np.array_equal(covered, np.asarray(present, dtype=np.int64))
-        or max(present) >= n_rows - 1
-    ):
+    if not np.array_equal(covered, present) or present[-1] >= n_rows - 1:
         raise AssertionError("dense regions must read every node row once")
     plan = DensePlan(
         regions=tuple(infos),
         edges=tuple(edges),
         n_y=y_pos,
-        row_pos=row_pos,
-        lag_pos=lag_pos,
         y_base=np.where(y_base > 0, y_base, 1.0),
     )
     return plan, tuple(params)

@@ -30,8 +30,8 @@ def _to_complex(r, n):
 
 def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxiter: int = 20):
     """Wrap ``core(net, inj, ctrl, tol) -> (V*, aux, stats)`` with the implicit-function VJP
-    of ``V*`` (``aux``, the source current, gets no cotangent: the solver takes its
-    derivative from ``V*``)."""
+    of ``V*`` (``aux``, the outputs the kernel computed, gets no cotangent: the solver takes
+    their derivative from ``V*``)."""
     from powerflow.kernels import iteration_map
 
     @jax.custom_vjp
