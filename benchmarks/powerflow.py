@@ -44,8 +44,6 @@ import numpy as np
 ACCURACY_PU = 1e-6
 #: Both sides get the same grid (1-2-5 steps), loosest first.
 TOLERANCES = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 1e-9)
-DSS_TOLERANCES = TOLERANCES
-SURROGATE_TOLERANCES = TOLERANCES
 
 
 def _load() -> str:
@@ -60,7 +58,7 @@ def _dss_times(engine, scenarios, refs, *, fixed_controls: bool, repeats: int):
     base = np.asarray([1.0])
     dss = engine.dss
     best = None
-    for tol in DSS_TOLERANCES:
+    for tol in TOLERANCES:
         dss.Text.Command(f"Set Tolerance={tol:g}")
         err, t_solve, t_all = 0.0, [], []
         for _ in range(repeats):
@@ -121,7 +119,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     solve = jax.jit(lambda i, c, t: pf.solve_batch(net, i, c, tol=t, max_iter=100))
     # the surrogate's tolerance at equal accuracy: the loosest whose worst error is <= 1e-6
     err = None
-    for t in (tol,) if tol else SURROGATE_TOLERANCES:
+    for t in (tol,) if tol else TOLERANCES:
         v = np.asarray(solve(inj0, ctrl0, t).voltages)
         e = max(float(np.max(np.abs(v[k] - refs[k][0]) / base)) for k in range(n_dss))
         tol_used, err = t, e
