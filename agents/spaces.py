@@ -1,4 +1,4 @@
-"""The hybrid VVO action, as the environment defines it (:mod:`jaxvvo.env_spaces`).
+"""The hybrid VVO action, as the environment defines it (:mod:`jaxvvo.env.spaces`).
 
 The agents speak the environment's action types: ``ActionSpec`` (static sizes),
 ``VVOAction(taps[R] int32, caps[C] int32, q[G] in [-1, 1])`` and the unit-form maps
@@ -7,6 +7,6 @@ action: ``tap = round(32 x)``, ``cap = x > 0.5``) and ``action_to_unit`` (back, 
 grid). They are re-exported here so that ``agents`` reads as one package.
 """
 
-from jaxvvo.env_spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
+from jaxvvo.env.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
 
 __all__ = ["ActionSpec", "VVOAction", "action_from_unit", "action_to_unit"]

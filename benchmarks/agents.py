@@ -53,7 +53,7 @@ def _vvo_env(robust: bool):
 
     from jaxvvo.data import synthetic_series
     from jaxvvo.env import make_env, make_params
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     engine = OpenDSSCase("builtin:ieee13")
     data = synthetic_series(engine, days=30)
@@ -64,7 +64,7 @@ def _vvo_env(robust: bool):
 
 def _obs_dim(robust: bool) -> int:
     from jaxvvo.env import make_env
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     return make_env(OpenDSSCase("builtin:ieee13"), physics=None, robust=robust).obs_dim
 

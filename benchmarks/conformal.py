@@ -250,7 +250,7 @@ def vmap_case(profiles, *, case, n_models, alpha, steps, seed, chunk):
     from jaxvvo.data import assign_profiles, assign_pv
 
     try:
-        from jaxvvo.opendss import OpenDSSCase
+        from jaxvvo.grid.opendss import OpenDSSCase
 
         engine = OpenDSSCase(case)
         n_loads, n_pv = len(engine.loads), len(engine.pvs)

@@ -1,6 +1,6 @@
 """Environment steps per second: the vmapped JAX environment against its OpenDSS twin.
 
-For each feeder, the OpenDSS twin (:class:`jaxvvo.env_twin.OpenDSSVVOEnv`: the same pre- and
+For each feeder, the OpenDSS twin (:class:`jaxvvo.env.twin.OpenDSSVVOEnv`: the same pre- and
 post-physics code, OpenDSS at Tolerance=1e-10 as the physics) steps random actions one at a
 time; the functional environment (:class:`jaxvvo.env.VVOEnv`, the JAX power flow) steps the
 same kind of actions for 1 to 4096 environments at once, ``--steps`` steps inside one jitted
@@ -36,7 +36,7 @@ def _time(fn, repeat: int) -> float:
 
 
 def time_twin(engine, data, n_steps: int) -> dict:
-    from jaxvvo.env_twin import OpenDSSVVOEnv
+    from jaxvvo.env.twin import OpenDSSVVOEnv
 
     twin = OpenDSSVVOEnv(engine, data, split="all", observe="actual")
     rng = np.random.default_rng(0)
@@ -142,7 +142,7 @@ def main(argv=None) -> int:
         jax.config.update("jax_enable_x64", True)
 
     from jaxvvo.data import synthetic_series
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; float64: "
           f"{jax.config.jax_enable_x64}")  # fmt: skip

@@ -26,9 +26,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout und
 
 
 def main() -> None:
+    from jaxvvo.grid.opendss import OpenDSSCase
     from jaxvvo.micp import SolverOptions, StepInput, from_opendss, linearize, solve_step
     from jaxvvo.micp.series import half_hour_series
-    from jaxvvo.opendss import OpenDSSCase
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("case")

@@ -65,7 +65,7 @@ def _dss_times(engine, scenarios, refs, *, fixed_controls: bool, repeats: int):
             ts = ta = 0.0
             for s, ref in zip(scenarios, refs, strict=True):
                 t0 = time.process_time()
-                engine._restore_fixed()
+                engine.restore_fixed()
                 engine._set_injections(s)
                 if not fixed_controls:
                     engine._set_controls(s.taps, s.caps)
@@ -92,13 +92,14 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     import jax.numpy as jnp
 
     import powerflow as pf
-    from jaxvvo.crosscheck import random_scenarios
-    from jaxvvo.opendss import OpenDSSCase, Scenario
+    from jaxvvo.grid.crosscheck import random_scenarios
+    from jaxvvo.grid.opendss import OpenDSSCase, Scenario
+    from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
     engine = OpenDSSCase(name, tolerance=1e-12, max_iterations=500)
     t0 = time.process_time()
     fdt = jnp.float32 if float32 else jnp.float64
-    net = pf.from_opendss(engine, dtype=fdt)
+    net = powerflow_network(engine, dtype=fdt)
     t_build = time.process_time() - t0
     rng = np.random.default_rng(2024)
     scen = random_scenarios(engine, n_dss, rng)
@@ -115,7 +116,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     dss_fixed = _dss_times(engine, fixed, refs_fixed, fixed_controls=True, repeats=repeats)
 
     stacked = Scenario(*(np.stack(c) for c in zip(*scen, strict=True)))
-    inj0, ctrl0 = pf.from_scenario(stacked, engine.case, dtype=fdt)
+    inj0, ctrl0 = powerflow_inputs(stacked, engine.case, dtype=fdt)
     solve = jax.jit(lambda i, c, t: pf.solve_batch(net, i, c, tol=t, max_iter=100))
     # the surrogate's tolerance at equal accuracy: the loosest whose worst error is <= 1e-6
     err = None

@@ -4,7 +4,7 @@ For every test half-hour the JAX power flow (float32, vmapped) solves a grid of 
 position, every capacitor combination, and inverter Q fractions in {-1, 0, 1} (the first inverter
 on its own, the others together). The fewest violated monitored phases over the grid, summed over
 the split, gives an upper bound on the smallest VVR (Eq. 22) any policy can reach on that data;
-the historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.dataset`) give the
+the historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.env.history`) give the
 utility's own. The grid grows as 33^R 4^C: meant for the 13-bus case (1188 actions per step).
 
     JAXVVO_FEEDERS=... python benchmarks/vvr_floor.py ieee13 [--split test] [--json]
@@ -38,10 +38,10 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
 
     from jaxvvo.data import build_case_series
-    from jaxvvo.dataset import baseline_metrics, historical_dataset
     from jaxvvo.env import split_rows, surrogate_physics
-    from jaxvvo.env_spaces import inverter_kvar
-    from jaxvvo.opendss import OpenDSSCase, Scenario
+    from jaxvvo.env.history import baseline_metrics, historical_dataset
+    from jaxvvo.env.spaces import inverter_kvar
+    from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 
     engine = OpenDSSCase(args.case)
     case = engine.case

@@ -11,7 +11,7 @@ computed the same way:
 * seconds per step (:func:`summarize`).
 
 Voltages are ``vpu[T, N]`` per-unit magnitudes with a boolean ``monitored[N]`` mask (for
-OpenDSS results, :attr:`jaxvvo.opendss.OpenDSSCase.monitored`). A non-finite voltage (a power
+OpenDSS results, :attr:`jaxvvo.grid.opendss.OpenDSSCase.monitored`). A non-finite voltage (a power
 flow that did not converge) is an error, never silently counted. :func:`write_table` prints the
 rows as an aligned table and writes them as CSV.
 """

@@ -1,8 +1,8 @@
 """The network as the solver sees it: a static sweep plan plus numeric arrays.
 
-:func:`from_opendss` turns a compiled :class:`jaxvvo.opendss.OpenDSSCase` into a
-:class:`Network`. The network is a pytree whose leaves are the numeric parameters (two-port
-blocks, source, load constants; float64 or float32) and whose static part, the
+:func:`from_arrays` builds a :class:`Network` from a feeder's extracted arrays
+(:func:`powerflow.extract`). The network is a pytree whose leaves are the numeric parameters
+(two-port blocks, source, load constants; float64 or float32) and whose static part, the
 :class:`Plan`, fixes the topology: node layout, sweep stages and index tables. One jitted solve
 serves every scenario of a network, and the numeric leaves can be vmapped (perturbed feeders).
 
@@ -22,11 +22,11 @@ import numpy as np
 from flax import struct
 
 from powerflow.dense import build_dense
-from powerflow.extract import FeederArrays, UnsupportedElementError, extract
+from powerflow.extract import FeederArrays, UnsupportedElementError
 from powerflow.plan import Block, IdealStage, Plan, Run, plan_stages, run_layout
 from powerflow.topology import build_tree, fold
 
-__all__ = ["Block", "IdealStage", "Network", "Plan", "Run", "from_arrays", "from_opendss"]
+__all__ = ["Block", "IdealStage", "Network", "Plan", "Run", "default_float", "from_arrays"]
 
 
 @struct.dataclass
@@ -414,53 +414,4 @@ def from_arrays(
         gen_fixed_kvar=jnp.asarray(fa.gen_fixed_kvar, dtype=f),
         tap_ratio0=jnp.asarray(tap_ratio0, dtype=f),
         cap_on0=jnp.asarray(cap_on0, dtype=f),
-    )
-
-
-def from_opendss(
-    engine, *, dtype=None, width: int = 16, block_min: int = 48, dense_max: int = 64
-) -> Network:
-    """Extract a :class:`Network` from a compiled :class:`jaxvvo.opendss.OpenDSSCase`.
-
-    The case fixes the input order: loads as ``engine.loads``, PV units as ``engine.pvs``,
-    regulator groups and capacitor units as in ``engine.case``. Devices the case does not
-    control stay at their compiled settings. The engine is left as found.
-
-    Args:
-      engine: the compiled case (its ``.dss`` context is read).
-      dtype: float64 or float32 for the numeric leaves and the solve; default float64 when
-        ``jax_enable_x64`` is on, else float32 (as ``jnp.asarray`` would truncate it).
-      width: bus slots per scan step for narrow tree heights.
-      block_min: tree heights with more buses than this become one exact-width block.
-      dense_max: build the dense small-feeder kernel (:mod:`powerflow.dense`) when its state
-        (load rows plus lagged and regulator nodes) has at most this many entries (0: never).
-        Above a few dozen its dense products cost more than the sweep (123-bus: 140 entries,
-        1.6x slower than the sweep); below, it needs far fewer operations per iteration.
-
-    Raises:
-      UnsupportedElementError: naming an element the surrogate cannot represent.
-    """
-    case = engine.case
-    engine._restore_fixed()  # devices outside the case at their compiled settings
-    fa = extract(
-        engine.dss,
-        loads=engine.loads,
-        pvs=engine.pvs,
-        regulators=tuple((g.transformers, g.winding) for g in case.regulators),
-        capacitor_units=tuple(u.capacitors for u in case.capacitors),
-        label=f"case {case.name!r}",
-    )
-    s0 = engine.default_scenario()
-    return from_arrays(
-        fa,
-        nodes=engine.nodes,
-        n_pvs=len(engine.pvs),
-        n_groups=len(case.regulators),
-        tap_ratio0=np.asarray(case.taps.ratio(np.asarray(s0.taps)), dtype=float),
-        cap_on0=np.asarray(s0.caps, dtype=float),
-        name=case.name,
-        dtype=dtype,
-        width=width,
-        block_min=block_min,
-        dense_max=dense_max,
     )

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from powerflow.kernels import _row_currents, _row_powers, _row_voltages, kernel, root_current
-from powerflow.network import Network, default_float
+from powerflow.network import Network
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
@@ -41,7 +41,6 @@ __all__ = [
     "PowerFlowResult",
     "SolverOptions",
     "default_controls",
-    "from_scenario",
     "solve",
     "solve_batch",
 ]
@@ -50,21 +49,6 @@ __all__ = [
 def default_controls(net: Network) -> Controls:
     """The compiled taps and capacitor states."""
     return Controls(tap_ratio=net.tap_ratio0, cap_on=net.cap_on0)
-
-
-def from_scenario(scenario, case, dtype=None) -> tuple[Injections, Controls]:
-    """Turn a :class:`jaxvvo.opendss.Scenario` (tap positions) into ``(Injections, Controls)``.
-
-    Works on leading batch axes too. ``case`` is the :class:`jaxvvo.cases.VVOCase` (its tap
-    range maps positions to ratios).
-    """
-    dtype = default_float(dtype)
-    f = lambda x: jnp.asarray(np.asarray(x, dtype=float), dtype=dtype)  # noqa: E731
-    inj = Injections(
-        f(scenario.load_kw), f(scenario.load_kvar), f(scenario.pv_kw), f(scenario.pv_kvar)
-    )
-    ctrl = Controls(f(case.taps.ratio(np.asarray(scenario.taps))), f(scenario.caps))
-    return inj, ctrl
 
 
 # --------------------------------------------------------------------------- results
@@ -277,7 +261,7 @@ def solve(
     """Solve one scenario (vmap it for a batch).
 
     Args:
-      network: from :func:`powerflow.from_opendss`.
+      network: from :func:`powerflow_network`.
       injections: :class:`Injections` of the scenario.
       controls: :class:`Controls`; the compiled taps and capacitors when ``None``.
       tol: ``max |dV| / Vbase`` between iterations at which a scenario has converged (pu);

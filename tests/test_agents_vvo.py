@@ -8,12 +8,12 @@ import pandas as pd
 import pytest
 
 from agents import ALGORITHMS, load_logs
+from jaxvvo.cli.train import ALGORITHMS as CLI_ALGORITHMS
+from jaxvvo.cli.train import Setup, _as_transition, evaluate_run, train_run
 from jaxvvo.data import synthetic_series
-from jaxvvo.dataset import historical_dataset, history_transitions
 from jaxvvo.env import PhysicsResult, make_costs, make_env, make_params, split_rows
-from jaxvvo.opendss import OpenDSSCase
-from jaxvvo.train_cli import ALGORITHMS as CLI_ALGORITHMS
-from jaxvvo.train_cli import Setup, _as_transition, evaluate_run, train_run
+from jaxvvo.env.history import historical_dataset, history_transitions
+from jaxvvo.grid.opendss import OpenDSSCase
 
 
 def linear_physics(net, sc):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from jaxvvo.cases import CASES, IEEE8500_PV_BUSES, TapRange, get_case, spread_pv_buses
-from jaxvvo.feeders import resolve_feeder
-from jaxvvo.opendss import OpenDSSCase, new_engine
+from jaxvvo.grid.cases import CASES, IEEE8500_PV_BUSES, TapRange, get_case, spread_pv_buses
+from jaxvvo.grid.feeders import resolve_feeder
+from jaxvvo.grid.opendss import OpenDSSCase, new_engine
 
 
 def test_tap_range_is_the_papers():

@@ -127,7 +127,7 @@ def test_case_series_is_a_pytree_for_jit(built):
 def test_results_come_from_the_cache(built, monkeypatch):
     prof, kw0, kvar0, cache, cs = built
     assert len(list(cache.glob("enbpi-*.npz"))) == len(cs.profile_names) + len(cs.pv_profile_names)
-    import jaxvvo.data.scenario as sc
+    import jaxvvo.data.build as sc
 
     def boom(*a, **k):
         raise AssertionError("EnbPI recomputed despite the cache")
@@ -184,7 +184,7 @@ def test_cache_key_holds_the_compute_precision(monkeypatch, tmp_path):
     second build in the other precision recomputes and writes its own file."""
     import types
 
-    import jaxvvo.data.scenario as sc
+    import jaxvvo.data.build as sc
 
     calls = []
 
@@ -245,7 +245,7 @@ def test_peak_normalization_makes_the_snapshot_the_peak(built, tmp_path):
 def test_case_series_load_scale_defaults_follow_the_normalization(monkeypatch):
     """``build_case_series``: 0.5 on ieee13 under "mean", 1 under "peak"; a bad value is a
     clear error before any data is read."""
-    import jaxvvo.data.scenario as sc
+    import jaxvvo.data.build as sc
 
     seen = {}
     monkeypatch.setattr(sc, "build_series", lambda profiles, **kw: seen.update(kw) or kw)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from jaxvvo.data import synthetic_series
-from jaxvvo.dataset import (
+from jaxvvo.env import make_env
+from jaxvvo.env.history import (
     baseline_metrics,
     historical_dataset,
     history_transitions,
@@ -13,8 +14,7 @@ from jaxvvo.dataset import (
     settings_before,
     write_dataset,
 )
-from jaxvvo.env import make_env
-from jaxvvo.opendss import OpenDSSCase, Scenario
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 
 
 @pytest.fixture(scope="module")

@@ -12,8 +12,8 @@ import pytest
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import EnvParams, PhysicsResult, VVOAction, make_costs, make_env, make_params
-from jaxvvo.env_core import observation, reset_state
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.env.core import observation, reset_state
+from jaxvvo.grid.opendss import OpenDSSCase
 
 
 def linear_physics(net, sc):

@@ -7,9 +7,9 @@ import pytest
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import make_env, make_params, split_rows
-from jaxvvo.env_core import observation, reset_state
-from jaxvvo.env_obs import time_features
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.env.core import observation, reset_state
+from jaxvvo.env.obs import time_features
+from jaxvvo.grid.opendss import OpenDSSCase
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxvvo.env_reward import make_costs, reward_terms, summarize
+from jaxvvo.env.reward import make_costs, reward_terms, summarize
 
 MONITORED = np.array([False, False, True, True, True, True, True, True])
 

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxvvo.cases import get_case
-from jaxvvo.env_spaces import (
+from jaxvvo.env.spaces import (
     ActionSpec,
     VVOAction,
     action_from_box,
@@ -18,6 +17,7 @@ from jaxvvo.env_spaces import (
     clip_action,
     inverter_kvar,
 )
+from jaxvvo.grid.cases import get_case
 
 SPEC = ActionSpec(n_regulators=2, n_capacitors=2, n_inverters=3)
 

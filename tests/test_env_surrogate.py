@@ -8,9 +8,9 @@ import pytest
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import VVOAction, make_env, make_params
-from jaxvvo.env_core import pre_physics
-from jaxvvo.env_twin import OpenDSSVVOEnv
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.env.core import pre_physics
+from jaxvvo.env.twin import OpenDSSVVOEnv
+from jaxvvo.grid.opendss import OpenDSSCase
 
 powerflow = pytest.importorskip("powerflow")
 if not hasattr(powerflow, "solve"):

@@ -7,9 +7,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from jaxvvo.data import synthetic_series
-from jaxvvo.env_spaces import VVOAction
-from jaxvvo.env_twin import OpenDSSVVOEnv
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.env.spaces import VVOAction
+from jaxvvo.env.twin import OpenDSSVVOEnv
+from jaxvvo.grid.opendss import OpenDSSCase
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,8 @@
 
 import pytest
 
-from jaxvvo.feeders import FEEDERS_ENV, KNOWN_FEEDERS, FeederNotFoundError, resolve_feeder
-from jaxvvo.opendss import FeederCompileError, OpenDSSCase
+from jaxvvo.grid.feeders import FEEDERS_ENV, KNOWN_FEEDERS, FeederNotFoundError, resolve_feeder
+from jaxvvo.grid.opendss import FeederCompileError, OpenDSSCase
 
 
 def test_known_names_resolve_under_the_folder(feeders):

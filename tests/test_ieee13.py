@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from jaxvvo import ieee13
-from jaxvvo.feeders import KNOWN_FEEDERS, feeders_folder, resolve_feeder
-from jaxvvo.opendss import new_engine
+from jaxvvo.grid import ieee13
+from jaxvvo.grid.feeders import KNOWN_FEEDERS, feeders_folder, resolve_feeder
+from jaxvvo.grid.opendss import new_engine
 
 REGULATORS = ("reg1", "reg2", "reg3")
 BUSES = {

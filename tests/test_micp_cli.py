@@ -7,8 +7,8 @@ import pytest
 
 from jaxvvo.cli import main
 from jaxvvo.data import synthetic_series
+from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp.series import half_hour_series
-from jaxvvo.opendss import OpenDSSCase
 
 
 def test_synthetic_series_is_the_data_package_one():

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp import SolverOptions, StepInput, from_opendss, linearize, solve_step
-from jaxvvo.opendss import OpenDSSCase
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_micp_network import _power_flow

@@ -4,8 +4,8 @@ decisions of the built-in IEEE 13-node case."""
 import numpy as np
 import pytest
 
+from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp import SolverOptions, StepInput, from_opendss, judge, linearize, solve_step
-from jaxvvo.opendss import OpenDSSCase
 
 pytest.importorskip("powerflow")
 

@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from jaxvvo.cases import CapacitorUnit, PVUnit, RegulatorGroup, VVOCase, get_case
+from jaxvvo.grid.cases import CapacitorUnit, PVUnit, RegulatorGroup, VVOCase, get_case
+from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp import (
     MICPConfig,
     SolverOptions,
@@ -20,7 +21,6 @@ from jaxvvo.micp import (
     solve_step,
 )
 from jaxvvo.micp.step import Decision
-from jaxvvo.opendss import OpenDSSCase
 
 #: A balanced three-phase radial feeder written for these tests: symmetric line impedances
 #: (sequence data), balanced constant-PQ wye loads, a three-phase regulator, a capacitor, PV.

@@ -4,7 +4,8 @@ balanced sanity case judged by OpenDSS."""
 import numpy as np
 import pytest
 
-from jaxvvo.cases import get_case
+from jaxvvo.grid.cases import get_case
+from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp import (
     SolverOptions,
     StepInput,
@@ -13,7 +14,6 @@ from jaxvvo.micp import (
     linearize,
     solve_step,
 )
-from jaxvvo.opendss import OpenDSSCase
 
 
 @pytest.fixture(scope="module")

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from jaxvvo.cases import get_case
-from jaxvvo.opendss import OpenDSSCase, Scenario, new_engine
+from jaxvvo.grid.cases import get_case
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario, new_engine
 
 TOL_PU = 1e-9  # both sides solve to Tolerance=1e-10 (max |dV|/Vbase per iteration)
 
@@ -194,7 +194,7 @@ def get_case_from_builtin_feeder():
     """The built-in 13-node feeder as it is (three single-phase regulators), with the case's PV."""
     from dataclasses import replace
 
-    from jaxvvo.cases import case_from_feeder
+    from jaxvvo.grid.cases import case_from_feeder
 
     generic = case_from_feeder("builtin:ieee13")
     return replace(generic, pvs=get_case("ieee13").pvs, capacitors=get_case("ieee13").capacitors)

@@ -5,7 +5,7 @@ test_powerflow_solver.py)."""
 
 import pytest
 
-from jaxvvo.crosscheck import TOLERANCES, crosscheck
+from jaxvvo.grid.crosscheck import TOLERANCES, crosscheck
 
 SPECS = [
     "ieee13",

@@ -2,8 +2,8 @@
 
 import json
 
-from jaxvvo import crosscheck as cc
 from jaxvvo.cli import main
+from jaxvvo.grid import crosscheck as cc
 
 KEYS = {"max_dv_pu", "max_loss_rel_err", "scenarios", "converged_frac"}
 

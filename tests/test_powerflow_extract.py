@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from pf_reference import arrays, reference_solve
 
-from jaxvvo.crosscheck import random_scenarios
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.grid.crosscheck import random_scenarios
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.grid.surrogate import powerflow_network
 from powerflow.extract import UnsupportedElementError
 
 REF_TOL_PU = 5e-8  # the LU reference itself sits at ~1e-9 on the stiff 13-bus source
@@ -94,8 +95,7 @@ def _tiny(tmp_path, body):
     ],
 )
 def test_unsupported_elements_are_named(tmp_path, body, names):
-    import powerflow as pf
 
     engine = OpenDSSCase(_tiny(tmp_path, body))
     with pytest.raises(UnsupportedElementError, match=names.replace(".", r"\.")):
-        pf.from_opendss(engine)
+        powerflow_network(engine)

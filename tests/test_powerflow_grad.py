@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import powerflow as pf
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
 RTOL = 1e-5
 
@@ -16,9 +17,9 @@ RTOL = 1e-5
 @pytest.fixture(scope="module")
 def setup(feeders):
     engine = OpenDSSCase("ieee13")
-    net = pf.from_opendss(engine)
+    net = powerflow_network(engine)
     s = engine.default_scenario()
-    inj, ctrl = pf.from_scenario(s, engine.case)
+    inj, ctrl = powerflow_inputs(s, engine.case)
     inj = inj._replace(
         pv_kw=inj.pv_kw + 300.0, pv_kvar=inj.pv_kvar + jnp.array([80.0, -40.0, 20.0])
     )
@@ -76,7 +77,7 @@ def test_gradient_under_vmap_matches_finite_differences(setup, method):
     formulas (their derivative): the batched gradient of the losses still matches central
     differences, on both kernels."""
     _f, _jac, inj, ctrl = setup
-    net = pf.from_opendss(OpenDSSCase("ieee13"))
+    net = powerflow_network(OpenDSSCase("ieee13"))
     scale = jnp.array([0.6, 1.0, 1.3])
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a, a]), (inj, ctrl))
     kw = batch[0].load_kw * scale[:, None]

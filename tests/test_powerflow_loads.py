@@ -4,7 +4,8 @@ push every model through every regime."""
 import numpy as np
 import pytest
 
-from jaxvvo.opendss import OpenDSSCase
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 from powerflow.loads import MODEL_GENERATOR, kappa
 
 VB, VMIN, VMAX, VLOW = 240.0, 0.95, 1.05, 0.5
@@ -77,21 +78,20 @@ def regimes(tmp_path_factory):
         path.write_text(FEEDER.format(pu=pu))
         return OpenDSSCase(str(path))
 
-    net = pf.from_opendss(engine(1.0))
+    net = powerflow_network(engine(1.0))
     solve = jax.jit(lambda n, i, c: pf.solve(n, i, c, tol=1e-12, max_iter=300))
     return engine, net, solve
 
 
 @pytest.mark.parametrize("pu", [0.45, 0.7, 0.9, 1.0, 1.09])
 def test_every_regime_matches_opendss(regimes, pu):
-    import powerflow as pf
 
     make, net, solve = regimes
     engine = make(pu)
     s = engine.default_scenario()
     ref = engine.solve(s)
     assert ref.converged
-    inj, ctrl = pf.from_scenario(s, engine.case)
+    inj, ctrl = powerflow_inputs(s, engine.case)
     r = solve(net.scale_source(pu), inj, ctrl)
     assert bool(r.converged)
     dv = np.max(np.abs(np.asarray(r.voltages) - ref.voltages) / np.asarray(net.out_base))

@@ -9,8 +9,9 @@ import pytest
 from pf_reference import arrays, model_currents, nodal_matrix
 
 import powerflow as pf
-from jaxvvo.crosscheck import random_scenarios
-from jaxvvo.opendss import OpenDSSCase, Scenario
+from jaxvvo.grid.crosscheck import random_scenarios
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario
+from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
 TOL_PU = 1e-6  # issue 3: max |dV| vs OpenDSS at Tolerance=1e-10
 TOL_LOSS = 1e-6  # relative loss error
@@ -42,13 +43,13 @@ def heavy(engine, rng, n):
 class Feeder:
     def __init__(self, spec, n, seed=0, n_heavy=0):
         self.engine = OpenDSSCase(spec)
-        self.net = pf.from_opendss(self.engine)
+        self.net = powerflow_network(self.engine)
         rng = np.random.default_rng(seed)
         self.scenarios = random_scenarios(self.engine, n - n_heavy, rng) + heavy(
             self.engine, rng, n_heavy
         )
         self.refs = [self.engine.solve(s) for s in self.scenarios]
-        inj, ctrl = pf.from_scenario(stack(self.scenarios), self.engine.case)
+        inj, ctrl = powerflow_inputs(stack(self.scenarios), self.engine.case)
         self.solve = jax.jit(lambda i, c: pf.solve_batch(self.net, i, c, max_iter=200))
         self.result = self.solve(inj, ctrl)
 
@@ -149,19 +150,19 @@ def test_compiles_once_across_scenarios_and_controls(ieee13):
 
     rng = np.random.default_rng(7)
     for _ in range(3):
-        inj, ctrl = pf.from_scenario(
+        inj, ctrl = powerflow_inputs(
             stack(random_scenarios(ieee13.engine, 8, rng)), ieee13.engine.case
         )
         jax.block_until_ready(solve(inj, ctrl))
     single = jax.jit(lambda i, c: (traces.append(1), pf.solve(ieee13.net, i, c).vpu)[1])
     for taps in (0, 16, 32):
         s = ieee13.engine.default_scenario()._replace(taps=np.array([taps]))
-        jax.block_until_ready(single(*pf.from_scenario(s, ieee13.engine.case)))
+        jax.block_until_ready(single(*powerflow_inputs(s, ieee13.engine.case)))
     assert len(traces) == 2  # one per function, none per scenario or control setting
 
 
 def test_non_convergence_is_reported(ieee13):
-    inj, ctrl = pf.from_scenario(stack(ieee13.scenarios), ieee13.engine.case)
+    inj, ctrl = powerflow_inputs(stack(ieee13.scenarios), ieee13.engine.case)
     r = jax.jit(lambda i, c: pf.solve_batch(ieee13.net, i, c, max_iter=3))(inj, ctrl)
     assert not np.any(np.asarray(r.converged))
     assert np.all(np.asarray(r.iterations) == 3)
@@ -171,7 +172,7 @@ def test_non_convergence_is_reported(ieee13):
 
 def test_dense_and_sweep_kernels_agree(ieee13):
     assert ieee13.net.plan.dense is not None
-    inj, ctrl = pf.from_scenario(stack(ieee13.scenarios[:6]), ieee13.engine.case)
+    inj, ctrl = powerflow_inputs(stack(ieee13.scenarios[:6]), ieee13.engine.case)
     run = lambda m: jax.jit(  # noqa: E731
         lambda i, c: pf.solve_batch(ieee13.net, i, c, method=m, tol=1e-12)
     )(inj, ctrl)
@@ -183,13 +184,13 @@ def test_dense_and_sweep_kernels_agree(ieee13):
 def test_vmap_over_perturbed_feeders_and_solve_batch(ieee13):
     """Numeric leaves vmap (source voltage here); solve_batch is vmap(solve)."""
     s = ieee13.scenarios[0]
-    inj, ctrl = pf.from_scenario(s, ieee13.engine.case)
+    inj, ctrl = powerflow_inputs(s, ieee13.engine.case)
     factors = jnp.array([0.97, 1.0, 1.03])
     single = jax.jit(lambda a: pf.solve(ieee13.net.scale_source(a), inj, ctrl).vpu)
     batched = jax.jit(jax.vmap(single))(factors)
     one = np.stack([single(a) for a in factors])
     np.testing.assert_allclose(np.asarray(batched), one, rtol=0, atol=1e-9)
-    i2, c2 = pf.from_scenario(stack([s, s]), ieee13.engine.case)
+    i2, c2 = powerflow_inputs(stack([s, s]), ieee13.engine.case)
     rb = ieee13.solve(
         *(jax.tree_util.tree_map(lambda a: jnp.concatenate([a] * 10), x) for x in (i2, c2))
     )
@@ -197,8 +198,8 @@ def test_vmap_over_perturbed_feeders_and_solve_batch(ieee13):
 
 
 def test_float32(ieee13):
-    net = pf.from_opendss(ieee13.engine, dtype=jnp.float32)
-    inj, ctrl = pf.from_scenario(stack(ieee13.scenarios), ieee13.engine.case, dtype=jnp.float32)
+    net = powerflow_network(ieee13.engine, dtype=jnp.float32)
+    inj, ctrl = powerflow_inputs(stack(ieee13.scenarios), ieee13.engine.case, dtype=jnp.float32)
     r = jax.jit(lambda i, c: pf.solve_batch(net, i, c, tol=1e-6))(inj, ctrl)
     assert r.vpu.dtype == jnp.float32
     assert np.all(np.asarray(r.converged))
@@ -227,7 +228,7 @@ def test_ieee8500_including_every_load_x14(feeders):
 
 
 def test_wrong_input_shapes_are_named(ieee13):
-    inj, ctrl = pf.from_scenario(ieee13.scenarios[0], ieee13.engine.case)
+    inj, ctrl = powerflow_inputs(ieee13.scenarios[0], ieee13.engine.case)
     with pytest.raises(ValueError, match="load_kw has shape"):
         pf.solve(ieee13.net, inj._replace(load_kw=inj.load_kw[:-1]), ctrl)
     with pytest.raises(ValueError, match="tap_ratio has shape"):
@@ -239,7 +240,7 @@ def test_plain_sweeps_first_then_mixing(ieee13, plain_first):
     """plain_first=2 always falls back to mixing, 12 for the scenarios plain sweeps do not
     finish in 12 (10-17 here at tol 1e-10), 200 never: every result matches OpenDSS and
     reports its iterations."""
-    inj, ctrl = pf.from_scenario(stack(ieee13.scenarios), ieee13.engine.case)
+    inj, ctrl = powerflow_inputs(stack(ieee13.scenarios), ieee13.engine.case)
     kw = dict(max_iter=200, plain_first=plain_first)
     r = jax.jit(lambda i, c: pf.solve_batch(ieee13.net, i, c, **kw))(inj, ctrl)
     plain = jax.jit(lambda i, c: pf.solve_batch(ieee13.net, i, c, max_iter=200, memory=0))(

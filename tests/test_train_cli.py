@@ -9,7 +9,7 @@ import types
 import pytest
 
 import agents
-import jaxvvo.train_cli as tc
+import jaxvvo.cli.train as tc
 from agents.run import _check_run
 from jaxvvo.cli import build_parser
 

@@ -1,9 +1,6 @@
 """Load and PV profiles and the scenario builder (issue 6)."""
 
-from jaxvvo.data.case_series import CaseSeries, Split
-from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
-from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
-from jaxvvo.data.scenario import (
+from jaxvvo.data.build import (
     DEFAULT_LOAD_SCALE,
     DEFAULT_MIX,
     LOAD_NORMALIZATIONS,
@@ -15,6 +12,9 @@ from jaxvvo.data.scenario import (
     series_intervals,
     total_load_intervals,
 )
+from jaxvvo.data.case_series import CaseSeries, Split
+from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
+from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
 from jaxvvo.data.simbench import DEFAULT_GRID, profile_kind, read_simbench, simbench_grids
 from jaxvvo.data.synthetic import SyntheticSeries, synthetic_series
 

@@ -54,7 +54,7 @@ def synthetic_series(engine, days: int = 10, seed: int = 0) -> SyntheticSeries:
     """The synthetic series of a compiled case (see the module docstring).
 
     Args:
-      engine: an :class:`~jaxvvo.opendss.OpenDSSCase` (its snapshot loads and PV ratings).
+      engine: an :class:`~jaxvvo.grid.opendss.OpenDSSCase` (its snapshot loads and PV ratings).
       days: number of days (at least 3: two of history, then training and test).
       seed: seed of the noise.
     """

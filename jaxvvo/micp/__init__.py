@@ -6,7 +6,7 @@ OpenDSS case), :mod:`~jaxvvo.micp.linearize` (LinDist3Flow coefficients),
 SCIP), :mod:`~jaxvvo.micp.rrf` (relax-round-fix), :mod:`~jaxvvo.micp.step` (one step with the
 violation fallback), :mod:`~jaxvvo.micp.judge` (exact power flow verdict),
 :mod:`~jaxvvo.micp.series` (the half-hours), :mod:`~jaxvvo.micp.baseline` (a run),
-:mod:`~jaxvvo.micp.cli` (``jaxvvo micp``).
+:mod:`~jaxvvo.cli.micp` (``jaxvvo micp``).
 """
 
 from jaxvvo.micp.baseline import BaselineConfig, StepRecord, metrics_row, run_baseline

@@ -7,9 +7,9 @@ the model's monitored nodes, each compared with every OpenDSS node it stands for
 
 Exact power flows are plain functions ``(engine, scenario) -> Exact`` in :data:`BACKENDS`:
 
-* ``"opendss"``: :meth:`jaxvvo.opendss.OpenDSSCase.solve` (Tolerance 1e-10, controls off).
+* ``"opendss"``: :meth:`jaxvvo.grid.opendss.OpenDSSCase.solve` (Tolerance 1e-10, controls off).
 * ``"surrogate"``: the JAX power flow (:func:`powerflow.solve` on
-  :func:`powerflow.from_opendss` of the same engine, float64, tolerance 1e-10 pu). It agrees
+  :func:`powerflow_network` of the same engine, float64, tolerance 1e-10 pu). It agrees
   with ``"opendss"`` to about 1e-9 pu and 1e-8 in relative loss (``tests/test_micp_judge.py``);
   its network is extracted once per engine and its solve compiled once per network.
 """
@@ -20,8 +20,12 @@ import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
+import powerflow
+from jaxvvo.grid.scenario import Scenario
+from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 from jaxvvo.micp.network import BranchNetwork
 from jaxvvo.micp.step import Decision, StepResult
 
@@ -46,18 +50,12 @@ _SURROGATE_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _surrogate(engine, scenario) -> Exact:
-    try:
-        import powerflow
-    except ImportError as err:  # pragma: no cover - powerflow ships with the repository
-        raise ValueError("judge 'surrogate' needs the powerflow package") from err
-    import jax
-
     # float64 whatever the caller's setting: the verdict must match OpenDSS to ~1e-9 pu
     with jax.enable_x64(True):
         net = _SURROGATE_NETWORKS.get(engine)
         if net is None:
-            net = _SURROGATE_NETWORKS[engine] = powerflow.from_opendss(engine)
-        inj, ctrl = powerflow.from_scenario(scenario, engine.case)
+            net = _SURROGATE_NETWORKS[engine] = powerflow_network(engine)
+        inj, ctrl = powerflow_inputs(scenario, engine.case)
         res = powerflow.solve(net, inj, ctrl)  # jitted inside: one compiled call
         vpu, loss, ok = np.asarray(res.vpu), float(res.p_loss_kw), bool(res.converged)
     return Exact(vpu=vpu, loss_kw=loss, converged=ok)
@@ -90,9 +88,7 @@ class Judgement(NamedTuple):
 
 
 def scenario_of(decision: Decision, load_kw, load_kvar, pv_kw):
-    """The OpenDSS :class:`~jaxvvo.opendss.Scenario` of a decision at given injections."""
-    from jaxvvo.opendss import Scenario
-
+    """The OpenDSS :class:`~jaxvvo.grid.scenario.Scenario` of a decision at given injections."""
     return Scenario(
         load_kw=np.asarray(load_kw, dtype=float),
         load_kvar=np.asarray(load_kvar, dtype=float),

@@ -98,7 +98,7 @@ def reference_from_opendss(net: BranchNetwork, engine, scenario) -> tuple[Refere
     """Solve ``scenario`` in OpenDSS and read node voltages and element currents there.
 
     Returns:
-      (the reference, the :class:`~jaxvvo.opendss.OpenDSSResult` of the solve).
+      (the reference, the :class:`~jaxvvo.grid.opendss.OpenDSSResult` of the solve).
     """
     result = engine.solve(scenario)
     if not result.converged:

@@ -1,6 +1,6 @@
 """Branch model of a compiled OpenDSS case: the radial, per-phase data a DistFlow model needs.
 
-:func:`from_opendss` walks the compiled circuit of an :class:`~jaxvvo.opendss.OpenDSSCase` from
+:func:`from_opendss` walks the compiled circuit of an :class:`~jaxvvo.grid.opendss.OpenDSSCase` from
 its source and returns a :class:`BranchNetwork`: phase nodes, branch phases (one per phase
 conductor of every series element, oriented away from the source), the LinDist3Flow coupling of
 each element, shunts, loads, PV units and capacitors, in per unit of each bus's line-to-neutral
@@ -288,7 +288,7 @@ def from_opendss(
     secondaries: str = "equivalent",
     z_ideal: float = 1e-6,
 ) -> BranchNetwork:
-    """Branch model of an :class:`~jaxvvo.opendss.OpenDSSCase` (see the module docstring).
+    """Branch model of an :class:`~jaxvvo.grid.opendss.OpenDSSCase` (see the module docstring).
 
     Args:
       engine: a compiled case; it is solved once at its default scenario (OpenDSS reports node

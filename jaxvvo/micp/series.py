@@ -49,7 +49,7 @@ def half_hour_series(engine, *, source: str = "profiles", days: int = 10) -> Hal
     """The half-hour series of a compiled case (see the module docstring).
 
     Args:
-      engine: an :class:`~jaxvvo.opendss.OpenDSSCase`.
+      engine: an :class:`~jaxvvo.grid.opendss.OpenDSSCase`.
       source: ``"profiles"`` (the project's data, :mod:`jaxvvo.data`) or ``"synthetic"``.
       days: length of the synthetic series.
     """

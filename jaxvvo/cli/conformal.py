@@ -31,6 +31,8 @@ import sys
 
 import numpy as np
 
+from jaxvvo.cli import add_command
+
 __all__ = ["register"]
 
 
@@ -177,7 +179,7 @@ def _run_series(args) -> dict:
             coverage_by_hour_daylight=d["coverage_by_hour"],
         )
     if args.plot:
-        from jaxvvo.conformal_plots import plot_interval, two_day_window
+        from jaxvvo.cli.plots import plot_interval, two_day_window
 
         sl = two_day_window(prof.time, test, days=args.plot_days, start=args.plot_start)
         plot_interval(
@@ -260,7 +262,7 @@ def _run_case(args) -> dict:
         from pathlib import Path
 
         from conformal import by_slot
-        from jaxvvo.conformal_plots import (
+        from jaxvvo.cli.plots import (
             plot_coverage_by_hour,
             plot_interval,
             two_day_window,
@@ -328,9 +330,9 @@ def _run(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     from jaxvvo.data.simbench import DEFAULT_GRID
 
-    p = sub.add_parser(
+    p = add_command(
+        sub,
         "conformal",
-        help="EnbPI prediction intervals of a series (coverage, width) or of a case (figures)",
         description=__doc__.split("\n\n")[0],
     )
     src = p.add_mutually_exclusive_group(required=True)

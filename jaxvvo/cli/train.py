@@ -32,6 +32,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from jaxvvo.cli import add_command
+
 __all__ = ["ALGORITHMS", "Setup", "build_setup", "evaluate_run", "register", "train_run"]
 
 
@@ -69,9 +71,9 @@ def build_setup(
     with Table II's reward scale."""
     from agents import get_config, uses_robust_obs
     from jaxvvo.data import build_case_series
-    from jaxvvo.dataset import historical_dataset, history_transitions, read_dataset
     from jaxvvo.env import make_costs, make_env, make_params, split_rows
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     try:
         import powerflow  # noqa: F401
@@ -102,7 +104,7 @@ def build_setup(
         return long_env, p
 
     def series_row0(split: str) -> int:
-        # jaxvvo.env_obs.build_series keeps the row before the split (its t - 1) as row 0
+        # jaxvvo.env.obs.build_series keeps the row before the split (its t - 1) as row 0
         return max(split_rows(data, split)[0] - 1, 0)
 
     return Setup(engine.case.name, env, params, _as_transition(batch), eval_env, series_row0)
@@ -235,14 +237,14 @@ def evaluate_run(
 
     from agents import decision_time_ms, restore_state
     from agents.checkpoint import load_json
-    from jaxvvo.agent_eval import (
+    from jaxvvo.cli.evaluate import (
         make_sweep,
         metrics_rows,
         plot_actions,
         plot_voltage_profile,
         record_frame,
     )
-    from jaxvvo.env_core import observation, reset_state
+    from jaxvvo.env.core import observation, reset_state
     from jaxvvo.metrics import write_table
 
     out = Path(out)
@@ -360,7 +362,7 @@ ALGORITHMS = ("robust_ddpg", "ddpg", "sac", "dqn")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("train", help="train an agent on a case (Algorithm 1), seeds vmapped")
+    p = add_command(sub, "train")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
     p.add_argument("--algo", choices=ALGORITHMS, default="robust_ddpg")
     p.add_argument("--seeds", type=int, default=4, help="independent seeds, vmapped (default 4)")
@@ -382,7 +384,7 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
-    e = sub.add_parser("evaluate", help="online testing of a trained run on the test split")
+    e = add_command(sub, "evaluate")
     e.add_argument("dir", help="a folder written by `jaxvvo train`")
     e.add_argument("--split", default="test", help="split to sweep (default test)")
     e.add_argument("--steps", type=int, help="steps to run (default: the whole split)")

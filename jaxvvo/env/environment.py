@@ -2,7 +2,7 @@
 
 One step is one half-hour: apply the action (:class:`VVOAction`: taps, capacitor states and
 inverter Q fractions), solve the power flow with the actual loads and PV of that half-hour,
-compute the reward (Eq. 11, :mod:`jaxvvo.env_reward`), move to the next half-hour. Episodes last
+compute the reward (Eq. 11, :mod:`jaxvvo.env.reward`), move to the next half-hour. Episodes last
 ``episode_length`` steps (default one day, 48) and start at random days of the chosen split;
 ``step`` resets by itself where an episode ended (the returned ``obs`` is then the new episode's
 first, ``info['final_obs']`` the one the step reached).
@@ -16,14 +16,15 @@ first, ``info['final_obs']`` the one the step reached).
 
 ``reset(key, params) -> (obs, state)`` and ``step(key, state, action, params)`` are pure and
 jittable, and vmap over keys, states and actions and over :class:`EnvParams`. The observation
-(layout and normalisation) is documented in :mod:`jaxvvo.env_obs`; the action in
-:mod:`jaxvvo.env_spaces`; the step's pieces in :mod:`jaxvvo.env_core`, shared with the OpenDSS
-twin :class:`jaxvvo.env_twin.OpenDSSVVOEnv`.
+(layout and normalisation) is documented in :mod:`jaxvvo.env.obs`; the action in
+:mod:`jaxvvo.env.spaces`; the step's pieces in :mod:`jaxvvo.env.core`, shared with the OpenDSS
+twin :class:`jaxvvo.env.twin.OpenDSSVVOEnv`.
 
 ``info``: ``reward``, ``loss_cost``, ``violation_cost``, ``switching_cost`` ($, before the
 reward scale), ``switchings``, ``p_loss_kw``, ``v_min``, ``v_max``, ``v_mean`` (monitored phase
 voltages, pu), ``n_violations``, ``converged`` (power-flow status), ``pf_iterations``,
-``pf_residual``, ``t`` (the row controlled), and ``final_obs``.
+``pf_residual``, ``t`` (the row controlled), ``final_obs``, and ``vpu`` ([N] node voltages,
+pu) where the environment was made with ``info_voltages=True``.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvvo.env_core import (
+import powerflow
+from jaxvvo.env.core import (
     EnvParams,
     EnvState,
     EnvStatic,
@@ -47,9 +49,9 @@ from jaxvvo.env_core import (
     reset_state,
     transition,
 )
-from jaxvvo.env_obs import EnvSeries, ObsLayout, build_series, make_layout
-from jaxvvo.env_reward import Costs, make_costs
-from jaxvvo.env_spaces import (
+from jaxvvo.env.obs import EnvSeries, ObsLayout, build_series, make_layout
+from jaxvvo.env.reward import Costs, make_costs
+from jaxvvo.env.spaces import (
     ActionSpec,
     VVOAction,
     action_from_box,
@@ -57,6 +59,7 @@ from jaxvvo.env_spaces import (
     action_to_box,
     action_to_unit,
 )
+from jaxvvo.grid.surrogate import powerflow_network
 
 __all__ = [
     "ActionSpec",
@@ -86,7 +89,7 @@ Physics = Callable[[Any, Any], PhysicsResult]
 class VVOEnv(EnvStatic):
     """The functional VVO environment of one case (static; hashed by identity).
 
-    Attributes (beyond :class:`~jaxvvo.env_core.EnvStatic`):
+    Attributes (beyond :class:`~jaxvvo.env.core.EnvStatic`):
       physics: ``physics(network, scenario) -> PhysicsResult``, jittable and vmappable; the
         network is ``params.network``. :func:`make_env` puts the JAX power flow here.
     """
@@ -120,22 +123,18 @@ class VVOEnv(EnvStatic):
 def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any]:
     """The JAX power flow of a compiled case: ``(physics, network)``.
 
-    ``physics(network, scenario)`` solves one :class:`~jaxvvo.opendss.Scenario` with
-    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.cases.TapRange`).
+    ``physics(network, scenario)`` solves one :class:`~jaxvvo.grid.opendss.Scenario` with
+    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.grid.cases.TapRange`).
 
     Args:
       tol: the solver's convergence tolerance (``max |dV| / Vbase``, pu); default 1e-10 for
         float64 scenarios and 1e-5 for float32 ones (1e-10 is below float32's resolution: such
         a solve would never report convergence).
     """
-    import powerflow
-
-    return _surrogate(engine.case.taps, tol), powerflow.from_opendss(engine)
+    return _surrogate(engine.case.taps, tol), powerflow_network(engine)
 
 
 def _surrogate(taps, tol) -> Physics:
-    import powerflow
-
     def physics(net, scenario) -> PhysicsResult:
         dtype = jnp.asarray(scenario.load_kw).dtype
         injections = powerflow.Injections(
@@ -177,9 +176,7 @@ _NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 def _network(engine):
     if engine not in _NETWORKS:
-        import powerflow
-
-        _NETWORKS[engine] = powerflow.from_opendss(engine)
+        _NETWORKS[engine] = powerflow_network(engine)
     return _NETWORKS[engine]
 
 
@@ -192,8 +189,9 @@ def make_env(
     terminate_on_failure: bool = False,
     obs_dtype=jnp.float32,
     pf_tol: float | None = None,
+    info_voltages: bool = False,
 ) -> VVOEnv:
-    """The environment of a compiled case (:class:`~jaxvvo.opendss.OpenDSSCase`).
+    """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
     Args:
       robust: append the EnbPI bounds to the observation (the paper's ``s_adv``, Eq. 15).
@@ -204,6 +202,7 @@ def make_env(
       terminate_on_failure: end the episode where the power flow fails (it is always penalised).
       obs_dtype: dtype of observations and rewards (float32 for the agents).
       pf_tol: the surrogate's convergence tolerance (see :func:`surrogate_physics`).
+      info_voltages: ``info["vpu"]``, every node's voltage (pu), beside the scalars.
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
@@ -217,6 +216,7 @@ def make_env(
         episode_length=episode_length,
         terminate_on_failure=terminate_on_failure,
         obs_dtype=obs_dtype,
+        info_voltages=info_voltages,
         physics=physics,
     )
 
@@ -269,16 +269,16 @@ def make_params(
       data: the case's ``CaseSeries`` (:mod:`jaxvvo.data`), or anything with its fields.
       split: see :func:`split_rows`.
       observe: ``"forecast"`` (online testing) or ``"actual"`` (offline training).
-      costs: reward weights (default: the paper's, :func:`~jaxvvo.env_reward.make_costs`, with the
+      costs: reward weights (default: the paper's, :func:`~jaxvvo.env.reward.make_costs`, with the
         case's voltage limits).
       taps_prev, caps_prev: [T, R] / [T, C] settings in force before each row of ``data``, where
         episodes starting there begin (e.g. the historical dataset's previous half-hour,
-        :func:`jaxvvo.dataset.settings_before`); default the case's compiled settings.
+        :func:`jaxvvo.env.history.settings_before`); default the case's compiled settings.
       network: the physics' numeric parameters; default the JAX power flow's network of
         ``engine`` when ``env`` uses the surrogate, else ``None``.
       dtype: float dtype of the series (default JAX's default float).
       need_starts: raise where no episode can start in the split (see
-        :func:`~jaxvvo.env_obs.build_series`).
+        :func:`~jaxvvo.env.obs.build_series`).
     """
     series = build_series(
         env.layout,

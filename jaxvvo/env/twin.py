@@ -1,8 +1,8 @@
 """The OpenDSS twin of the VVO environment: a ``gymnasium.Env`` with OpenDSS as the physics.
 
-It runs the same pure functions as the JAX environment (:mod:`jaxvvo.env_core`: the action to a
-scenario, Eq. 5 clipping, Eq. 11 reward, ``info``, the next observation), jitted, and only swaps
-the power flow for :meth:`jaxvvo.opendss.OpenDSSCase.solve` (OpenDSS, controls off). So any policy
+It runs the same pure functions as the JAX environment (:mod:`jaxvvo.env.core`: the action to a
+scenario, Eq. 5 clipping, Eq. 11 reward, ``info``, the next observation), jitted, and only swaps the
+power flow for :meth:`jaxvvo.grid.opendss.OpenDSSCase.solve` (OpenDSS, controls off). So any policy
 can be checked against the real engine, and Stable-Baselines3 (or any Gymnasium user) can plug in:
 
     >>> twin = OpenDSSVVOEnv("ieee13", case_series, split="test")
@@ -12,11 +12,11 @@ can be checked against the real engine, and Stable-Baselines3 (or any Gymnasium 
 Spaces:
 
 * ``observation_space``: ``Box(-inf, inf, (obs_dim,), obs_dtype)``, the observation of
-  :mod:`jaxvvo.env_obs` (normalised there).
+  :mod:`jaxvvo.env.obs` (normalised there).
 * ``action_space``: ``Box(-1, 1, (R + C + G,), float32)``, the flat box form of
-  :func:`jaxvvo.env_spaces.action_from_box`: regulator taps ``round(32 (x + 1) / 2)``,
+  :func:`jaxvvo.env.spaces.action_from_box`: regulator taps ``round(32 (x + 1) / 2)``,
   capacitors on where ``x > 0``, inverter Q fractions ``x``. ``step`` also takes a
-  :class:`~jaxvvo.env_spaces.VVOAction` directly.
+  :class:`~jaxvvo.env.spaces.VVOAction` directly.
 
 Gymnasium semantics: no auto-reset (wrap it in a vector env for that); ``truncated`` at the end of
 the episode's day; ``info`` as in :mod:`jaxvvo.env` plus ``vpu`` (all node voltages) and
@@ -33,9 +33,9 @@ import jax
 import numpy as np
 
 from jaxvvo.env import make_env, make_params
-from jaxvvo.env_core import PhysicsResult, observation, pre_physics, reset_state, transition
-from jaxvvo.env_spaces import VVOAction, action_from_box
-from jaxvvo.opendss import OpenDSSCase, Scenario
+from jaxvvo.env.core import PhysicsResult, observation, pre_physics, reset_state, transition
+from jaxvvo.env.spaces import VVOAction, action_from_box
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 
 __all__ = ["OpenDSSVVOEnv"]
 
@@ -44,9 +44,9 @@ class OpenDSSVVOEnv(gymnasium.Env):
     """The VVO environment of a case with OpenDSS as the physics.
 
     Args:
-      engine: an :class:`~jaxvvo.opendss.OpenDSSCase` or a case spec (compiled here).
+      engine: an :class:`~jaxvvo.grid.opendss.OpenDSSCase` or a case spec (compiled here).
       data: the case series (needed unless ``params`` is given).
-      params: ready :class:`~jaxvvo.env_core.EnvParams` (its ``network`` is ignored).
+      params: ready :class:`~jaxvvo.env.core.EnvParams` (its ``network`` is ignored).
       split, observe, costs, taps_prev, caps_prev: as :func:`jaxvvo.env.make_params`.
       robust, episode_length, terminate_on_failure, obs_dtype: as :func:`jaxvvo.env.make_env`.
     """

@@ -1,11 +1,11 @@
 """The historical dataset: the utility's own controllers over the profiles (paper Section IV.A).
 
-``jaxvvo dataset CASE`` runs OpenDSS with its RegControl and CapControl logic (control mode
-STATIC, :meth:`~jaxvvo.opendss.OpenDSSCase.solve_controlled`) over every half-hour of the case's
-profiles, each half-hour starting from the settings the previous one settled on (the first from
-a freshly compiled feeder's: regulators at ratio 1.0, capacitors as compiled). It is the paper's
-utility database, used for pre-training (the first 1000 hours, :func:`history_transitions`) and
-as the "do nothing clever" baseline.
+The ``jaxvvo dataset CASE`` command runs OpenDSS with its RegControl and CapControl logic (control
+mode STATIC, :meth:`~jaxvvo.grid.opendss.OpenDSSCase.solve_controlled`) over every half-hour of the
+case's profiles, each half-hour starting from the settings the previous one settled on (the first
+from a freshly compiled feeder's: regulators at ratio 1.0, capacitors as compiled). It is the
+paper's utility database, used for pre-training (the first 1000 hours, :func:`history_transitions`)
+and as the "do nothing clever" baseline.
 
 Parquet schema (one row per half-hour; ``<load>``, ``<pv>``, ``<group>``, ``<unit>``,
 ``<transformer>`` and ``<node>`` are OpenDSS element and node names, lower case):
@@ -38,12 +38,20 @@ voltage limits.
 
 from __future__ import annotations
 
-import argparse
 import json
 from typing import Any, NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
+
+from jaxvvo.env.core import EnvState, observation, transition_from_summary
+from jaxvvo.env.environment import make_params, split_rows
+from jaxvvo.env.reward import VoltageSummary, summarize
+from jaxvvo.env.spaces import VVOAction
+from jaxvvo.grid.scenario import Scenario
 
 __all__ = [
     "MAX_VOLTAGE_COLUMNS",
@@ -52,7 +60,6 @@ __all__ = [
     "historical_dataset",
     "history_transitions",
     "read_dataset",
-    "register",
     "settings_before",
     "write_dataset",
 ]
@@ -65,7 +72,7 @@ def historical_dataset(engine, data, *, rows=None, voltages: bool | None = None,
     """Run the case's own controllers over rows ``[a, b)`` of a case series.
 
     Args:
-      engine: an :class:`~jaxvvo.opendss.OpenDSSCase`.
+      engine: an :class:`~jaxvvo.grid.opendss.OpenDSSCase`.
       data: the case series (fields ``time``, ``load_kw``, ``load_kvar``, ``pv_kw``).
       rows: ``(a, b)``; default every row.
       voltages: store every node voltage; default where the feeder has at most
@@ -75,11 +82,6 @@ def historical_dataset(engine, data, *, rows=None, voltages: bool | None = None,
     Returns:
       a DataFrame with the schema of this module (``attrs`` holds the metadata).
     """
-    import jax
-    from tqdm.auto import tqdm
-
-    from jaxvvo.env_reward import summarize
-    from jaxvvo.opendss import Scenario
 
     case = engine.case
     total = len(np.asarray(data.time))
@@ -246,14 +248,6 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
       (:class:`VVOAction` of ``[T, ...]`` arrays), ``reward[T]``, ``next_obs[T, obs_dim]``,
       ``done[T]``; and the environment's ``info`` as a dict of ``[T]`` arrays.
     """
-    import jax
-    import jax.numpy as jnp
-
-    from jaxvvo.env import make_params, split_rows
-    from jaxvvo.env_core import EnvState, observation, transition_from_summary
-    from jaxvvo.env_reward import VoltageSummary, summarize
-    from jaxvvo.env_spaces import VVOAction
-    from jaxvvo.opendss import Scenario
 
     case = engine.case
     where = f"dataset of {case.name!r}"
@@ -353,70 +347,3 @@ def baseline_metrics(frame: pd.DataFrame) -> dict:
         "v_mean": float(frame["v_mean"].mean()),
         "switchings": moves,
     }
-
-
-def _case_series(engine, progress: bool, load_normalization: str = "mean"):
-    """The case's profile series from :mod:`jaxvvo.data` (issue 6)."""
-    try:
-        from jaxvvo.data.scenario import build_case_series
-    except ImportError as err:
-        raise ValueError(
-            "the case series builder jaxvvo.data.scenario.build_case_series is not available "
-            "in this checkout"
-        ) from err
-    return build_case_series(engine, load_normalization=load_normalization, progress=progress)
-
-
-def _run(args) -> int:
-    import time
-    from pathlib import Path
-
-    from jaxvvo.env import split_rows
-    from jaxvvo.opendss import OpenDSSCase
-
-    engine = OpenDSSCase(args.case)
-    data = _case_series(engine, not args.quiet, args.load_normalization)
-    rows = split_rows(data, args.split)
-    out = Path(args.out or f"{engine.case.name}-history.parquet")
-    start = time.perf_counter()
-    frame = historical_dataset(
-        engine, data, rows=rows, voltages=args.voltages, progress=not args.quiet
-    )
-    write_dataset(frame, out)
-    seconds = time.perf_counter() - start
-    m = baseline_metrics(frame)
-    print(
-        f"{engine.case.name}: {len(frame)} half-hours (rows {rows[0]}..{rows[1] - 1}) in "
-        f"{seconds:.1f} s -> {out}; {int((~frame['converged']).sum())} not converged; "
-        f"loss {m['loss_mw_mean']:.4f} +- {m['loss_mw_std']:.4f} MW, VVR {m['vvr']:.2f} %, "
-        f"voltages {m['v_min']:.4f}..{m['v_max']:.4f} pu"
-    )
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "dataset",
-        help="the historical dataset: OpenDSS's own controllers over the profiles (parquet)",
-    )
-    p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
-    p.add_argument("--out", help="parquet file to write (default CASE-history.parquet)")
-    p.add_argument(
-        "--split",
-        default="all",
-        help="all (default), history, train or test: the rows of the case series to run",
-    )
-    p.add_argument(
-        "--voltages",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help=f"store every node voltage (default: feeders of <= {MAX_VOLTAGE_COLUMNS} nodes)",
-    )
-    p.add_argument(
-        "--load-normalization",
-        choices=("mean", "peak"),
-        default="mean",
-        help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_run)

@@ -96,7 +96,7 @@ class ObsLayout:
 
 
 def make_layout(engine, *, robust: bool = False) -> ObsLayout:
-    """The observation layout of a compiled case (:class:`~jaxvvo.opendss.OpenDSSCase`)."""
+    """The observation layout of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`)."""
     case = engine.case
     buses: list[str] = []
     for bus in list(engine.load_buses) + [pv.bus.lower() for pv in case.pvs]:

@@ -2,8 +2,8 @@
 
 A :class:`VVOCase` is a feeder plus what the Volt-VAR optimiser controls on it: PV units with smart
 inverters, regulator groups (one tap per group), switched capacitor units, the tap range and the
-voltage limits. Cases are frozen dataclasses with no engine inside; :mod:`jaxvvo.opendss` compiles
-them, and the power-flow surrogate is built from that compiled circuit.
+voltage limits. Cases are frozen dataclasses with no engine inside; :mod:`jaxvvo.grid.opendss`
+compiles them, and the power-flow surrogate is built from that compiled circuit.
 
 The paper's cases (Section IV.A, Table I):
 
@@ -144,7 +144,7 @@ class VVOCase:
 
     Attributes:
       name: case name.
-      feeder: feeder spec for :func:`jaxvvo.feeders.resolve_feeder` (name or ``.dss`` path).
+      feeder: feeder spec for :func:`jaxvvo.grid.feeders.resolve_feeder` (name or ``.dss`` path).
       pvs: PV units added to the feeder.
       regulators: controllable regulator groups, in action order.
       capacitors: controllable capacitor units, in action order.
@@ -289,7 +289,8 @@ CASES: dict[str, VVOCase] = {c.name: c for c in (IEEE13, IEEE123, IEEE8500)}
 
 def get_case(spec: str) -> VVOCase:
     """A paper case by name (``ieee13``, ``ieee123``, ``ieee8500``), else a generic case for any
-    feeder spec :func:`jaxvvo.feeders.resolve_feeder` accepts (see :func:`case_from_feeder`)."""
+    feeder spec :func:`jaxvvo.grid.feeders.resolve_feeder` accepts (see
+    :func:`case_from_feeder`)."""
     key = spec.strip().lower()
     if key in CASES:
         return CASES[key]
@@ -301,8 +302,8 @@ def get_case(spec: str) -> VVOCase:
 def case_from_feeder(spec: str) -> VVOCase:
     """A generic case for a feeder we know nothing about: no PV units, every regulator its own
     group and every capacitor its own unit. Needs OpenDSS to list the devices."""
-    from jaxvvo.feeders import resolve_feeder
-    from jaxvvo.opendss import list_devices
+    from jaxvvo.grid.feeders import resolve_feeder
+    from jaxvvo.grid.opendss import list_devices
 
     feeder = resolve_feeder(spec)
     regulators, capacitors = list_devices(feeder)

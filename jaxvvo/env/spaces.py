@@ -3,7 +3,7 @@
 One decision per half-hour is a :class:`VVOAction` pytree:
 
 * ``taps[R]`` int32 in ``0..tap_positions-1``: one tap position per regulator group, ratio
-  ``1 + (tap - 16) * 0.00625`` (:class:`~jaxvvo.cases.TapRange`);
+  ``1 + (tap - 16) * 0.00625`` (:class:`~jaxvvo.grid.cases.TapRange`);
 * ``caps[C]`` int32 in ``{0, 1}``: one on/off state per capacitor unit;
 * ``q[G]`` float in ``[-1, 1]``: each smart inverter's reactive power as a fraction of what it has
   left at the half-hour's actual PV output, ``sqrt(s^2 - p^2)`` (Eq. 5). The environment turns it
@@ -51,8 +51,8 @@ class ActionSpec:
 
     @classmethod
     def from_case(cls, case) -> ActionSpec:
-        """The action sizes of a :class:`~jaxvvo.cases.VVOCase` (its device order is the action's
-        order)."""
+        """The action sizes of a :class:`~jaxvvo.grid.cases.VVOCase` (its device order is the
+        action's order)."""
         return cls(
             n_regulators=len(case.regulators),
             tap_positions=case.taps.positions,

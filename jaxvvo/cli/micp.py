@@ -13,6 +13,8 @@ import argparse
 import json
 import sys
 
+from jaxvvo.cli import add_command
+
 __all__ = ["register"]
 
 
@@ -31,12 +33,12 @@ def _run(args: argparse.Namespace) -> int:
     _require_solvers()
     import numpy as np
 
+    from jaxvvo.grid.opendss import OpenDSSCase
     from jaxvvo.metrics import write_table
     from jaxvvo.micp.baseline import BaselineConfig, metrics_row, run_baseline
     from jaxvvo.micp.model import MICPConfig
     from jaxvvo.micp.series import half_hour_series
     from jaxvvo.micp.step import SolverOptions
-    from jaxvvo.opendss import OpenDSSCase
 
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be >= 1, not {args.steps}")
@@ -171,7 +173,7 @@ def _write(out, name, row, per_step, records, engine) -> None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("micp", help="run the MICP (DistFlow) baseline on a case's test steps")
+    p = add_command(sub, "micp")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
     p.add_argument("--steps", type=int, default=None, help="first N half-hours of the split")
     p.add_argument("--stride", type=int, default=1, help="every K-th half-hour of the split")

@@ -372,7 +372,7 @@ def build_case_series(
 
     Args:
       case: a case name (``ieee13``, ``ieee123``, ``ieee8500``, ...), a
-        :class:`~jaxvvo.cases.VVOCase` or an :class:`~jaxvvo.opendss.OpenDSSCase`.
+        :class:`~jaxvvo.grid.cases.VVOCase` or an :class:`~jaxvvo.grid.opendss.OpenDSSCase`.
       profiles: default :func:`jaxvvo.data.read_simbench` (30 minutes).
       load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case (else 1) under ``"mean"``,
         1 under ``"peak"``.
@@ -380,7 +380,7 @@ def build_case_series(
         (the snapshot is the peak load); see the module docstring.
       kwargs: passed to :func:`build_series`.
     """
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     _check_normalization(load_normalization)
     engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)

@@ -5,7 +5,7 @@
 * ``P_loss,t``: the feeder's active power loss in MW (``p_loss_kw / 1000``), multiplied by
   ``loss_hours`` (default 1.0, see below);
 * ``n_violations,t``: the number of monitored phase voltages (every node but the source bus,
-  :attr:`jaxvvo.opendss.OpenDSSCase.monitored`) outside ``[v_min, v_max] = [0.95, 1.05]`` pu:
+  :attr:`jaxvvo.grid.opendss.OpenDSSCase.monitored`) outside ``[v_min, v_max] = [0.95, 1.05]`` pu:
   the paper's sum over nodes of the indicators, each node counted per phase;
 * ``switchings,t``: ``sum |Tap_{t-1} - Tap_t|`` over the regulator tap positions (a move of three
   positions counts three) plus ``sum |cap_{t-1} - cap_t|`` over capacitor units: the paper's

@@ -1,4 +1,4 @@
-"""``jaxvvo crosscheck CASE``: the JAX power flow against OpenDSS on random scenarios.
+"""The JAX power flow against OpenDSS on random scenarios (``jaxvvo crosscheck CASE``).
 
 Draws ``N`` scenarios (every load x U[0.3, 1.4] independently, regulator taps anywhere in
 range, random capacitor states, PV output in [0, rated] with inverter Q anywhere inside its
@@ -11,28 +11,32 @@ line is one JSON object.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
-__all__ = ["TOLERANCES", "crosscheck", "random_scenarios", "register"]
+import powerflow as pf
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.grid.scenario import Scenario
+from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
+
+__all__ = ["TOLERANCES", "crosscheck", "random_scenarios"]
 
 #: (max |dV| in pu, max relative loss error) accepted per dtype.
 TOLERANCES = {"float64": (1e-6, 1e-6), "float32": (1e-5, 1e-4)}
 
 
 def random_scenarios(engine, n: int, rng: np.random.Generator, *, load_range=(0.3, 1.4)):
-    """``n`` random :class:`jaxvvo.opendss.Scenario` of a compiled case.
+    """``n`` random :class:`jaxvvo.grid.opendss.Scenario` of a compiled case.
 
     Each load's kW and kvar scale by one factor U[load_range]; PV output is U[0, rated] and
     its kvar U[-1, 1] times the inverter limit ``sqrt(kva^2 - p^2)``; taps are uniform over
     the case's positions and capacitor units on or off with probability 1/2.
     """
-    from jaxvvo.opendss import Scenario
-
     case = engine.case
     rated = np.array([pv.kw_rated for pv in case.pvs], dtype=float)
     out = []
@@ -67,19 +71,15 @@ def crosscheck(
 ) -> dict:
     """Compare the surrogate with OpenDSS on random scenarios; returns the summary dict.
 
-    Enables float64 in JAX (this is a program entry point, not library code).
+    ``dtype="float64"`` needs ``jax_enable_x64`` (the ``jaxvvo crosscheck`` command sets it).
     """
-    import jax
-    import jax.numpy as jnp
-    from tqdm import tqdm
-
-    import powerflow as pf
-    from jaxvvo.opendss import OpenDSSCase
-
-    jax.config.update("jax_enable_x64", True)
+    if dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "crosscheck(dtype='float64') needs jax.config.update('jax_enable_x64', True)"
+        )
     engine = OpenDSSCase(spec, tolerance=1e-10)
     t0 = time.perf_counter()
-    net = pf.from_opendss(engine, dtype=jnp.float64 if dtype == "float64" else jnp.float32)
+    net = powerflow_network(engine, dtype=jnp.float64 if dtype == "float64" else jnp.float32)
     t_build = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     scen = random_scenarios(engine, scenarios, rng)
@@ -88,7 +88,7 @@ def crosscheck(
     for s in tqdm(scen, desc=f"OpenDSS {engine.case.name}", disable=not progress, leave=False):
         refs.append(engine.solve(s))
     f = jnp.float64 if dtype == "float64" else jnp.float32
-    inj, ctrl = pf.from_scenario(_stack(scen), engine.case, dtype=f)
+    inj, ctrl = powerflow_inputs(_stack(scen), engine.case, dtype=f)
     tol = 1e-10 if dtype == "float64" else 1e-6
     solve = jax.jit(lambda i, c: pf.solve_batch(net, i, c, tol=tol, max_iter=200))
     t0 = time.perf_counter()
@@ -139,46 +139,3 @@ def crosscheck(
         and summary["missed"] == 0
     )
     return summary
-
-
-def _run(args: argparse.Namespace) -> int:
-    if args.scenarios < 1:
-        raise ValueError("--scenarios must be at least 1")
-    s = crosscheck(
-        args.case,
-        scenarios=args.scenarios,
-        seed=args.seed,
-        dtype="float32" if args.float32 else "float64",
-        progress=not args.json,
-    )
-    print(f"crosscheck {s['case']} ({s['feeder']}), {s['scenarios']} scenarios, {s['dtype']}")
-    print(f"  max |dV|          {s['max_dv_pu']:.3e} pu   (tolerance {s['tolerance_pu']:g})")
-    print(f"  max angle error   {s['max_angle_err_deg']:.3e} deg")
-    print(
-        f"  max loss error    {s['max_loss_err_kw']:.3e} kW, relative {s['max_loss_rel_err']:.3e}"
-        f"   (tolerance {s['tolerance_loss_rel']:g})"
-    )
-    print(
-        f"  iterations        {s['iterations_mean']:.1f} mean, {s['iterations_max']} max"
-        f" (OpenDSS {s['opendss_iterations_mean']:.1f})"
-    )
-    print(
-        f"  converged         {s['converged_frac']:.3f} (OpenDSS {s['opendss_converged_frac']:.3f},"
-        f" missed {s['missed']})"
-    )
-    print(f"  result            {'PASS' if s['passed'] else 'FAIL'}")
-    if args.json:
-        print(json.dumps(s))
-    return 0 if s["passed"] else 1
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "crosscheck", help="compare the JAX power flow with OpenDSS on random scenarios"
-    )
-    p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
-    p.add_argument("--scenarios", type=int, default=20, help="random scenarios (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--json", action="store_true", help="end with one JSON line")
-    p.add_argument("--float32", action="store_true", help="solve in float32 (tolerance 1e-5 pu)")
-    p.set_defaults(func=_run)

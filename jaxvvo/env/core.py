@@ -2,12 +2,12 @@
 
 A step is ``pre_physics -> physics -> transition -> auto_reset``:
 
-* :func:`pre_physics`: action and state to the half-hour's :class:`~jaxvvo.opendss.Scenario`
+* :func:`pre_physics`: action and state to the half-hour's :class:`~jaxvvo.grid.opendss.Scenario`
   (actual loads and PV of row ``t``, taps and capacitors of the action, inverter kvar from the
   action's fractions clipped to ``|q| <= sqrt(s^2 - p^2)`` at the actual PV, Eq. 5);
 * the physics: any solver of a ``Scenario`` giving a :class:`PhysicsResult` (the JAX power flow in
-  :class:`jaxvvo.env.VVOEnv`, OpenDSS in :class:`jaxvvo.env_twin.OpenDSSVVOEnv`);
-* :func:`transition`: reward (Eq. 11, :mod:`jaxvvo.env_reward`), ``info``, the next state and the
+  :class:`jaxvvo.env.VVOEnv`, OpenDSS in :class:`jaxvvo.env.twin.OpenDSSVVOEnv`);
+* :func:`transition`: reward (Eq. 11, :mod:`jaxvvo.env.reward`), ``info``, the next state and the
   observation it gives (``final_obs``), truncation at the episode length;
 * :func:`auto_reset`: where the episode ended, a fresh start at a random day of the split.
 
@@ -24,10 +24,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvvo.env_obs import EnvSeries, ObsLayout, observe
-from jaxvvo.env_reward import Costs, VoltageSummary, reward_terms, summarize
-from jaxvvo.env_spaces import ActionSpec, VVOAction, clip_action, inverter_kvar
-from jaxvvo.opendss import Scenario
+from jaxvvo.env.obs import EnvSeries, ObsLayout, observe
+from jaxvvo.env.reward import Costs, VoltageSummary, reward_terms, summarize
+from jaxvvo.env.spaces import ActionSpec, VVOAction, clip_action, inverter_kvar
+from jaxvvo.grid.opendss import Scenario
 
 __all__ = [
     "EnvParams",
@@ -66,8 +66,8 @@ class EnvParams(NamedTuple):
     settings or perturbed networks of one shape).
 
     Attributes:
-      series: the split's data (:class:`~jaxvvo.env_obs.EnvSeries`).
-      costs: reward weights and voltage limits (:class:`~jaxvvo.env_reward.Costs`).
+      series: the split's data (:class:`~jaxvvo.env.obs.EnvSeries`).
+      costs: reward weights and voltage limits (:class:`~jaxvvo.env.reward.Costs`).
       pv_kva: [G] inverter ratings (kVA).
       network: the physics' numeric parameters (the power-flow network; ``None`` for OpenDSS).
     """
@@ -108,6 +108,8 @@ class EnvStatic:
       terminate_on_failure: end the episode (``terminated``) where the power flow failed;
         otherwise the failure is only penalised and flagged.
       obs_dtype: dtype of observations and rewards.
+      info_voltages: put every node's voltage magnitude (``vpu``, [N] pu) in ``info``, for
+        online testing (Figs. 10, Table III); off in training, where it would only cost memory.
     """
 
     spec: ActionSpec
@@ -116,6 +118,7 @@ class EnvStatic:
     episode_length: int = 48
     terminate_on_failure: bool = False
     obs_dtype: Any = jnp.float32
+    info_voltages: bool = False
 
     @property
     def obs_dim(self) -> int:
@@ -127,7 +130,7 @@ def pre_physics(
 ) -> Scenario:
     """The scenario the physics solves for ``action`` at row ``state.t`` (actual data).
 
-    The action is first made valid (:func:`~jaxvvo.env_spaces.clip_action`); the inverter kvar is
+    The action is first made valid (:func:`~jaxvvo.env.spaces.clip_action`); the inverter kvar is
     ``q * sqrt(max(s^2 - p^2, 0))`` at the actual PV output ``p`` of the half-hour.
     """
     action = clip_action(static.spec, action)
@@ -144,7 +147,7 @@ def pre_physics(
 
 
 def observation(static: EnvStatic, params: EnvParams, state: EnvState):
-    """The observation of ``state`` (:func:`jaxvvo.env_obs.observe`)."""
+    """The observation of ``state`` (:func:`jaxvvo.env.obs.observe`)."""
     return observe(
         static.layout,
         params.series,
@@ -166,7 +169,7 @@ def transition_from_summary(
     residual=0.0,
 ):
     """Reward, ``info`` and next state of a step whose physics is already reduced to a
-    :class:`~jaxvvo.env_reward.VoltageSummary` (no reset).
+    :class:`~jaxvvo.env.reward.VoltageSummary` (no reset).
 
     Returns:
       ``(final_obs, next_state, reward, terminated, truncated, info)``: ``final_obs`` is the
@@ -222,9 +225,12 @@ def transition(
         params.costs.v_min,
         params.costs.v_max,
     )
-    return transition_from_summary(
+    out = transition_from_summary(
         static, params, state, scenario, summary, physics.iterations, physics.residual
     )
+    if static.info_voltages:
+        out[5]["vpu"] = physics.vpu
+    return out
 
 
 def reset_state(static: EnvStatic, key, params: EnvParams, start=None) -> EnvState:

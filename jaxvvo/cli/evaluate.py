@@ -1,9 +1,9 @@
 """Online testing of a trained agent on the VVO environment: a sweep with voltages, the metrics.
 
 :func:`make_sweep` runs a policy deterministically through one episode of an environment
-(built to span the test split, see :func:`jaxvvo.train_cli.build_setup`) with the environment's
-own step pieces (:func:`~jaxvvo.env_core.pre_physics`, the physics,
-:func:`~jaxvvo.env_core.transition`), keeping every step's node voltages as well as its ``info``,
+(built to span the test split, see :func:`jaxvvo.cli.train.build_setup`) with the environment's
+own step pieces (:func:`~jaxvvo.env.core.pre_physics`, the physics,
+:func:`~jaxvvo.env.core.transition`), keeping every step's node voltages as well as its ``info``,
 so that the paper's metrics (Tables III-V: loss mean and std, VVR Eq. 22, voltage extremes) are
 computed by :func:`jaxvvo.metrics.summarize` from the voltages themselves, as for the MICP
 baseline. :func:`metrics_rows` gives one row per seed and one over all seeds' steps; the plots are
@@ -23,7 +23,7 @@ def make_sweep(env, params, agent, n_steps: int):
     ``taps``, ``caps``, ``q``, ``reward``, ``vpu`` (node voltages, pu) and ``info/<name>``."""
     import jax
 
-    from jaxvvo.env_core import observation, pre_physics, reset_state, transition
+    from jaxvvo.env.core import observation, pre_physics, reset_state, transition
 
     if env.physics is None:
         raise ValueError("make_sweep needs an environment with physics")

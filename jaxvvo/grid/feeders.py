@@ -3,11 +3,11 @@
 The official OpenDSS test feeders are reference data and are never shipped with jaxvvo. They are
 found through the environment variable ``JAXVVO_FEEDERS``, a folder laid out like the OpenDSS
 distribution's ``Distrib/IEEETestCases`` (see :data:`KNOWN_FEEDERS`). The IEEE 13-node feeder also
-works with no folder at all: :mod:`jaxvvo.ieee13` describes it as a table of its published figures
-and generates the OpenDSS commands.
+works with no folder at all: :mod:`jaxvvo.grid.ieee13` describes it as a table of its published
+figures and generates the OpenDSS commands.
 
 A :class:`Feeder` only says *where* a circuit comes from (the DSS commands that compile it); the
-OpenDSS engine itself lives in :mod:`jaxvvo.opendss`.
+OpenDSS engine itself lives in :mod:`jaxvvo.grid.opendss`.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class Feeder:
     def commands(self) -> tuple[str, ...]:
         """DSS commands that define the circuit in a fresh engine (``Clear`` first)."""
         if self.master is None:
-            from jaxvvo.ieee13 import dss_commands
+            from jaxvvo.grid.ieee13 import dss_commands
 
             return ("Clear", *dss_commands())
         return ("Clear", f'Compile "{self.master}"')

@@ -1,8 +1,9 @@
 """OpenDSS reference backend: one VVO case in its own DSS engine context.
 
-:class:`OpenDSSCase` compiles a :class:`~jaxvvo.cases.VVOCase` (feeder, the case's modifications,
-its PV units as constant-PQ generators) in a private ``opendssdirect`` context, so several cases
-live in one process without touching each other, and solves one :class:`Scenario` at a time:
+:class:`OpenDSSCase` compiles a :class:`~jaxvvo.grid.cases.VVOCase` (feeder, the case's
+modifications, its PV units as constant-PQ generators) in a private ``opendssdirect`` context, so
+several cases live in one process without touching each other, and solves one :class:`Scenario` at a
+time:
 
 * :meth:`OpenDSSCase.solve`: every load's kW/kvar, every PV unit's P and inverter Q, regulator taps
   and capacitor states as given, OpenDSS controls off, ``Tolerance=1e-10`` by default.
@@ -29,8 +30,9 @@ import numpy as np
 import opendssdirect
 from dss import DSSException
 
-from jaxvvo.cases import VVOCase, get_case
-from jaxvvo.feeders import Feeder, resolve_feeder
+from jaxvvo.grid.cases import VVOCase, get_case
+from jaxvvo.grid.feeders import Feeder, resolve_feeder
+from jaxvvo.grid.scenario import Scenario
 
 __all__ = [
     "ControlledResult",
@@ -45,25 +47,6 @@ __all__ = [
 
 class FeederCompileError(RuntimeError):
     """OpenDSS could not build a circuit from a feeder or a case's commands."""
-
-
-class Scenario(NamedTuple):
-    """One operating point of a case. Leading batch dimensions are allowed for the surrogate;
-    :class:`OpenDSSCase` takes one scenario at a time.
-
-    Attributes:
-      load_kw, load_kvar: [L] per load element, in :attr:`OpenDSSCase.loads` order (kW, kvar).
-      pv_kw, pv_kvar: [G] per PV unit, in the case's order (kW, kvar; kvar > 0 injects).
-      taps: [R] int tap position per regulator group, ``0..positions-1``.
-      caps: [C] capacitor unit states, 1 on, 0 off.
-    """
-
-    load_kw: np.ndarray
-    load_kvar: np.ndarray
-    pv_kw: np.ndarray
-    pv_kvar: np.ndarray
-    taps: np.ndarray
-    caps: np.ndarray
 
 
 class OpenDSSResult(NamedTuple):
@@ -174,7 +157,7 @@ class OpenDSSCase:
     """A VVO case compiled in its own OpenDSS engine.
 
     Args:
-      case: a :class:`VVOCase` or a case/feeder spec for :func:`jaxvvo.cases.get_case`.
+      case: a :class:`VVOCase` or a case/feeder spec for :func:`jaxvvo.grid.cases.get_case`.
       tolerance: OpenDSS convergence tolerance (``max |dV| / Vbase``).
       max_iterations: OpenDSS power-flow iteration limit.
       max_control_iterations: control iteration limit for :meth:`solve_controlled`.
@@ -401,7 +384,8 @@ class OpenDSSCase:
             tr.Wdg(self.case.regulators[self._group_of[t]].winding)
             tr.Tap(float(self.case.taps.ratio(int(pos))))
 
-    def _restore_fixed(self) -> None:
+    def restore_fixed(self) -> None:
+        """Put the devices the case does not control back to their compiled settings."""
         tr, cp = self.dss.Transformers, self.dss.Capacitors
         for t, ratios in zip(self._fixed_regs.names, self._fixed_regs.initial, strict=True):
             tr.Name(t)
@@ -441,7 +425,7 @@ class OpenDSSCase:
     def solve(self, scenario: Scenario) -> OpenDSSResult:
         """Solve one scenario with OpenDSS's controls off."""
         self._check(scenario)
-        self._restore_fixed()
+        self.restore_fixed()
         self._set_injections(scenario)
         self._set_controls(scenario.taps, scenario.caps)
         self.dss.Text.Command("Set ControlMode=OFF")

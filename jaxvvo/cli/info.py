@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 
+from jaxvvo.cli import add_command
+
 __all__ = ["case_summary", "register"]
 
 
 def case_summary(spec: str) -> dict:
     """Counts and device names of a case or feeder, from its compiled OpenDSS circuit."""
-    from jaxvvo.opendss import OpenDSSCase
+    from jaxvvo.grid.opendss import OpenDSSCase
 
     engine = OpenDSSCase(spec)
     case = engine.case
@@ -44,7 +46,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("info", help="summarise a case or feeder as OpenDSS compiles it")
+    p = add_command(sub, "info")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_run)

@@ -1,0 +1,66 @@
+"""``jaxvvo dataset CASE``: the historical dataset (:mod:`jaxvvo.env.history`) as parquet."""
+
+from __future__ import annotations
+
+import argparse
+
+from jaxvvo.cli import add_command
+
+__all__ = ["register"]
+
+
+def _run(args) -> int:
+    import time
+    from pathlib import Path
+
+    from jaxvvo.data import build_case_series
+    from jaxvvo.env import split_rows
+    from jaxvvo.env.history import baseline_metrics, historical_dataset, write_dataset
+    from jaxvvo.grid import OpenDSSCase
+
+    engine = OpenDSSCase(args.case)
+    data = build_case_series(
+        engine, load_normalization=args.load_normalization, progress=not args.quiet
+    )
+    rows = split_rows(data, args.split)
+    out = Path(args.out or f"{engine.case.name}-history.parquet")
+    start = time.perf_counter()
+    frame = historical_dataset(
+        engine, data, rows=rows, voltages=args.voltages, progress=not args.quiet
+    )
+    write_dataset(frame, out)
+    seconds = time.perf_counter() - start
+    m = baseline_metrics(frame)
+    print(
+        f"{engine.case.name}: {len(frame)} half-hours (rows {rows[0]}..{rows[1] - 1}) in "
+        f"{seconds:.1f} s -> {out}; {int((~frame['converged']).sum())} not converged; "
+        f"loss {m['loss_mw_mean']:.4f} +- {m['loss_mw_std']:.4f} MW, VVR {m['vvr']:.2f} %, "
+        f"voltages {m['v_min']:.4f}..{m['v_max']:.4f} pu"
+    )
+    return 0
+
+
+def register(sub) -> None:
+    p = add_command(sub, "dataset")
+    p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
+    p.add_argument("--out", help="parquet file to write (default CASE-history.parquet)")
+    p.add_argument(
+        "--split",
+        default="all",
+        help="all (default), history, train or test: the rows of the case series to run",
+    )
+    p.add_argument(
+        "--voltages",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="store every node voltage (default: feeders of at most "
+        "jaxvvo.env.history.MAX_VOLTAGE_COLUMNS = 1000 nodes)",
+    )
+    p.add_argument(
+        "--load-normalization",
+        choices=("mean", "peak"),
+        default="mean",
+        help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_run)

@@ -1,0 +1,71 @@
+"""The VVO environment of the paper (Section III.B), functional and vmappable.
+
+- :mod:`.environment`: :func:`make_env`, :func:`make_params`, :class:`VVOEnv` (``reset``/``step``);
+- :mod:`.core`: the pure pieces of a step, shared with the OpenDSS twin;
+- :mod:`.obs`: the observation (layout, normalisation, the per-split series);
+- :mod:`.reward`: the reward of Eq. 11 and the voltage summary;
+- :mod:`.spaces`: the hybrid action (taps, capacitors, inverter Q);
+- :mod:`.twin`: :class:`~jaxvvo.env.twin.OpenDSSVVOEnv`, the same environment on OpenDSS
+  (a ``gymnasium.Env``; needs the ``gym`` extra, so it is not imported here);
+- :mod:`.history`: the historical dataset (the utility's own controllers) and its transitions.
+"""
+
+from jaxvvo.env.environment import (
+    ActionSpec,
+    Costs,
+    EnvParams,
+    EnvSeries,
+    EnvState,
+    ObsLayout,
+    PhysicsResult,
+    VVOAction,
+    VVOEnv,
+    action_from_box,
+    action_from_unit,
+    action_to_box,
+    action_to_unit,
+    make_costs,
+    make_env,
+    make_params,
+    split_rows,
+    surrogate_physics,
+)
+from jaxvvo.env.history import (
+    MAX_VOLTAGE_COLUMNS,
+    HistoryBatch,
+    baseline_metrics,
+    historical_dataset,
+    history_transitions,
+    read_dataset,
+    settings_before,
+    write_dataset,
+)
+
+__all__ = [
+    "MAX_VOLTAGE_COLUMNS",
+    "ActionSpec",
+    "Costs",
+    "EnvParams",
+    "EnvSeries",
+    "EnvState",
+    "HistoryBatch",
+    "ObsLayout",
+    "PhysicsResult",
+    "VVOAction",
+    "VVOEnv",
+    "action_from_box",
+    "action_from_unit",
+    "action_to_box",
+    "action_to_unit",
+    "baseline_metrics",
+    "historical_dataset",
+    "history_transitions",
+    "make_costs",
+    "make_env",
+    "make_params",
+    "read_dataset",
+    "settings_before",
+    "split_rows",
+    "surrogate_physics",
+    "write_dataset",
+]
