@@ -1,4 +1,5 @@
-"""Strict, reproducible settings for every test: float64, no silent rank promotion."""
+"""Strict, reproducible settings for every test: float64, no silent rank promotion, and a data
+cache of the session's own (never the user's ``~/.cache``)."""
 
 import os
 from pathlib import Path
@@ -15,6 +16,15 @@ def _feeders_folder() -> Path | None:
     return Path(value) if value and Path(value).is_dir() else None
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_cache(tmp_path_factory):
+    """``JAXVVO_CACHE`` in a temporary folder for the whole session (subprocesses inherit it):
+    the tests fill and read their own EnbPI cache and leave the user's alone."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("JAXVVO_CACHE", str(tmp_path_factory.mktemp("jaxvvo-cache")))
+        yield
+
+
 @pytest.fixture(scope="session")
 def feeders() -> Path:
     """The official OpenDSS test feeders (JAXVVO_FEEDERS); skips when they are not there."""
@@ -27,7 +37,7 @@ def feeders() -> Path:
 @pytest.fixture(scope="session")
 def ieee13_series():
     """The built-in 13-node case's CaseSeries (SimBench profiles, EnbPI), built once per session
-    (jaxvvo.data caches the EnbPI fits on disk, so later sessions are fast too)."""
+    (its EnbPI fits land in the session's cache, where other tests find them)."""
     from jaxvvo.data import build_case_series
 
     return build_case_series("builtin:ieee13")
