@@ -11,9 +11,9 @@ Measured, in one run on one machine (quote the ratios, not the times):
 
 * fit: MAPIE's ``fit`` against the jitted fit + initial window (compile excluded, reported);
 * online step: MAPIE's ``predict`` + ``update`` of one step against one synchronised call of
-  the jitted :func:`conformal.online_step` (what an online user pays per half-hour: the new
-  observation comes from the host, the interval goes back, the state stays on the device,
-  donated), the two alternating in three rounds (a third of ``--mapie-steps`` MAPIE steps,
+  the jitted ``step`` of :func:`conformal.make_enbpi` (what an online user pays per half-hour:
+  the new observation comes from the host, the interval goes back, the state stays on the
+  device, donated), the two alternating in three rounds (a third of ``--mapie-steps`` MAPIE steps,
   then a third of the test part for JAX) so that both meet the same load; timed with JAX's
   synchronous CPU dispatch (``jax_cpu_enable_async_dispatch=False``, which suits one step at
   a time) and again with the default asynchronous dispatch; per-step medians (means in the
@@ -76,16 +76,7 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     from mapie.subsample import BlockBootstrap
     from sklearn.linear_model import Ridge
 
-    from conformal import (
-        EnbPIConfig,
-        counts_from_indices,
-        fit_blocks,
-        init_online,
-        online_step,
-        ridge,
-        run_online,
-    )
-    from conformal import predict as ens_predict
+    from conformal import EnbPIConfig, counts_from_indices, make_enbpi, ridge
 
     X, Yv = _features(y, sow)
     n = round(train_frac * X.shape[0])
@@ -93,7 +84,7 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     cv = BlockBootstrap(n_resamplings=n_models, length=48, overlapping=False, random_state=seed)
     counts = counts_from_indices([tr for tr, _ in cv.split(Xtr)], n)
     cfg = EnbPIConfig(n_models=n_models, block_length=48, alpha=alpha, window=None)
-    reg = ridge(1.0)
+    enbpi = make_enbpi(cfg, ridge(1.0))
 
     def mapie_fit():
         m = TimeSeriesRegressor(
@@ -110,11 +101,11 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
 
     # MAPIE's blocks are ours ([k l, (k + 1) l), the tail in none): fit from block counts.
     per_block = jnp.asarray(counts[:, : (n // 48) * 48 : 48])
-    args = (jax.random.key(0), jnp.asarray(Xtr), jnp.asarray(ytr)[:, None], per_block, 48)
+    args = (jax.random.key(0), jnp.asarray(Xtr), jnp.asarray(ytr)[:, None], per_block)
 
     def jax_fit():
-        f = _block(fit_blocks(reg, *args))
-        return f, init_online(cfg, f, np.zeros(n, int))
+        f = _block(enbpi.fit_blocks(*args))
+        return f, enbpi.init(f, np.zeros(n, int))
 
     t0 = time.perf_counter()
     fitted, state0 = jax_fit()
@@ -128,7 +119,7 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     # the same load on a shared CPU (step by step, MAPIE's spinning BLAS threads would slow
     # the JAX step right after); per-step medians.
     def one(s, x, yy):
-        s, (c, lo, hi) = online_step(cfg, reg, fitted, s, x, yy, 0)
+        s, (c, lo, hi) = enbpi.step(fitted, s, x, yy, 0)
         return s, jnp.concatenate([c, lo, hi])  # one transfer back per step
 
     step = jax.jit(one, donate_argnums=0)
@@ -193,8 +184,8 @@ def compare_mapie(y, sow, *, n_models, alpha, train_frac, mapie_steps, seed):
     t_noop = float(np.median(noop_times))
 
     # Online: JAX, the whole test part in one lax.scan.
-    centers = ens_predict(reg, fitted, Xj)
-    scan = jax.jit(lambda s, c, yy: run_online(cfg, s, c, yy, jnp.zeros(yy.shape[0], int)))
+    centers = enbpi.predict(fitted, Xj)
+    scan = jax.jit(lambda s, c, yy: enbpi.run(s, c, yy, jnp.zeros(yy.shape[0], int)))
     st = jax.tree.map(jnp.asarray, state0)
     _block(scan(st, centers, yj))
     t_scan = _best(lambda: _block(scan(st, centers, yj))) / Xte.shape[0]
@@ -244,9 +235,8 @@ def vmap_case(profiles, *, case, n_models, alpha, steps, seed, chunk):
     import jax
     import jax.numpy as jnp
 
-    from conformal import enbpi_series, init_online, online_step
+    from conformal import block_counts, enbpi_series, lag_features, make_enbpi
     from conformal.defaults import load_model
-    from conformal.series import _fit_chunk, _FitKey
     from jaxvvo.data import assign_profiles, assign_pv
 
     try:
@@ -261,6 +251,7 @@ def vmap_case(profiles, *, case, n_models, alpha, steps, seed, chunk):
     k = len(names)
     model = load_model(n_models=n_models, alpha=alpha)
     cfg, spec = model.enbpi, model.features
+    enbpi = make_enbpi(cfg, model.regressor)
     sow = profiles.step_of_week
     n_fit = 12000
     rows_fit = n_fit - spec.max_lag
@@ -277,29 +268,30 @@ def vmap_case(profiles, *, case, n_models, alpha, steps, seed, chunk):
         enbpi_series(ys[i], sow, n_fit, keys[i][None], model)
     t_single = time.perf_counter() - t
 
-    # Online step of all series at once against one call per series.
-    fk = _FitKey(spec, model.regressor, cfg.n_models, cfg.block_length, cfg.score)
-    parts = [
-        _fit_chunk(
-            fk, keys[a : a + chunk], jnp.asarray(ys[a : a + chunk]), jnp.asarray(sow), rows_fit
+    # Online step of all series at once against one call per series: every series' ensemble
+    # (fitted on its first rows_fit rows, as enbpi_series does), its test features and values.
+    @jax.jit
+    @jax.vmap
+    def fit_series(key, y):
+        X, Y = lag_features(spec, y, jnp.asarray(sow))
+        k_boot, k_fit = jax.random.split(key)
+        per_block = block_counts(
+            k_boot, rows_fit, n_models=cfg.n_models, block_length=cfg.block_length
         )
-        for a in range(0, k, chunk)
-    ]
-    fitted, centers, first = jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
-    phases = (spec.max_lag + np.arange(centers.shape[1])) % spec.steps_per_day
-    state = init_online(cfg, jax.tree.map(np.asarray, fitted), phases[:rows_fit])
-    state = jax.tree.map(jnp.asarray, state)
-    from conformal.features import lag_features
+        return enbpi.fit_blocks(k_fit, X[:rows_fit], Y[:rows_fit], per_block), X, Y[:, 0]
 
-    Xte = jax.vmap(lambda yy: lag_features(spec, yy, jnp.asarray(sow))[0])(jnp.asarray(ys))
-    Xte, yte = Xte[:, rows_fit:], first[:, rows_fit:]
+    parts = [
+        fit_series(keys[a : a + chunk], jnp.asarray(ys[a : a + chunk])) for a in range(0, k, chunk)
+    ]
+    fitted, X, first = jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+    phases = (spec.max_lag + np.arange(X.shape[1])) % spec.steps_per_day
+    state = enbpi.init(jax.tree.map(np.asarray, fitted), phases[:rows_fit])
+    state = jax.tree.map(jnp.asarray, state)
+    Xte, yte = X[:, rows_fit:], first[:, rows_fit:]
     ph = jnp.asarray(phases[rows_fit:])
 
-    def one(f, s, x, yy, p):
-        return online_step(cfg, model.regressor, f, s, x, yy, p)
-
-    vstep = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None)))
-    sstep = jax.jit(one)
+    vstep = jax.jit(jax.vmap(enbpi.step, in_axes=(0, 0, 0, 0, None)))
+    sstep = jax.jit(enbpi.step)
     singles = [jax.tree.map(lambda a, i=i: a[i], (fitted, state)) for i in range(k)]
     _block(vstep(fitted, state, Xte[:, 0], yte[:, 0], ph[0]))
     _block(sstep(*singles[0], Xte[0, 0], yte[0, 0], ph[0]))

@@ -1,4 +1,11 @@
-"""EnbPI conformal prediction intervals in JAX (Xu and Xie, ICML 2021)."""
+"""EnbPI conformal prediction intervals in JAX (Xu and Xie, ICML 2021).
+
+:func:`make_enbpi` (:mod:`conformal.enbpi`) is the algorithm on arrays: fit, predict, the
+online intervals and the LOO intervals of the training rows, as pure functions closing over an
+:class:`EnbPIConfig` and a base :class:`Regressor`. :func:`enbpi_series`
+(:mod:`conformal.series`) runs it on whole series (lagged features, fit on a leading part,
+LOO intervals there, online intervals after) for one or many series at once.
+"""
 
 from conformal.bootstrap import (
     block_bootstrap,
@@ -6,24 +13,18 @@ from conformal.bootstrap import (
     counts_from_indices,
     expand_block_counts,
 )
-from conformal.enbpi import EnbPIConfig, EnbPIFit, fit, fit_blocks, predict
+from conformal.config import EnbPIConfig
+from conformal.enbpi import EnbPI, make_enbpi
+from conformal.ensemble import EnbPIFit
 from conformal.features import FeatureSpec, lag_features, n_features
 from conformal.metrics import SlotReport, by_slot, coverage, mean_width
-from conformal.online import (
-    OnlineState,
-    init_online,
-    interval,
-    loo_intervals,
-    observe,
-    online_step,
-    run_online,
-    window_length,
-)
+from conformal.online import OnlineState
 from conformal.regressors import Regressor, mlp, ridge
 from conformal.series import SeriesIntervals, SeriesModel, enbpi_series
 from conformal.window import Window, insert, min_scores, order_statistic, window_from_history
 
 __all__ = [
+    "EnbPI",
     "EnbPIConfig",
     "EnbPIFit",
     "FeatureSpec",
@@ -40,23 +41,14 @@ __all__ = [
     "coverage",
     "enbpi_series",
     "expand_block_counts",
-    "fit",
-    "fit_blocks",
-    "init_online",
     "insert",
-    "interval",
     "lag_features",
-    "loo_intervals",
+    "make_enbpi",
     "mean_width",
     "min_scores",
     "mlp",
     "n_features",
-    "observe",
-    "online_step",
     "order_statistic",
-    "predict",
     "ridge",
-    "run_online",
     "window_from_history",
-    "window_length",
 ]

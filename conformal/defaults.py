@@ -25,7 +25,7 @@ intervals" for the table):
 
 from __future__ import annotations
 
-from conformal.enbpi import EnbPIConfig
+from conformal.config import EnbPIConfig
 from conformal.features import FeatureSpec
 from conformal.regressors import ridge
 from conformal.series import SeriesModel

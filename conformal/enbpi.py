@@ -1,23 +1,33 @@
 """EnbPI: ensemble batch prediction intervals for time series (Xu and Xie, ICML 2021).
 
-The algorithm, as pure JAX functions over explicit state:
+:func:`make_enbpi` closes over one :class:`~conformal.EnbPIConfig` and one base
+:class:`~conformal.Regressor` and returns :class:`EnbPI`, the algorithm as pure JAX functions
+over explicit state::
 
-1. **fit** (:func:`fit`): ``B`` bootstrap models of a base regressor (block bootstrap, carried as
-   row counts, see :mod:`conformal.bootstrap`), never refitted. Each training row ``i`` gets the
-   *leave-one-out* (LOO) prediction: the mean over the models whose resample left ``i`` out (NaN
-   when none did; MAPIE drops such rows from the quantiles, and so do we). The conformity score
-   is the LOO residual, absolute ``|y - f_{-i}|`` (``score="absolute"``, the paper's Eq. 14) or
-   signed ``y - f_{-i}`` (``score="signed"``, the journal version and MAPIE's default).
-2. **predict** (:func:`predict`): a new point's centre is the mean over training rows of their LOO
-   aggregates, which for mean aggregation is one fixed weight vector over the models:
+    enbpi = make_enbpi(config, ridge(1.0))
+    fitted = enbpi.fit_blocks(key, X_train, Y_train, block_counts)   # EnbPIFit
+    state = enbpi.init(fitted, phases_train)                          # OnlineState (host)
+    state, (center, lower, upper) = jax.jit(enbpi.step)(fitted, state, x, y, phase)
+    state, (lower, upper) = enbpi.run(state, enbpi.predict(fitted, X_test), ys, phases)
+
+1. **fit** (``fit``, ``fit_blocks``; :mod:`conformal.ensemble`): ``B`` bootstrap models of the
+   base regressor (block bootstrap, carried as row counts, see :mod:`conformal.bootstrap`),
+   never refitted. Each training row ``i`` gets the *leave-one-out* (LOO) prediction: the mean
+   over the models whose resample left ``i`` out (NaN when none did; MAPIE drops such rows from
+   the quantiles, and so do we). The conformity score is the LOO residual, absolute
+   ``|y - f_{-i}|`` (``score="absolute"``, the paper's Eq. 14) or signed ``y - f_{-i}``
+   (``score="signed"``, the journal version and MAPIE's default).
+2. **predict**: a new point's centre is the mean over training rows of their LOO aggregates,
+   which for mean aggregation is one fixed weight vector over the models:
    ``f(x) = sum_b w_b f_b(x)`` (``w`` = mean over rows of the row's normalised out-of-bag mask).
-3. **intervals** (:mod:`conformal.online`): the centre plus a quantile of a sliding window of
-   the last ``T`` scores (:mod:`conformal.window`); symmetric ``f +- q_{1-alpha}(|r|)`` or
-   asymmetric ``[f + q_beta(r), f + q_{1-alpha+beta}(r)]`` with ``beta = alpha/2`` or optimised
-   to minimise the width (MAPIE's 100-value search). Levels carry MAPIE's finite-sample correction.
-4. **online** (:mod:`conformal.online`: ``online_step``, ``run_online``): one jitted function of
-   an ``OnlineState``; every ``s`` steps the ``s`` newest scores (against the ensemble centre,
-   MAPIE's ``update(..., ensemble=True)``) replace the oldest ones.
+3. **intervals** (``interval``, ``loo_intervals``; :mod:`conformal.online`): the centre plus a
+   quantile of a sliding window of the last ``T`` scores (:mod:`conformal.window`); symmetric
+   ``f +- q_{1-alpha}(|r|)`` or asymmetric ``[f + q_beta(r), f + q_{1-alpha+beta}(r)]`` with
+   ``beta = alpha/2`` or optimised to minimise the width (MAPIE's 100-value search). Levels
+   carry MAPIE's finite-sample correction.
+4. **online** (``init``, ``observe``, ``step``, ``run``): functions of an
+   :class:`~conformal.OnlineState`; every ``s`` steps the ``s`` newest scores (against the
+   ensemble centre, MAPIE's ``update(..., ensemble=True)``) replace the oldest ones.
 
 Options beyond MAPIE: horizon ``H >= 1`` (one window per horizon), one window per time-of-day
 slot (``n_slots > 1`` equal blocks of the day: a target at time-of-day phase ``p``, ``0 <= p <
@@ -28,191 +38,167 @@ model, the intervals are MAPIE 1.6.0's
 ``TimeSeriesRegressor(method="enbpi", agg_function="mean")`` with ``update(X, y,
 ensemble=True)`` (checked to 1e-9 in the tests).
 
-Shapes: ``n`` training rows, ``m`` rows, ``d`` features, ``H`` horizons, ``B`` models, ``S``
-slots, ``T`` window length. Functions are unbatched over series; vmap at the call site.
+Shapes: ``n`` training rows, ``m`` rows, ``d`` features, ``H`` horizons, ``B`` models, ``K``
+bootstrap blocks, ``S`` slots, ``T`` window length. Functions are unbatched over series; vmap
+at the call site. Shapes and dtypes are checked (``chex``) when a function is called or traced;
+a mismatch raises ``AssertionError``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from functools import partial
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
+import chex
+import numpy as np
 
+from conformal.config import EnbPIConfig
+from conformal.ensemble import EnbPIFit, _fit, _fit_blocks, _predict
+from conformal.online import (
+    OnlineState,
+    _init,
+    _interval,
+    _loo_intervals,
+    _observe,
+    _run,
+    _window_length,
+)
 from conformal.regressors import Regressor
-from conformal.window import min_scores
 
-__all__ = ["EnbPIConfig", "EnbPIFit", "fit", "fit_blocks", "predict"]
+__all__ = ["EnbPI", "make_enbpi"]
 
 
-@dataclass(frozen=True)
-class EnbPIConfig:
-    """EnbPI hyperparameters (static: hashable, fixes shapes).
+class EnbPI(NamedTuple):
+    """EnbPI of one configuration and base model (:func:`make_enbpi`): pure functions.
 
     Attributes:
-      n_models: bootstrap models ``B``.
-      block_length: bootstrap block length (rows).
-      alpha: miscoverage; intervals aim at ``1 - alpha`` coverage.
-      window: residual window length ``T`` (per slot when ``n_slots > 1``); ``None`` keeps every
-        training residual (MAPIE's choice).
-      n_slots: ``1`` for one window; ``S > 1`` for one window per block of the day.
-      steps_per_day: time-of-day phases per day (48 at 30 minutes); slots split them equally.
-      score: ``"absolute"`` (symmetric intervals) or ``"signed"`` (asymmetric).
-      beta: lower-tail mass of signed intervals; ``None`` means ``alpha / 2``.
-      optimize_beta: signed only: pick ``beta`` minimising the width at every step.
-      n_betas: size of the ``beta`` search grid (MAPIE: 100).
-      update_every: ``s``, steps between window updates.
+      config: the hyperparameters; regressor: the base model.
+      fit: ``fit(key, X[n, d], Y[n, H], counts[B, n]) -> EnbPIFit`` (jitted): the ``B`` models
+        on row counts (:func:`~conformal.block_bootstrap`, or any sampler's through
+        :func:`~conformal.counts_from_indices`), their LOO predictions and scores.
+      fit_blocks: ``fit_blocks(key, X, Y, block_counts[B, n // block_length]) -> EnbPIFit``
+        (jitted): the same from counts per block (:func:`~conformal.block_counts`); rows
+        ``[k l, (k + 1) l)`` form block ``k``, the trailing ``n % l`` rows are in no block. A
+        regressor with ``block_stats``/``fit_stats`` (ridge) fits each model in ``O(K d^2)``
+        instead of ``O(n d^2)``.
+      predict: ``predict(fitted, X[m, d]) -> [m, H]`` (a row [d] -> [H], jitted): ensemble
+        centres.
+      init: ``init(fitted, phases_train[n], *, length=None) -> OnlineState`` (host, NumPy):
+        each window holds its slot's last ``T`` training scores; ``phases_train`` is the
+        time-of-day phase of each training row's first target (ignored with one slot),
+        ``length`` the window length (default ``window_length(n)``). Leading axes of
+        ``fitted.scores`` beyond [n, H] are batch axes, carried on every field of the state.
+      interval: ``interval(state, center[H], phase) -> (lower[H], upper[H])``: bounds of a row
+        from the current windows (``phase``: int phase of its first target; horizon ``h`` is
+        at ``phase + h``); ``-inf/+inf`` where a window is too short for ``alpha``.
+      observe: ``observe(state, center[H], y, phase) -> OnlineState``: record a row's centres
+        and the value ``y`` just revealed at its first target (phase ``phase``); ``y`` closes
+        the horizon-``h`` forecast issued ``h`` rows ago, and every ``s`` rows the pending
+        scores replace the oldest ones.
+      step: ``step(fitted, state, x[d], y, phase) -> (state, (center, lower, upper))`` (each
+        [H], jittable): one online step, ``predict`` then ``interval`` then ``observe``.
+      run: ``run(state, centers[m, H], ys[m], phases[m]) -> (state, (lower, upper))`` (each
+        [m, H]): the online intervals over a stream with precomputed centres, one
+        ``lax.scan``.
+      loo_intervals: ``loo_intervals(fitted, phases_train, *, centers=None, length=None) ->
+        (lower, upper)`` (each [..., n, H]): intervals of the training rows around their LOO
+        predictions. Row ``i`` uses the last ``T`` valid scores of its slot before ``i``
+        (Eq. 13); rows before their slot has ``T`` scores use its first ``T`` (which then
+        include their own). ``centers`` defaults to ``fitted.loo`` (NaN bounds where a row has
+        none). Leading axes of ``fitted`` beyond [n, H] are batch axes.
+      window_length: ``window_length(n_train) -> int``: the window length ``T`` after fitting
+        on ``n_train`` rows (per slot).
     """
 
-    n_models: int = 20
-    block_length: int = 48
-    alpha: float = 0.05
-    window: int | None = 672
-    n_slots: int = 1
-    steps_per_day: int = 48
-    score: str = "absolute"
-    beta: float | None = None
-    optimize_beta: bool = False
-    n_betas: int = 100
-    update_every: int = 1
-
-    def __post_init__(self):
-        if not 0.0 < self.alpha < 1.0:
-            raise ValueError(f"alpha must lie in (0, 1), got {self.alpha}")
-        if self.score not in ("absolute", "signed"):
-            raise ValueError(f"score must be 'absolute' or 'signed', got {self.score!r}")
-        if self.optimize_beta and self.score != "signed":
-            raise ValueError("optimize_beta needs score='signed' (symmetric scores have no beta)")
-        if self.beta is not None and not 0.0 <= self.beta <= self.alpha:
-            raise ValueError(f"beta must lie in [0, alpha], got {self.beta}")
-        for name in (
-            "n_models",
-            "block_length",
-            "n_slots",
-            "steps_per_day",
-            "update_every",
-            "n_betas",
-        ):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.window is not None and self.window < 1:
-            raise ValueError(f"window must be >= 1 or None, got {self.window}")
-        if self.n_slots > self.steps_per_day:
-            raise ValueError(
-                f"n_slots ({self.n_slots}) cannot exceed steps_per_day ({self.steps_per_day})"
-            )
-
-    def slot_of(self, phase):
-        """Window index of time-of-day phase(s) ``phase`` (NumPy or JAX ints)."""
-        return (phase % self.steps_per_day) * self.n_slots // self.steps_per_day
-
-    @property
-    def min_window(self) -> int:
-        """Fewest scores a window needs for a finite interval at this ``alpha``."""
-        if self.score == "absolute":
-            return min_scores(1.0 - self.alpha)
-        beta = self.alpha / 2 if self.beta is None else self.beta
-        return max(min_scores(1.0 - self.alpha + beta), min_scores(1.0 - beta))
+    config: EnbPIConfig
+    regressor: Regressor
+    fit: Callable[..., EnbPIFit]
+    fit_blocks: Callable[..., EnbPIFit]
+    predict: Callable
+    init: Callable[..., OnlineState]
+    interval: Callable
+    observe: Callable[..., OnlineState]
+    step: Callable
+    run: Callable
+    loo_intervals: Callable
+    window_length: Callable[[int], int]
 
 
-class EnbPIFit(NamedTuple):
-    """A fitted ensemble.
+def make_enbpi(config: EnbPIConfig, regressor: Regressor) -> EnbPI:
+    """EnbPI with hyperparameters ``config`` on the base model ``regressor`` (see
+    :class:`EnbPI`)."""
+    if not isinstance(config, EnbPIConfig):
+        raise TypeError(f"config must be an EnbPIConfig, not {type(config).__name__}")
+    if not isinstance(regressor, Regressor):
+        raise TypeError(f"regressor must be a Regressor, not {type(regressor).__name__}")
 
-    Attributes:
-      params: the ``B`` models' parameters, stacked on a leading axis.
-      weights: [B] aggregation weights of a new point's centre.
-      loo: [n, H] LOO predictions of the training rows (NaN: no model left the row out).
-      scores: [n, H] conformity scores of the training rows (NaN where ``loo`` is).
-    """
+    def check_rows(X, Y):
+        chex.assert_rank([X, Y], 2)
+        chex.assert_type([X, Y], float)
+        chex.assert_equal_shape_prefix([X, Y], 1)
 
-    params: Any
-    weights: jax.Array
-    loo: jax.Array
-    scores: jax.Array
+    def fit(key, X, Y, counts) -> EnbPIFit:
+        check_rows(X, Y)
+        chex.assert_type(counts, int)
+        chex.assert_shape(counts, (config.n_models, X.shape[0]))
+        return _fit(regressor, key, X, Y, counts, score=config.score)
 
+    def fit_blocks(key, X, Y, block_counts) -> EnbPIFit:
+        check_rows(X, Y)
+        chex.assert_type(block_counts, int)
+        chex.assert_shape(block_counts, (config.n_models, X.shape[0] // config.block_length))
+        return _fit_blocks(
+            regressor, key, X, Y, block_counts, config.block_length, score=config.score
+        )
 
-# ---------------------------------------------------------------------------- fitting
-@partial(jax.jit, static_argnums=0, static_argnames="score")
-def fit(regressor: Regressor, key, X, Y, counts, *, score: str = "absolute") -> EnbPIFit:
-    """Fit the ``B`` bootstrap models and the LOO predictions and scores (jitted).
+    def predict(fitted: EnbPIFit, X):
+        chex.assert_rank(X, {1, 2})
+        chex.assert_type(X, float)
+        return _predict(regressor, fitted, X)
 
-    Args:
-      regressor: the base model.
-      key: PRNG key (split over the models; ridge ignores it).
-      X: [n, d] training features; Y: [n, H] training targets.
-      counts: [B, n] bootstrap counts (:func:`conformal.bootstrap.block_bootstrap`).
-      score: ``"absolute"`` or ``"signed"`` residuals (``EnbPIConfig.score``).
-    """
-    keys = jax.random.split(key, counts.shape[0])
-    # One model after the other: a vmap over B would hold B weighted copies of X at once
-    # ([B, n, d]), which vmapping over many series multiplies again.
-    params = jax.lax.map(lambda kc: regressor.fit(kc[0], X, Y, kc[1]), (keys, counts))
-    return _loo(regressor, params, X, Y, counts, score)
+    def init(fitted: EnbPIFit, phases_train, *, length: int | None = None) -> OnlineState:
+        chex.assert_shape(phases_train, (np.shape(fitted.scores)[-2],))
+        return _init(config, fitted, phases_train, length=length)
 
+    def interval(state: OnlineState, center, phase):
+        chex.assert_rank([center, phase], [1, 0])
+        return _interval(config, state, center, phase)
 
-@partial(jax.jit, static_argnums=(0, 5), static_argnames="score")
-def fit_blocks(
-    regressor: Regressor, key, X, Y, block_counts, block_length: int, *, score: str = "absolute"
-) -> EnbPIFit:
-    """:func:`fit` for block-bootstrap counts given per block (jitted).
+    def observe(state: OnlineState, center, y, phase) -> OnlineState:
+        chex.assert_rank([center, y, phase], [1, 0, 0])
+        return _observe(config, state, center, y, phase)
 
-    Rows ``[k l, (k + 1) l)`` form block ``k``; the trailing ``n % l`` rows are in no block
-    (out of bag for every model). With a regressor that has ``block_stats``/``fit_stats``
-    (ridge), each block's statistics are computed once and each model costs ``O(K d^2)``
-    instead of ``O(n d^2)``; otherwise this expands the counts to rows and calls
-    :func:`fit`.
+    def step(fitted: EnbPIFit, state: OnlineState, x, y, phase):
+        chex.assert_rank([x, y, phase], [1, 0, 0])
+        center = _predict(regressor, fitted, x)
+        lower, upper = _interval(config, state, center, phase)
+        return _observe(config, state, center, y, phase), (center, lower, upper)
 
-    Args:
-      block_counts: [B, K] times each block is drawn (:func:`conformal.bootstrap.block_counts`).
-      block_length: ``l``.
-    """
-    from conformal.bootstrap import expand_block_counts
+    def run(state: OnlineState, centers, ys, phases):
+        chex.assert_rank([centers, ys, phases], [2, 1, 1])
+        chex.assert_equal_shape_prefix([centers, ys, phases], 1)
+        return _run(config, state, centers, ys, phases)
 
-    n = X.shape[0]
-    counts = expand_block_counts(block_counts, n, block_length)
-    if regressor.block_stats is None or regressor.fit_stats is None:
-        return fit(regressor, key, X, Y, counts, score=score)
-    k = block_counts.shape[1]
-    rows = k * block_length
-    stats = regressor.block_stats(
-        X[:rows].reshape(k, block_length, X.shape[1]),
-        Y[:rows].reshape(k, block_length, Y.shape[1]),
+    def loo_intervals(fitted: EnbPIFit, phases_train, *, centers=None, length=None):
+        chex.assert_shape(phases_train, (np.shape(fitted.scores)[-2],))
+        if centers is not None:
+            chex.assert_shape(centers, np.shape(fitted.scores))
+        return _loo_intervals(config, fitted, phases_train, centers=centers, length=length)
+
+    def window_length(n_train: int) -> int:
+        return _window_length(config, n_train)
+
+    return EnbPI(
+        config=config,
+        regressor=regressor,
+        fit=fit,
+        fit_blocks=fit_blocks,
+        predict=predict,
+        init=init,
+        interval=interval,
+        observe=observe,
+        step=step,
+        run=run,
+        loo_intervals=loo_intervals,
+        window_length=window_length,
     )
-    keys = jax.random.split(key, block_counts.shape[0])
-    params = jax.vmap(regressor.fit_stats, in_axes=(0, None, 0))(keys, stats, block_counts)
-    return _loo(regressor, params, X, Y, counts, score)
-
-
-def _loo(regressor, params, X, Y, counts, score):
-    """LOO predictions, aggregation weights and scores of fitted models."""
-    preds = jax.vmap(regressor.predict, in_axes=(0, None))(params, X)  # [B, n, H]
-    oob = (counts == 0).astype(X.dtype).T  # [n, B]
-    n_oob = oob.sum(axis=1)
-    has = n_oob > 0
-    loo = jnp.einsum("nb,bnh->nh", oob, preds) / jnp.where(has, n_oob, 1.0)[:, None]
-    loo = jnp.where(has[:, None], loo, jnp.nan)
-    row_w = oob / jnp.where(has, n_oob, 1.0)[:, None]
-    weights = row_w.sum(axis=0) / jnp.maximum(has.sum(), 1)
-    resid = Y - loo
-    if score not in ("absolute", "signed"):
-        raise ValueError(f"score must be 'absolute' or 'signed', got {score!r}")
-    scores = jnp.abs(resid) if score == "absolute" else resid
-    return EnbPIFit(params=params, weights=weights, loo=loo, scores=scores)
-
-
-@partial(jax.jit, static_argnums=0)
-def predict(regressor: Regressor, fitted: EnbPIFit, X) -> jax.Array:
-    """Ensemble centres of new rows: [m, d] -> [m, H] (a single row [d] -> [H]).
-
-    A linear base model (``regressor.combine``) is folded into one model first: the same
-    weighted mean of the models' predictions, at the cost of one."""
-    single = X.ndim == 1
-    X = X[None] if single else X
-    if regressor.combine is not None:
-        out = regressor.predict(regressor.combine(fitted.params, fitted.weights), X)
-    else:
-        preds = jax.vmap(regressor.predict, in_axes=(0, None))(fitted.params, X)
-        out = jnp.einsum("b,bmh->mh", fitted.weights.astype(preds.dtype), preds)
-    return out[0] if single else out

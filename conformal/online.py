@@ -1,12 +1,13 @@
-"""EnbPI online: intervals from residual windows and the jitted online update.
+"""EnbPI online: intervals from residual windows and the online update of the windows.
 
-After :func:`conformal.enbpi.fit`, :func:`init_online` fills each residual window with the last
-``T`` training scores of its slot; :func:`interval` bounds a row from the current windows
-(MAPIE's finite-sample quantile levels, see :mod:`conformal.window`); :func:`observe` records a
-revealed value and, every ``s`` rows, replaces the oldest scores by the newest;
-:func:`online_step` is both for one row (one jitted call), :func:`run_online` a whole stream in
-one ``lax.scan``, and :func:`loo_intervals` bounds the training rows around their LOO
-predictions. All of it is unbatched over series: vmap at the call site, or pass states with
+After the ensemble is fitted, :func:`_init` fills each residual window with the last ``T``
+training scores of its slot; :func:`_interval` bounds a row from the current windows (MAPIE's
+finite-sample quantile levels, see :mod:`conformal.window`); :func:`_observe` records a revealed
+value and, every ``s`` rows, replaces the oldest scores by the newest; :func:`_run` does both
+over a whole stream in one ``lax.scan``, and :func:`_loo_intervals` bounds the training rows
+around their LOO predictions. These are the kernels behind :func:`conformal.make_enbpi`'s
+``init``, ``interval``, ``observe``, ``step``, ``run`` and ``loo_intervals``; call them through
+the factory. All of it is unbatched over series: vmap at the call site, or pass states with
 leading batch axes built by the host-side functions here.
 
 Shapes: ``H`` horizons, ``S`` slots, ``T`` window length, ``s`` update period.
@@ -21,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from conformal.enbpi import EnbPIConfig, EnbPIFit, predict
+from conformal.config import EnbPIConfig
+from conformal.ensemble import EnbPIFit
 from conformal.window import (
     Window,
     insert,
@@ -31,16 +33,7 @@ from conformal.window import (
     window_from_history,
 )
 
-__all__ = [
-    "OnlineState",
-    "init_online",
-    "interval",
-    "loo_intervals",
-    "observe",
-    "online_step",
-    "run_online",
-    "window_length",
-]
+__all__ = ["OnlineState"]
 
 
 class OnlineState(NamedTuple):
@@ -115,7 +108,7 @@ def _quantiles_beta(config, srt, count, betas):
     return q_lo, q_hi
 
 
-def interval(config: EnbPIConfig, state: OnlineState, center, phase):
+def _interval(config: EnbPIConfig, state: OnlineState, center, phase):
     """Bounds of one row from the current windows.
 
     Args:
@@ -141,13 +134,13 @@ def interval(config: EnbPIConfig, state: OnlineState, center, phase):
 
 
 # ---------------------------------------------------------------------------- online
-def window_length(config: EnbPIConfig, n_train: int) -> int:
+def _window_length(config: EnbPIConfig, n_train: int) -> int:
     """The window length ``T`` used after fitting on ``n_train`` rows (per slot)."""
     per_slot = -(-n_train // config.n_slots)
     return per_slot if config.window is None else min(config.window, per_slot)
 
 
-def init_online(config: EnbPIConfig, fitted: EnbPIFit, phases_train, *, length: int | None = None):
+def _init(config: EnbPIConfig, fitted: EnbPIFit, phases_train, *, length: int | None = None):
     """The online state after fitting: each window holds its slot's last ``T`` training scores.
 
     Host-side (needs concrete scores). Leading axes of ``fitted.scores`` beyond [n, H] are batch
@@ -158,14 +151,14 @@ def init_online(config: EnbPIConfig, fitted: EnbPIFit, phases_train, *, length: 
       fitted: the fitted ensemble (``scores`` [..., n, H]).
       phases_train: [n] int time-of-day phase of each training row's first target (ignored
         with one slot).
-      length: window length ``T``; default :func:`window_length`.
+      length: window length ``T``; default :func:`_window_length`.
 
     Returns:
       An :class:`OnlineState` of NumPy arrays.
     """
     scores = np.asarray(fitted.scores, dtype=float)
     n, horizon = scores.shape[-2:]
-    length = window_length(config, n) if length is None else int(length)
+    length = _window_length(config, n) if length is None else int(length)
     window = _horizon_windows(config, scores, phases_train, length, last=True)
     return _fresh_state(config, window, horizon, scores.shape[:-2])
 
@@ -224,7 +217,7 @@ def _flush(window, values, slots, n_valid):
     return jax.lax.fori_loop(0, values.shape[0], body, window)
 
 
-def observe(config: EnbPIConfig, state: OnlineState, center, y, phase) -> OnlineState:
+def _observe(config: EnbPIConfig, state: OnlineState, center, y, phase) -> OnlineState:
     """Record a row's centres and the value ``y`` just revealed at its first target.
 
     The row's own centre goes to ``recent``; ``y`` closes the horizon-``h`` forecast issued
@@ -267,23 +260,7 @@ def observe(config: EnbPIConfig, state: OnlineState, center, y, phase) -> Online
     )
 
 
-def online_step(config, regressor, fitted, state, x, y, phase):
-    """One online step: the row's centres and bounds from the current windows, then the
-    value ``y`` of its first target updates the windows (jittable).
-
-    Args:
-      x: [d] features of the row; y: scalar value at the row's first target (revealed after
-        the forecast); phase: int time-of-day phase of that target.
-
-    Returns:
-      ``(state, (center, lower, upper))``, each [H].
-    """
-    center = predict(regressor, fitted, x)
-    lower, upper = interval(config, state, center, phase)
-    return observe(config, state, center, y, phase), (center, lower, upper)
-
-
-def run_online(config: EnbPIConfig, state: OnlineState, centers, ys, phases):
+def _run(config: EnbPIConfig, state: OnlineState, centers, ys, phases):
     """Online intervals over a stream of rows with precomputed centres (one ``lax.scan``).
 
     Args:
@@ -296,13 +273,13 @@ def run_online(config: EnbPIConfig, state: OnlineState, centers, ys, phases):
 
     def body(st, inp):
         c, y, s = inp
-        lo, hi = interval(config, st, c, s)
-        return observe(config, st, c, y, s), (lo, hi)
+        lo, hi = _interval(config, st, c, s)
+        return _observe(config, st, c, y, s), (lo, hi)
 
     return jax.lax.scan(body, state, (centers, ys, phases))
 
 
-def loo_intervals(
+def _loo_intervals(
     config: EnbPIConfig,
     fitted: EnbPIFit,
     phases_train,
@@ -326,7 +303,7 @@ def loo_intervals(
     scores = np.asarray(fitted.scores, dtype=float)
     n, horizon = scores.shape[-2:]
     batch = scores.shape[:-2]
-    length = window_length(config, n) if length is None else int(length)
+    length = _window_length(config, n) if length is None else int(length)
     phases_train = np.asarray(phases_train)
     seed = _horizon_windows(config, scores, phases_train, length, last=False)
     state = _fresh_state(config, seed, horizon, batch)
@@ -356,7 +333,7 @@ def _loo_scan(config, state, centers, scores, phases, slots, push):
 
     def body(st, inp):
         c, r, ph, s, p = inp
-        lo, hi = interval(config, st, c, ph)
+        lo, hi = _interval(config, st, c, ph)
         window = jax.vmap(insert)(st.window, r, s, p)
         return st._replace(window=window), (lo, hi)
 

@@ -6,8 +6,8 @@ forecast of ``y[t], ..., y[t + H - 1]`` issued just before ``t`` and its EnbPI i
 
 * ``t < max_lag``: no forecast (phase 0, NaN);
 * fitting part (targets before ``n_fit``): the LOO prediction and the LOO interval (phase 1),
-  see :func:`conformal.online.loo_intervals`; rows no model left out are centred on the ensemble
-  prediction instead;
+  see :class:`conformal.EnbPI`'s ``loo_intervals``; rows no model left out are centred on the
+  ensemble prediction instead;
 * the rest: the online intervals (phase 2), the window updated every ``s`` steps.
 
 Series are processed ``chunk`` at a time (the lag features of one series at 30 minutes for a
@@ -23,9 +23,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
-from conformal import enbpi, online
 from conformal.bootstrap import block_counts
+from conformal.config import EnbPIConfig
+from conformal.enbpi import make_enbpi
 from conformal.features import FeatureSpec, lag_features
 from conformal.regressors import Regressor, ridge
 
@@ -51,7 +53,7 @@ class SeriesModel:
     """
 
     features: FeatureSpec = field(default_factory=FeatureSpec)
-    enbpi: enbpi.EnbPIConfig = field(default_factory=enbpi.EnbPIConfig)
+    enbpi: EnbPIConfig = field(default_factory=EnbPIConfig)
     regressor: Regressor = field(default_factory=ridge)
     clip: tuple[float | None, float | None] = (None, None)
     normalize: bool = True
@@ -98,38 +100,41 @@ class _FitKey(NamedTuple):
     block_length: int
     score: str
 
+    def enbpi(self):
+        # The fit reads only these three fields of the configuration; the rest stay at their
+        # defaults so that the key, not the windows, decides what is compiled.
+        config = EnbPIConfig(
+            n_models=self.n_models, block_length=self.block_length, score=self.score
+        )
+        return make_enbpi(config, self.regressor)
+
 
 @partial(jax.jit, static_argnums=(0, 4))
 def _fit_chunk(fk: _FitKey, keys, y, sow, n_rows_fit):
+    ensemble = fk.enbpi()
+
     def one(key, ys):
         X, Y = lag_features(fk.features, ys, sow)
         k_boot, k_fit = jax.random.split(key)
         per_block = block_counts(
             k_boot, n_rows_fit, n_models=fk.n_models, block_length=fk.block_length
         )
-        fitted = enbpi.fit_blocks(
-            fk.regressor,
-            k_fit,
-            X[:n_rows_fit],
-            Y[:n_rows_fit],
-            per_block,
-            fk.block_length,
-            score=fk.score,
-        )
-        centers = enbpi.predict(fk.regressor, fitted, X)
+        fitted = ensemble.fit_blocks(k_fit, X[:n_rows_fit], Y[:n_rows_fit], per_block)
+        centers = ensemble.predict(fitted, X)
         return fitted, centers, Y[:, 0]
 
     return jax.vmap(one)(keys, y)
 
 
-@partial(jax.jit, static_argnums=(0,))
-def _online_chunk(cfg: enbpi.EnbPIConfig, state, centers, ys, slots):
-    run = partial(online.run_online, cfg)
+@partial(jax.jit, static_argnums=(0, 1))
+def _online_chunk(cfg: EnbPIConfig, regressor: Regressor, state, centers, ys, slots):
+    run = make_enbpi(cfg, regressor).run
     return jax.vmap(run, in_axes=(0, 0, 0, None))(state, centers, ys, slots)
 
 
 def _check_lengths(model: SeriesModel, n: int, n_fit: int) -> int:
     spec, cfg = model.features, model.enbpi
+    window_length = make_enbpi(cfg, model.regressor).window_length
     rows = n_fit - spec.max_lag - spec.horizon + 1
     need = max(cfg.block_length, 2)
     if rows < need:
@@ -138,9 +143,9 @@ def _check_lengths(model: SeriesModel, n: int, n_fit: int) -> int:
             f"{spec.max_lag} lags and horizon {spec.horizon}; need at least {need}"
         )
     per_slot = rows // cfg.n_slots
-    if online.window_length(cfg, rows) < cfg.min_window or per_slot < cfg.min_window:
+    if window_length(rows) < cfg.min_window or per_slot < cfg.min_window:
         raise ValueError(
-            f"a residual window of {online.window_length(cfg, rows)} scores "
+            f"a residual window of {window_length(rows)} scores "
             f"({per_slot} training rows per slot) cannot give a finite {1 - cfg.alpha:.3g} "
             f"interval: alpha={cfg.alpha} needs at least {cfg.min_window} scores per window"
         )
@@ -185,6 +190,7 @@ def enbpi_series(
     """
     model = SeriesModel() if model is None else model
     spec, cfg = model.features, model.enbpi
+    ensemble = make_enbpi(cfg, model.regressor)
     y = np.asarray(y)
     batch, n = y.shape[:-1], y.shape[-1]
     flat = y.reshape(-1, n)
@@ -202,7 +208,7 @@ def enbpi_series(
     rows = n - spec.max_lag - spec.horizon + 1
     t_rows = spec.max_lag + np.arange(rows)
     phase_rows = sow[t_rows] % spec.steps_per_day
-    length = online.window_length(cfg, rows_fit)
+    length = ensemble.window_length(rows_fit)
 
     keys = _series_keys(key, flat.shape[0])
     fit_key = _FitKey(spec, model.regressor, cfg.n_models, cfg.block_length, cfg.score)
@@ -212,8 +218,6 @@ def enbpi_series(
     chunk = max(1, int(chunk))
     starts = range(0, flat.shape[0], chunk)
     if progress:
-        from tqdm.auto import tqdm
-
         starts = tqdm(starts, desc="EnbPI", unit="chunk")
     # Chunks hold a power of two of series (a short one padded with copies of its last
     # series), so runs over different numbers of series share compiled shapes.
@@ -228,12 +232,13 @@ def enbpi_series(
         fitted = jax.tree.map(np.asarray, fitted)
         centers = np.asarray(centers)
         loo_c = np.where(np.isnan(fitted.loo), centers[:, :rows_fit], fitted.loo)
-        lo_fit, hi_fit = online.loo_intervals(
-            cfg, fitted, phase_rows[:rows_fit], centers=loo_c, length=length
+        lo_fit, hi_fit = ensemble.loo_intervals(
+            fitted, phase_rows[:rows_fit], centers=loo_c, length=length
         )
-        state = online.init_online(cfg, fitted, phase_rows[:rows_fit], length=length)
+        state = ensemble.init(fitted, phase_rows[:rows_fit], length=length)
         _, (lo_on, hi_on) = _online_chunk(
             cfg,
+            model.regressor,
             jax.tree.map(jnp.asarray, state),
             jnp.asarray(centers[:, rows_fit:]),
             jnp.asarray(np.asarray(first)[:, rows_fit:]),

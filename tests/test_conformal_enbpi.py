@@ -16,14 +16,9 @@ from conformal import (
     block_bootstrap,
     coverage,
     enbpi_series,
-    fit,
-    init_online,
     lag_features,
-    loo_intervals,
-    online_step,
-    predict,
+    make_enbpi,
     ridge,
-    run_online,
 )
 
 
@@ -92,14 +87,12 @@ def test_online_matches_reference(horizon, n_slots, update_every):
     X, Y = lag_features(spec, jnp.asarray(y), jnp.asarray(sow))
     n_train = 400
     counts = block_bootstrap(jax.random.key(0), n_train, n_models=6, block_length=4)
-    reg = ridge(0.5)
-    fitted = fit(reg, jax.random.key(1), X[:n_train], Y[:n_train], counts)
+    enbpi = make_enbpi(cfg, ridge(0.5))
+    fitted = enbpi.fit(jax.random.key(1), X[:n_train], Y[:n_train], counts)
     phases = (spec.max_lag + np.arange(X.shape[0])) % spd
-    state = jax.tree.map(jnp.asarray, init_online(cfg, fitted, phases[:n_train]))
-    centers = predict(reg, fitted, X[n_train:])
-    _, (lo, hi) = jax.jit(lambda s, c, yy, p: run_online(cfg, s, c, yy, p))(
-        state, centers, Y[n_train:, 0], jnp.asarray(phases[n_train:])
-    )
+    state = jax.tree.map(jnp.asarray, enbpi.init(fitted, phases[:n_train]))
+    centers = enbpi.predict(fitted, X[n_train:])
+    _, (lo, hi) = jax.jit(enbpi.run)(state, centers, Y[n_train:, 0], jnp.asarray(phases[n_train:]))
     ref_lo, ref_hi = _reference_online(
         cfg,
         np.asarray(fitted.scores),
@@ -113,7 +106,7 @@ def test_online_matches_reference(horizon, n_slots, update_every):
     np.testing.assert_allclose(np.asarray(hi), ref_hi, rtol=0, atol=1e-12)
 
     # One jitted step at a time gives the same as the scan.
-    step = jax.jit(lambda s, x, yy, p: online_step(cfg, reg, fitted, s, x, yy, p))
+    step = jax.jit(lambda s, x, yy, p: enbpi.step(fitted, s, x, yy, p))
     for j in range(12):
         state, (c, l1, _) = step(state, X[n_train + j], Y[n_train + j, 0], phases[n_train + j])
         np.testing.assert_allclose(np.asarray(l1), ref_lo[j], atol=1e-12)
@@ -130,9 +123,10 @@ def test_loo_intervals_match_reference():
     y = _ar_series(260, rng)
     X, Y = lag_features(spec, jnp.asarray(y), jnp.asarray(np.arange(260) % (7 * spd)))
     counts = block_bootstrap(jax.random.key(5), X.shape[0], n_models=5, block_length=3)
-    fitted = fit(ridge(1.0), jax.random.key(0), X, Y, counts)
+    enbpi = make_enbpi(cfg, ridge(1.0))
+    fitted = enbpi.fit(jax.random.key(0), X, Y, counts)
     phases = (spec.max_lag + np.arange(X.shape[0])) % spd
-    lo, hi = loo_intervals(cfg, fitted, phases)
+    lo, hi = enbpi.loo_intervals(fitted, phases)
     scores, loo = np.asarray(fitted.scores[:, 0]), np.asarray(fitted.loo[:, 0])
     slots = np.asarray(cfg.slot_of(phases))
     for i in range(X.shape[0]):
@@ -248,3 +242,33 @@ def test_optimised_beta_stays_finite_on_short_windows():
     test = res.phase == 2
     assert np.all(np.isfinite(res.lower[test])) and np.all(np.isfinite(res.upper[test]))
     assert abs(coverage(y, res.lower[:, 0], res.upper[:, 0], test) - 0.9) < 0.05
+
+
+def test_the_factory_checks_shapes_and_types_at_its_boundary():
+    """make_enbpi's functions assert shapes and dtypes (chex) before any computation: a
+    resample count of the wrong size, float counts, a batch of rows given to ``step`` and a
+    stream whose lengths differ are refused; a bad config or regressor is a TypeError."""
+    cfg = EnbPIConfig(n_models=4, block_length=5, window=20)
+    enbpi = make_enbpi(cfg, ridge(1.0))
+    rng = np.random.default_rng(0)
+    X, Y = jnp.asarray(rng.normal(size=(60, 3))), jnp.asarray(rng.normal(size=(60, 1)))
+    counts = block_bootstrap(jax.random.key(0), 60, n_models=4, block_length=5)
+    fitted = enbpi.fit(jax.random.key(1), X, Y, counts)
+    assert fitted.loo.shape == (60, 1) and fitted.weights.shape == (4,)
+    with pytest.raises(AssertionError):
+        enbpi.fit(jax.random.key(1), X, Y, counts[:3])  # B = 3, config says 4
+    with pytest.raises(AssertionError):
+        enbpi.fit(jax.random.key(1), X, Y, counts.astype(float))
+    with pytest.raises(AssertionError):
+        enbpi.fit_blocks(jax.random.key(1), X, Y[:50], counts[:, :12])  # X and Y rows differ
+    state = jax.tree.map(jnp.asarray, enbpi.init(fitted, np.zeros(60, int)))
+    with pytest.raises(AssertionError):
+        enbpi.step(fitted, state, X[:2], 0.0, 0)  # two rows: step takes one
+    with pytest.raises(AssertionError):
+        enbpi.run(state, enbpi.predict(fitted, X[:5]), Y[:4, 0], jnp.zeros(5, int))
+    with pytest.raises(AssertionError):
+        enbpi.init(fitted, np.zeros(59, int))
+    with pytest.raises(TypeError, match="EnbPIConfig"):
+        make_enbpi({"n_models": 4}, ridge(1.0))
+    with pytest.raises(TypeError, match="Regressor"):
+        make_enbpi(cfg, None)

@@ -16,15 +16,7 @@ from mapie.regression import TimeSeriesRegressor  # noqa: E402
 from mapie.subsample import BlockBootstrap  # noqa: E402
 from sklearn.linear_model import Ridge  # noqa: E402
 
-from conformal import (  # noqa: E402
-    EnbPIConfig,
-    counts_from_indices,
-    fit,
-    fit_blocks,
-    init_online,
-    online_step,
-    ridge,
-)
+from conformal import EnbPIConfig, counts_from_indices, make_enbpi, ridge  # noqa: E402
 
 TOL = 1e-9
 
@@ -69,21 +61,21 @@ def test_intervals_equal_mapie(data, score, optimize_beta, update_every):
         optimize_beta=optimize_beta,
         update_every=update_every,
     )
-    reg = ridge(1.0)
+    enbpi = make_enbpi(cfg, ridge(1.0))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ref.fit(Xtr, ytr)
     Xj, yj = jnp.asarray(Xtr), jnp.asarray(ytr)[:, None]
     if update_every == 1:
-        fitted = fit(reg, jax.random.key(0), Xj, yj, jnp.asarray(counts), score=score)
+        fitted = enbpi.fit(jax.random.key(0), Xj, yj, jnp.asarray(counts))
     else:  # the library's block path: MAPIE's blocks are ours ([k l, (k+1) l), tail left out)
         per_block = jnp.asarray(counts[:, : (n // 7) * 7 : 7])
-        fitted = fit_blocks(reg, jax.random.key(0), Xj, yj, per_block, 7, score=score)
+        fitted = enbpi.fit_blocks(jax.random.key(0), Xj, yj, per_block)
     np.testing.assert_allclose(
         np.asarray(fitted.scores[:, 0]), ref.conformity_scores_, atol=TOL, equal_nan=True
     )
-    state = jax.tree.map(jnp.asarray, init_online(cfg, fitted, np.zeros(n, int)))
-    step = jax.jit(lambda s, x, yy: online_step(cfg, reg, fitted, s, x, yy, 0))
+    state = jax.tree.map(jnp.asarray, enbpi.init(fitted, np.zeros(n, int)))
+    step = jax.jit(lambda s, x, yy: enbpi.step(fitted, s, x, yy, 0))
     worst = 0.0
     for t in range(Xte.shape[0]):
         with warnings.catch_warnings():

@@ -46,7 +46,7 @@ def test_mlp_fits_a_nonlinear_function():
 def test_block_statistics_fit_equals_row_weighted_fit():
     """Ridge from per-block sufficient statistics (block bootstrap) equals ridge on the same
     rows weighted by their block's count, also with large offsets in X and Y."""
-    from conformal import block_counts, expand_block_counts, fit, fit_blocks
+    from conformal import EnbPIConfig, block_counts, expand_block_counts, make_enbpi
 
     rng = np.random.default_rng(2)
     n, d, length = 203, 5, 10  # 3 trailing rows in no block
@@ -55,9 +55,9 @@ def test_block_statistics_fit_equals_row_weighted_fit():
     per_block = block_counts(jax.random.key(1), n, n_models=6, block_length=length)
     counts = expand_block_counts(per_block, n, length)
     assert int(counts[:, -3:].sum()) == 0
-    reg = ridge(0.5)
-    a = fit(reg, jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), counts)
-    b = fit_blocks(reg, jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), per_block, length)
+    enbpi = make_enbpi(EnbPIConfig(n_models=6, block_length=length), ridge(0.5))
+    a = enbpi.fit(jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), counts)
+    b = enbpi.fit_blocks(jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), per_block)
     np.testing.assert_allclose(np.asarray(b.loo), np.asarray(a.loo), atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(np.asarray(b.weights), np.asarray(a.weights), atol=1e-15)
     np.testing.assert_allclose(

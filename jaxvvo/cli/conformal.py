@@ -28,10 +28,25 @@ import json
 import logging
 import math
 import sys
+from pathlib import Path
 
+import jax
 import numpy as np
 
+from conformal import by_slot, coverage, enbpi_series, mean_width
+from conformal.defaults import model_for
 from jaxvvo.cli import add_command
+from jaxvvo.cli.plots import plot_coverage_by_hour, plot_interval, two_day_window
+from jaxvvo.data import (
+    DEFAULT_GRID,
+    build_case_series,
+    is_lcl,
+    profile_kind,
+    read_csv,
+    read_lcl,
+    read_simbench,
+    total_load_intervals,
+)
 
 __all__ = ["register"]
 
@@ -54,8 +69,6 @@ def _clean(x):
 
 
 def _summary(y, lo, hi, mask, hours):
-    from conformal import by_slot, coverage, mean_width
-
     rep = by_slot(y, lo, hi, hours, 24, mask)
     return {
         "coverage": coverage(y, lo, hi, mask),
@@ -76,10 +89,6 @@ def _print_hours(summary: dict, label: str) -> None:
 
 def _load_series(args):
     """(Profiles with one column, kind, per-unit upper limit or None)."""
-    from jaxvvo.data import read_simbench
-    from jaxvvo.data.readers import is_lcl, read_csv, read_lcl
-    from jaxvvo.data.simbench import profile_kind
-
     if args.profile:
         prof = read_simbench(args.grid, names=[args.profile])
         kind = profile_kind(args.profile)
@@ -117,11 +126,6 @@ def _load_series(args):
 
 
 def _run_series(args) -> dict:
-    import jax
-
-    from conformal import enbpi_series
-    from conformal.defaults import model_for
-
     prof, kind, upper = _load_series(args)
     y = prof.values[:, 0]
     n = y.shape[0]
@@ -179,8 +183,6 @@ def _run_series(args) -> dict:
             coverage_by_hour_daylight=d["coverage_by_hour"],
         )
     if args.plot:
-        from jaxvvo.cli.plots import plot_interval, two_day_window
-
         sl = two_day_window(prof.time, test, days=args.plot_days, start=args.plot_start)
         plot_interval(
             args.plot,
@@ -218,10 +220,6 @@ def _run_series(args) -> dict:
 
 
 def _run_case(args) -> dict:
-    import jax
-
-    from jaxvvo.data import build_case_series, read_simbench, total_load_intervals
-
     profiles = read_simbench(args.grid)
     cache = False if args.no_cache else args.cache_dir
     with jax.enable_x64(True):
@@ -259,15 +257,6 @@ def _run_case(args) -> dict:
         )
     _print_hours(total, "total load")
     if args.figures:
-        from pathlib import Path
-
-        from conformal import by_slot
-        from jaxvvo.cli.plots import (
-            plot_coverage_by_hour,
-            plot_interval,
-            two_day_window,
-        )
-
         folder = Path(args.figures)
         g = 0
         pv_t = cs.pv_kw[:, g]
@@ -328,8 +317,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    from jaxvvo.data.simbench import DEFAULT_GRID
-
     p = add_command(
         sub,
         "conformal",
