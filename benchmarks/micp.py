@@ -42,7 +42,7 @@ def main() -> None:
     net = from_opendss(engine)
     lin = linearize(net)
     series = half_hour_series(engine)
-    steps = list(series.splits["test"])[:: args.stride][: args.steps]
+    steps = list(range(*series.split.test))[:: args.stride][: args.steps]
     s0 = engine.default_scenario()
     t0 = time.perf_counter()
     for _ in range(20):

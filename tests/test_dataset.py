@@ -86,7 +86,7 @@ def test_pretraining_transitions_by_hand(built):
     engine, data, frame = built
     env = make_env(engine, physics=None)
     batch, info = history_transitions(env, engine, data, frame, split="history")
-    a, b = data.splits["history"]
+    a, b = data.split.history
     rows = np.arange(a + 1, b - 1)
     assert batch.obs.shape == (len(rows), env.obs_dim) and not np.any(batch.done)
     taps = frame["tap.reg1"].to_numpy()

@@ -1,5 +1,7 @@
 """The observation: layout, shapes, normalisation and values against the series by hand."""
 
+import types
+
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
@@ -134,13 +136,22 @@ def test_offline_observes_actual_values(engine, data):
     assert np.all(np.abs(obs) <= 2.0)  # normalised: |injection| within two bus ratings
 
 
+def _contract(data, **replaced):
+    """The series' contract arrays (and time and split) as a plain object, some replaced."""
+    names = [
+        f"{k}{s}" for k in ("load_kw", "load_kvar", "pv_kw") for s in ("", "_hat", "_lo", "_hi")
+    ]
+    fields = {name: getattr(data, name) for name in ("time", "split", *names)}
+    return types.SimpleNamespace(**(fields | replaced))
+
+
 def test_bad_series_are_named(engine, data):
     env = make_env(engine, physics=None, robust=True)
     with pytest.raises(ValueError, match="no field 'load_kw_lo'"):
-        make_params(env, engine, data._replace(load_kw_lo=None), split="train")
+        make_params(env, engine, _contract(data, load_kw_lo=None), split="train")
     with pytest.raises(ValueError, match="no full day"):
         make_params(env, engine, data, split=(100, 130))
     with pytest.raises(ValueError, match="no split 'valid'"):
         make_params(env, engine, data, split="valid")
     with pytest.raises(ValueError, match="'load_kw' has"):
-        make_params(env, engine, data._replace(load_kw=data.load_kw[:, :3]), split="train")
+        make_params(env, engine, _contract(data, load_kw=data.load_kw[:, :3]), split="train")

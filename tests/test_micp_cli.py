@@ -18,9 +18,9 @@ def test_synthetic_series_is_the_data_package_one():
     np.testing.assert_array_equal(s.load_kw, ref.load_kw)
     np.testing.assert_array_equal(s.pv_kw_hat, ref.pv_kw_hat)
     assert s.load_kw.shape == (480, len(engine.loads)) and s.pv_kw.shape == (480, 3)
-    assert s.splits["train"] == range(96, 364) and s.splits["test"] == range(364, 480)
-    np.testing.assert_allclose(np.diff(s.time), 0.5)
-    assert np.all(s.pv_kw[(s.time % 24 <= 6) | (s.time % 24 >= 18)] < 1e-9)  # night
+    assert s.split.train == (96, 364) and s.split.test == (364, 480)
+    np.testing.assert_allclose(np.diff(s.hours), 0.5)
+    assert np.all(s.pv_kw[(s.hours % 24 <= 6) | (s.hours % 24 >= 18)] < 1e-9)  # night
     with pytest.raises(ValueError, match="unknown"):
         half_hour_series(engine, source="london")
 
@@ -30,8 +30,8 @@ def test_profile_series_is_the_case_series(ieee13_series):
     s = half_hour_series(engine)
     np.testing.assert_array_equal(s.load_kw, np.asarray(ieee13_series.load_kw))
     np.testing.assert_array_equal(s.pv_kw_hat, np.asarray(ieee13_series.pv_kw_hat))
-    assert s.splits["test"] == range(*ieee13_series.split.test)
-    assert s.time[1] - s.time[0] == pytest.approx(0.5) and "EnbPI" in s.source
+    assert s.split == ieee13_series.split
+    assert s.hours[1] - s.hours[0] == pytest.approx(0.5) and "EnbPI" in s.source
 
 
 def test_cli_json_on_the_test_split(capsys, tmp_path):

@@ -46,7 +46,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ValueError(f"--time-limit must be positive, not {args.time_limit}")
     engine = OpenDSSCase(args.case)
     series = half_hour_series(engine, source=args.series, days=args.days)
-    chosen = series.splits[args.split]
+    chosen = range(*getattr(series.split, args.split))
     if len(chosen) == 0:
         raise ValueError(f"split {args.split!r} of the series is empty")
     if args.stride < 1:

@@ -1,4 +1,5 @@
-"""Load and PV profiles and the scenario builder (issue 6)."""
+"""Load and PV profiles, their EnbPI forecasts and intervals, and the case series built from
+them (:class:`CaseSeries`, :func:`build_case_series`; :func:`synthetic_series` for tests)."""
 
 from jaxvvo.data.build import (
     DEFAULT_LOAD_SCALE,
@@ -13,10 +14,11 @@ from jaxvvo.data.build import (
     total_load_intervals,
 )
 from jaxvvo.data.case_series import CaseSeries, Split
-from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
+from jaxvvo.data.cleaning import clean_frame
+from jaxvvo.data.profiles import DataError, Profiles, resample_mean
 from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
 from jaxvvo.data.simbench import DEFAULT_GRID, profile_kind, read_simbench, simbench_grids
-from jaxvvo.data.synthetic import SyntheticSeries, synthetic_series
+from jaxvvo.data.synthetic import synthetic_series
 
 __all__ = [
     "DEFAULT_GRID",
@@ -27,7 +29,6 @@ __all__ = [
     "DataError",
     "Profiles",
     "Split",
-    "SyntheticSeries",
     "assign_profiles",
     "assign_pv",
     "build_case_series",

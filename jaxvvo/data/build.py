@@ -44,13 +44,13 @@ from conformal.defaults import load_model as default_load_model
 from conformal.defaults import pv_model as default_pv_model
 from jaxvvo.data.case_series import CaseSeries, Split
 from jaxvvo.data.profiles import DataError, Profiles
+from jaxvvo.data.simbench import read_simbench
+from jaxvvo.grid.opendss import OpenDSSCase
 
 __all__ = [
     "DEFAULT_LOAD_SCALE",
     "DEFAULT_MIX",
     "LOAD_NORMALIZATIONS",
-    "CaseSeries",
-    "Split",
     "assign_profiles",
     "assign_pv",
     "build_case_series",
@@ -380,13 +380,9 @@ def build_case_series(
         (the snapshot is the peak load); see the module docstring.
       kwargs: passed to :func:`build_series`.
     """
-    from jaxvvo.grid.opendss import OpenDSSCase
-
     _check_normalization(load_normalization)
     engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)
     if profiles is None:
-        from jaxvvo.data.simbench import read_simbench
-
         profiles = read_simbench()
     name = engine.case.name.lower()
     if load_scale is not None:

@@ -1,5 +1,9 @@
-"""The contract between the data and the environment: a case's series with forecasts and
-EnbPI bounds (:class:`CaseSeries`, built by :func:`jaxvvo.data.build_case_series`)."""
+"""The contract between the data and its users (the environment, the historical dataset, the
+MICP baseline): a case's series with forecasts and bounds, :class:`CaseSeries`, and its
+:class:`Split` into history, training and test.
+
+Built from profiles with EnbPI intervals by :func:`jaxvvo.data.build_case_series`, or synthetic
+by :func:`jaxvvo.data.synthetic_series`."""
 
 from __future__ import annotations
 
@@ -81,6 +85,12 @@ class CaseSeries:
         """[T] ``datetime64[ns]`` UTC."""
         step = np.timedelta64(self.step_minutes, "m")
         return (np.datetime64(self.time0) + step * np.arange(self.n_steps)).astype("datetime64[ns]")
+
+    @property
+    def hours(self) -> np.ndarray:
+        """[T] float hours since the first step."""
+        time = self.time
+        return np.asarray((time - time[0]) / np.timedelta64(1, "h"), dtype=float)
 
     @property
     def step_of_week(self) -> np.ndarray:

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxvvo.data.profiles import DataError, Profiles, clean_frame, resample_mean
+from jaxvvo.data.cleaning import clean_frame
+from jaxvvo.data.profiles import DataError, Profiles, resample_mean
 
 __all__ = ["is_lcl", "read_csv", "read_lcl", "read_table"]
 

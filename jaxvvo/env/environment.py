@@ -224,23 +224,18 @@ def make_env(
 def split_rows(data, split) -> tuple[int, int]:
     """The half-open row range of ``split`` in a case series.
 
-    ``split`` is a name (``"history"``, ``"train"``, ``"test"``, ``"all"``) looked up on the
-    series (its ``split`` named tuple, as :class:`jaxvvo.data.CaseSeries` has, or a ``splits``
-    dict), or a ``(start, stop)`` pair, ``range`` or ``slice``.
+    ``split`` is a name looked up on the series' :class:`~jaxvvo.data.Split` (``"history"``,
+    ``"train"``, ``"test"``), ``"all"`` (every row), or a ``(start, stop)`` pair, ``range`` or
+    ``slice``.
     """
     total = len(np.asarray(data.time))
     if isinstance(split, str):
         if split == "all":
             return 0, total
-        value = None
-        ranges = getattr(data, "splits", None)
-        if isinstance(ranges, dict):
-            value = ranges.get(split)
-        elif hasattr(getattr(data, "split", None), split):
-            value = getattr(data.split, split)
-        if value is None:
-            raise ValueError(f"the series has no split {split!r}")
-        split = value
+        parts = data.split
+        if split not in parts._fields:
+            raise ValueError(f"the series has no split {split!r} (it has {list(parts._fields)})")
+        split = getattr(parts, split)
     if isinstance(split, slice):
         split = range(*split.indices(total))
     if isinstance(split, range):

@@ -21,7 +21,7 @@ from jaxvvo.micp.linearize import (
 from jaxvvo.micp.model import MICPConfig, Program, StepInput, build_program
 from jaxvvo.micp.network import BranchNetwork, from_opendss
 from jaxvvo.micp.rrf import RRFResult, evaluate_fixed, relax_round_fix
-from jaxvvo.micp.series import HalfHourSeries, half_hour_series
+from jaxvvo.micp.series import half_hour_series
 from jaxvvo.micp.solvers import Solution, cone_gap, solve_conic, solve_scip
 from jaxvvo.micp.step import Decision, SolverOptions, StepResult, solve_step
 
@@ -31,7 +31,6 @@ __all__ = [
     "BranchNetwork",
     "Decision",
     "Exact",
-    "HalfHourSeries",
     "Judgement",
     "Linearization",
     "MICPConfig",

@@ -1,6 +1,6 @@
 """The MICP baseline over a series of half-hours: decide on forecasts, judge on actuals.
 
-:func:`run_baseline` walks the chosen steps of a :class:`~jaxvvo.micp.series.HalfHourSeries`:
+:func:`run_baseline` walks the chosen steps of a :class:`~jaxvvo.data.CaseSeries`:
 each step's MICP is built from the forecast loads and PV (``plan="forecast"``, the default:
 the online setting) or from the actual ones (``plan="actual"``: an oracle with perfect
 forecasts, the MICP alone), linearised at balanced angles or calibrated at the previous step's
@@ -127,7 +127,7 @@ def run_baseline(
                     f"case {case.name!r} step {t}: the exact power flow ({config.judge}) did "
                     f"not converge at the MICP's decision with the {what} injections"
                 )
-        records.append(StepRecord(int(t), float(series.time[t]), res, verdict, planned))
+        records.append(StepRecord(int(t), float(series.hours[t]), res, verdict, planned))
         prev = res.decision
     return records
 
