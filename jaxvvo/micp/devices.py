@@ -1,30 +1,73 @@
-"""Loads, PV units and capacitors on a walked branch tree, and the finished branch model.
+"""Loads, PV units and capacitors of a compiled case, placed on the nodes of a walked tree.
 
-:func:`assemble` is the second half of :func:`jaxvvo.micp.network.from_opendss`: it turns the
-walk's nodes and elements into branch-phase arrays (checking that every node is fed exactly
-once: the network must be radial), maps every load, PV unit and capacitor of the compiled case
-onto model nodes, and marks which model nodes are monitored.
+Each function reads one device kind from OpenDSS and returns its entries on model nodes (the
+nodes of a :class:`~jaxvvo.micp.walk.Tree`), for :func:`jaxvvo.micp.network.from_opendss`:
 
-* Loads: wye loads split equally over their phase nodes; delta loads across a node pair (or the
-  three pairs of a three-phase delta) with a role per node, so that
+* :func:`load_entries`: wye loads split equally over their phase nodes; delta loads across a
+  node pair (or the three pairs of a three-phase delta) with a role per node, so that
   :func:`jaxvvo.micp.linearize.linearize` can split their power with the phasor ratio
   ``V_x / (V_x - V_y)``. Models 1, 2 and 5 become constant PQ, Z and I shares (with the load's
-  voltage rating folded in); other models count as constant PQ (noted). Loads on split-phase
-  secondaries sit whole on the secondary's equivalent (or lumped primary) node.
-* PV units: equal shares on their phase nodes.
-* Capacitors: per-phase ``Q_c = kvar / phases (kVbase / kV_ph)^2``; the case's switched units get
-  their unit index, the others keep their compiled state.
+  voltage rating folded in); other models count as constant PQ (and are named). Loads on
+  split-phase secondaries sit whole on the secondary's equivalent (or lumped primary) node.
+* :func:`pv_entries`: equal shares on their phase nodes.
+* :func:`capacitor_entries`: per-phase ``Q_c = kvar / phases (kVbase / kV_ph)^2``; the case's
+  switched units get their unit index, the others keep their compiled state.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
-from jaxvvo.micp.network import BranchNetwork, _bus
+from jaxvvo.micp.tree import Tree, bus_name
 
-__all__ = ["assemble"]
+__all__ = [
+    "CapacitorEntries",
+    "LoadEntries",
+    "PVEntries",
+    "capacitor_entries",
+    "load_entries",
+    "pv_entries",
+]
+
+#: (constant Z, constant I, constant PQ) share of each OpenDSS load model the DistFlow model
+#: represents; any other model counts as constant PQ.
+_ZIP_OF_MODEL = {1: (0.0, 0.0, 1.0), 2: (1.0, 0.0, 0.0), 5: (0.0, 1.0, 0.0)}
+_INT = np.int64
+
+
+class LoadEntries(NamedTuple):
+    """K load entries (see :class:`~jaxvvo.micp.network.BranchNetwork`, ``ld_*``):
+    ``elem`` [K] (load index), ``node`` [K], ``vnodes`` [K, 2], ``role`` [K], ``share`` [K],
+    ``zip`` [K, 3]; ``other_models``: load models treated as constant PQ."""
+
+    elem: np.ndarray
+    node: np.ndarray
+    vnodes: np.ndarray
+    role: np.ndarray
+    share: np.ndarray
+    zip: np.ndarray
+    other_models: tuple[int, ...]
+
+
+class PVEntries(NamedTuple):
+    """PV entries: ``elem`` (PV unit), ``node``, ``share`` (pu per kW or kvar of the unit)."""
+
+    elem: np.ndarray
+    node: np.ndarray
+    share: np.ndarray
+
+
+class CapacitorEntries(NamedTuple):
+    """Capacitor entries: ``unit`` (case unit, -1 fixed), ``node``, ``q`` (pu injected at
+    ``v = 1``), ``on`` (compiled state)."""
+
+    unit: np.ndarray
+    node: np.ndarray
+    q: np.ndarray
+    on: np.ndarray
 
 
 def _terminal_nodes(dss, all_nodes: bool = False) -> list[int]:
@@ -34,190 +77,110 @@ def _terminal_nodes(dss, all_nodes: bool = False) -> list[int]:
     return nodes if all_nodes else nodes[: dss.CktElement.NumPhases()]
 
 
-def _node_of(bld, secondary, bus: str, p: int, what: str, where: str) -> int:
-    if bus in secondary:
-        return secondary[bus]
-    key = f"{bus}.{p}"
-    if key not in bld.index:
-        raise ValueError(
-            f"{where}: {what} sits on node {key}, which the walk from the source did not reach"
-        )
-    return bld.index[key]
+def _load_zip(dss, model: int, rated_line_line: bool, kv_base: float) -> tuple[float, ...]:
+    """The active load's ZIP shares with its voltage rating folded into Z and I."""
+    kv = dss.Loads.kV()
+    rated = kv / math.sqrt(3) if rated_line_line else kv  # its line-to-neutral equivalent
+    kz = (kv_base / rated) ** 2
+    zpq = _ZIP_OF_MODEL.get(model, (0.0, 0.0, 1.0))
+    return (zpq[0] * kz, zpq[1] * math.sqrt(kz), zpq[2])
 
 
-def assemble(engine, bld, s_base, kv_base, secondary, notes, where) -> BranchNetwork:
-    """The :class:`BranchNetwork` of a walked tree: branch phases (radiality checked), load,
-    PV and capacitor entries, monitoring and the OpenDSS node map.
+def _load_placement(tree: Tree, bus, nodes, delta: bool, what: str):
+    """``(node, other node, role, share)`` of each entry of one load."""
+    if bus in tree.secondary:
+        return [(tree.secondary[bus], tree.secondary[bus], 0, 1.0)]
+    if not delta:
+        entries = []
+        for p in nodes:
+            node = tree.node_at(bus, p, what)
+            entries.append((node, node, 0, 1.0 / len(nodes)))
+        return entries
+    pairs = (
+        list(zip(nodes, nodes[1:] + nodes[:1], strict=True))
+        if len(nodes) == 3
+        else [(nodes[0], nodes[1])]
+    )
+    entries = []
+    for x, y in pairs:
+        nx = tree.node_at(bus, x, what)
+        ny = tree.node_at(bus, y, what)
+        entries += [(nx, ny, 1, 1.0 / len(pairs)), (ny, nx, 2, 1.0 / len(pairs))]
+    return entries
 
-    Args:
-      engine: the compiled case.
-      bld: the walk's node and element collector (:func:`from_opendss`).
-      s_base: per-phase power base (kVA); kv_base: bus -> line-to-neutral base (kV).
-      secondary: split-phase secondary bus -> the model node standing for it.
-      notes: remarks collected so far (extended here).
-      where: the case's name for messages.
-    """
-    case, dss = engine.case, engine.dss
-    n = len(bld.names)
-    bp_elem, bp_from, bp_to, bp_r2, bp_grp = ([] for _ in range(5))
-    fed_by: dict[int, str] = {}
-    for e, el in enumerate(bld.elems):
-        for s, t in zip(el["src"], el["dst"], strict=True):
-            if t in fed_by:
-                raise ValueError(
-                    f"{where}: node {bld.names[t]} is fed by both {fed_by[t]} and "
-                    f"{el['name']}: the network is meshed; DistFlow needs it radial"
-                )
-            fed_by[t] = el["name"]
-            bp_elem.append(e)
-            bp_from.append(s)
-            bp_to.append(t)
-            bp_r2.append(el["ratio2"])
-            bp_grp.append(el["group"])
-    root = np.array([nm.startswith("emf.") for nm in bld.names])
-    orphans = [bld.names[i] for i in range(n) if not root[i] and i not in fed_by]
-    if orphans:
-        raise ValueError(f"{where}: nodes {orphans[:5]} are not fed from the source")
 
-    # ---- loads
-    zip_of = {1: (0.0, 0.0, 1.0), 2: (1.0, 0.0, 0.0), 5: (0.0, 1.0, 0.0)}
+def load_entries(engine, tree: Tree) -> LoadEntries:
+    """The entries of every load of ``engine.loads`` (in that order)."""
+    dss = engine.dss
     other_models: set[int] = set()
-    ld = {k: [] for k in ("elem", "node", "vn", "role", "share", "zip")}
+    rows = []  # (load, node, other node, role, share, zip)
     for li, lname in enumerate(engine.loads):
         dss.Loads.Name(lname)
-        bus = _bus(dss.CktElement.BusNames()[0])
+        bus = bus_name(dss.CktElement.BusNames()[0])
         is_delta = dss.Loads.IsDelta()
         nodes = _terminal_nodes(dss, all_nodes=is_delta)
         model = dss.Loads.Model()
-        if model not in zip_of:
+        if model not in _ZIP_OF_MODEL:
             other_models.add(model)
-        zpq = zip_of.get(model, (0.0, 0.0, 1.0))
-        delta = is_delta and len(nodes) >= 2 and bus not in secondary
-        kv, vb = dss.Loads.kV(), kv_base[bus]
-        if delta or dss.CktElement.NumPhases() > 1:
-            rated = kv / math.sqrt(3)  # line-line rating: its line-to-neutral equivalent
-        else:
-            rated = kv
-        kz = (vb / rated) ** 2
-        zip_ = (zpq[0] * kz, zpq[1] * math.sqrt(kz), zpq[2])
-        what = f"Load.{lname}"
-        if bus in secondary:
-            entries = [(secondary[bus], secondary[bus], 0, 1.0)]
-        elif delta:
-            pairs = (
-                list(zip(nodes, nodes[1:] + nodes[:1], strict=True))
-                if len(nodes) == 3
-                else [(nodes[0], nodes[1])]
-            )
-            entries = []
-            for x, y in pairs:
-                nx = _node_of(bld, secondary, bus, x, what, where)
-                ny = _node_of(bld, secondary, bus, y, what, where)
-                entries += [(nx, ny, 1, 1.0 / len(pairs)), (ny, nx, 2, 1.0 / len(pairs))]
-        else:
-            entries = []
-            for p in nodes:
-                na = _node_of(bld, secondary, bus, p, what, where)
-                entries.append((na, na, 0, 1.0 / len(nodes)))
-        for na, nb, role, share in entries:
-            ld["elem"].append(li)
-            ld["node"].append(na)
-            ld["vn"].append((na, nb))
-            ld["role"].append(role)
-            ld["share"].append(share)
-            ld["zip"].append(zip_)
-    if other_models:
-        notes.append(f"load models {sorted(other_models)} treated as constant PQ")
+        delta = is_delta and len(nodes) >= 2 and bus not in tree.secondary
+        line_line = delta or dss.CktElement.NumPhases() > 1
+        zip_ = _load_zip(dss, model, line_line, tree.kv_base[bus])
+        for node, other, role, share in _load_placement(tree, bus, nodes, delta, f"Load.{lname}"):
+            rows.append((li, node, other, role, share, zip_))
+    return LoadEntries(
+        elem=np.asarray([r[0] for r in rows], dtype=_INT),
+        node=np.asarray([r[1] for r in rows], dtype=_INT),
+        vnodes=np.asarray([(r[1], r[2]) for r in rows], dtype=_INT).reshape(-1, 2),
+        role=np.asarray([r[3] for r in rows], dtype=_INT),
+        share=np.asarray([r[4] for r in rows]),
+        zip=np.asarray([r[5] for r in rows]).reshape(-1, 3),
+        other_models=tuple(sorted(other_models)),
+    )
 
-    # ---- PV units
-    pv_elem, pv_node, pv_share = [], [], []
-    for gi, pv in enumerate(case.pvs):
+
+def pv_entries(engine, tree: Tree) -> PVEntries:
+    """The entries of every PV unit of the case (``case.pvs`` order)."""
+    dss = engine.dss
+    elem, node, share = [], [], []
+    for gi, pv in enumerate(engine.case.pvs):
         dss.Generators.Name(pv.name)
-        bus = _bus(dss.CktElement.BusNames()[0])
+        bus = bus_name(dss.CktElement.BusNames()[0])
         nodes = _terminal_nodes(dss)
         for p in nodes:
-            pv_elem.append(gi)
-            pv_node.append(_node_of(bld, secondary, bus, p, f"Generator.{pv.name}", where))
-            pv_share.append(1.0 / len(nodes) / s_base)
+            elem.append(gi)
+            node.append(tree.node_at(bus, p, f"Generator.{pv.name}"))
+            share.append(1.0 / len(nodes) / tree.s_base_kva)
+    return PVEntries(
+        elem=np.asarray(elem, dtype=_INT),
+        node=np.asarray(node, dtype=_INT),
+        share=np.asarray(share),
+    )
 
-    # ---- capacitors
-    unit_of = {c: u for u, unit in enumerate(case.capacitors) for c in unit.capacitors}
-    cap_unit, cap_node, cap_q, cap_on = [], [], [], []
+
+def capacitor_entries(engine, tree: Tree) -> CapacitorEntries:
+    """The entries of every capacitor of the circuit (OpenDSS order)."""
+    dss = engine.dss
+    unit_of = {c: u for u, unit in enumerate(engine.case.capacitors) for c in unit.capacitors}
+    unit, node, q, on = [], [], [], []
     i = dss.Capacitors.First()
     while i:
         cname = dss.Capacitors.Name().lower()
-        bus = _bus(dss.CktElement.BusNames()[0])
+        bus = bus_name(dss.CktElement.BusNames()[0])
         nodes = _terminal_nodes(dss)
         ph = dss.CktElement.NumPhases()
         kv_ph = dss.Capacitors.kV() / (math.sqrt(3) if ph > 1 else 1.0)
         state = float(np.mean(dss.Capacitors.States()))
         for p in nodes:
-            cap_unit.append(unit_of.get(cname, -1))
-            cap_node.append(_node_of(bld, secondary, bus, p, f"Capacitor.{cname}", where))
-            cap_q.append(dss.Capacitors.kvar() / ph * (kv_base[bus] / kv_ph) ** 2 / s_base)
-            cap_on.append(state)
+            unit.append(unit_of.get(cname, -1))
+            node.append(tree.node_at(bus, p, f"Capacitor.{cname}"))
+            q.append(
+                dss.Capacitors.kvar() / ph * (tree.kv_base[bus] / kv_ph) ** 2 / tree.s_base_kva
+            )
+            on.append(state)
         i = dss.Capacitors.Next()
-
-    # ---- monitoring and the OpenDSS node map
-    dss_index = {nm: k for k, nm in enumerate(engine.nodes)}
-    node_dss = tuple(tuple(dss_index[x] for x in bld.dss[i] if x in dss_index) for i in range(n))
-    monitored = np.array(
-        [not root[i] and any(engine.monitored[k] for k in node_dss[i]) for i in range(n)]
-    )
-    covered = {k for ks in node_dss for k in ks}
-    missing = sum(1 for k in range(len(engine.nodes)) if engine.monitored[k] and k not in covered)
-    if missing:
-        notes.append(f"{missing} monitored OpenDSS nodes have no model node (lumped)")
-    buses = list(dict.fromkeys(bld.bus))
-    bus_index = {b: k for k, b in enumerate(buses)}
-    src_kv = kv_base[bld.bus[bld.elems[0]["dst"][0]]]
-    dss.Vsources.First()
-    arr = np.asarray
-    ints = dict(dtype=np.int64)
-    return BranchNetwork(
-        name=case.name,
-        s_base_kva=s_base,
-        node_names=tuple(bld.names),
-        node_phase=arr(bld.phase, **ints),
-        root=root,
-        root_v=float(dss.Vsources.PU()),
-        monitored=monitored,
-        node_bus=arr([bus_index[b] for b in bld.bus], **ints),
-        bus_names=tuple(buses),
-        node_g=arr(bld.g),
-        node_b=arr(bld.b),
-        node_dss=node_dss,
-        node_kv=arr([kv_base.get(b, src_kv) for b in bld.bus]),
-        elem_names=tuple(el["name"] for el in bld.elems),
-        elem_loss=arr([el["loss"] for el in bld.elems], dtype=bool),
-        elem_z=tuple(el["z"] for el in bld.elems),
-        elem_cur=tuple(el["cur"] for el in bld.elems),
-        elem_vref_to=arr([el["vref_to"] for el in bld.elems], dtype=bool),
-        bp_elem=arr(bp_elem, **ints),
-        bp_from=arr(bp_from, **ints),
-        bp_to=arr(bp_to, **ints),
-        bp_ratio2=arr(bp_r2),
-        bp_group=arr(bp_grp, **ints),
-        shunt_nodes=tuple(nodes for nodes, _ in bld.shunts),
-        shunt_y=tuple(y for _, y in bld.shunts),
-        load_names=tuple(engine.loads),
-        ld_elem=arr(ld["elem"], **ints),
-        ld_node=arr(ld["node"], **ints),
-        ld_vnodes=arr(ld["vn"], **ints).reshape(-1, 2),
-        ld_role=arr(ld["role"], **ints),
-        ld_share=arr(ld["share"]),
-        ld_zip=arr(ld["zip"]).reshape(-1, 3),
-        pv_names=tuple(pv.name for pv in case.pvs),
-        pv_kva=arr([pv.kva_rated for pv in case.pvs]),
-        pv_elem=arr(pv_elem, **ints),
-        pv_node=arr(pv_node, **ints),
-        pv_share=arr(pv_share),
-        group_names=tuple(g.name for g in case.regulators),
-        tap_ratios=arr([case.taps.ratio(k) for k in range(case.taps.positions)]),
-        cap_names=tuple(u.name for u in case.capacitors),
-        cap_unit=arr(cap_unit, **ints),
-        cap_node=arr(cap_node, **ints),
-        cap_q=arr(cap_q),
-        cap_on=arr(cap_on),
-        notes=tuple(notes),
+    return CapacitorEntries(
+        unit=np.asarray(unit, dtype=_INT),
+        node=np.asarray(node, dtype=_INT),
+        q=np.asarray(q),
+        on=np.asarray(on),
     )

@@ -36,17 +36,23 @@ Elements, as read:
 * **Capacitors**: per phase ``q = Q_c v``, ``Q_c = kvar / phases * (kVbase / kV_ph)^2``.
 * **PV units** (the case's constant-PQ generators): P and Q split equally over their phases.
 
-Loads, PV units and capacitors are attached to the walked tree by :mod:`jaxvvo.micp.devices`;
-the LinDist3Flow coefficients (balanced or calibrated phase ratios) are computed from this raw
-data by :mod:`jaxvvo.micp.linearize`.
+:mod:`jaxvvo.micp.walk` walks the circuit into nodes and series elements,
+:mod:`jaxvvo.micp.devices` places loads, PV units and capacitors on its nodes, and
+:func:`from_opendss` checks that the tree is radial, maps model nodes to OpenDSS nodes (which are
+monitored) and returns the :class:`BranchNetwork`. The LinDist3Flow coefficients (balanced or
+calibrated phase ratios) are computed from this raw data by :mod:`jaxvvo.micp.linearize`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+
+from jaxvvo.micp.devices import capacitor_entries, load_entries, pv_entries
+from jaxvvo.micp.tree import Tree
+from jaxvvo.micp.walk import walk
 
 __all__ = ["BranchNetwork", "from_opendss"]
 
@@ -150,137 +156,76 @@ class BranchNetwork:
         }
 
 
-# ---------------------------------------------------------------------------------- helpers
-def _yprim(dss) -> np.ndarray:
-    y = np.asarray(dss.CktElement.YPrim(), dtype=float)
-    n = round(math.sqrt(len(y) // 2))
-    return (y[0::2] + 1j * y[1::2]).reshape(n, n)
+class _BranchPhases(NamedTuple):
+    """[F] branch phases of the tree, element by element (see :class:`BranchNetwork`)."""
+
+    elem: np.ndarray
+    src: np.ndarray
+    dst: np.ndarray
+    ratio2: np.ndarray
+    group: np.ndarray
 
 
-def _prop(dss, element: str, name: str) -> float:
-    dss.Text.Command(f"? {element}.{name}")
-    return float(dss.Text.Result())
+class _NodeMap(NamedTuple):
+    """[N] root and monitored flags of the model nodes and the OpenDSS nodes of each;
+    ``unmapped``: monitored OpenDSS nodes no model node stands for (lumped)."""
+
+    root: np.ndarray
+    monitored: np.ndarray
+    dss: tuple[tuple[int, ...], ...]
+    unmapped: int
 
 
-def _bus(name: str) -> str:
-    return name.split(".")[0].lower()
+def _branch_phases(tree: Tree) -> _BranchPhases:
+    """The tree's branch phases; every node but the roots must be fed by exactly one.
+
+    Raises:
+      ValueError: a node fed twice (a meshed network) or not at all.
+    """
+    elem, src, dst, ratio2, group = [], [], [], [], []
+    fed_by: dict[int, str] = {}
+    for e, el in enumerate(tree.elements):
+        for s, t in zip(el.src, el.dst, strict=True):
+            if t in fed_by:
+                raise ValueError(
+                    f"{tree.where}: node {tree.names[t]} is fed by both {fed_by[t]} and "
+                    f"{el.name}: the network is meshed; DistFlow needs it radial"
+                )
+            fed_by[t] = el.name
+            elem.append(e)
+            src.append(s)
+            dst.append(t)
+            ratio2.append(el.ratio2)
+            group.append(el.group)
+    roots = {i for i, name in enumerate(tree.names) if name.startswith("emf.")}
+    orphans = [name for i, name in enumerate(tree.names) if i not in roots and i not in fed_by]
+    if orphans:
+        raise ValueError(f"{tree.where}: nodes {orphans[:5]} are not fed from the source")
+    ints = dict(dtype=np.int64)
+    return _BranchPhases(
+        elem=np.asarray(elem, **ints),
+        src=np.asarray(src, **ints),
+        dst=np.asarray(dst, **ints),
+        ratio2=np.asarray(ratio2),
+        group=np.asarray(group, **ints),
+    )
 
 
-class _Builder:
-    """Nodes and elements collected while walking the tree."""
-
-    def __init__(self, z_ideal: float):
-        self.z_ideal = z_ideal
-        self.index: dict[str, int] = {}
-        self.names: list[str] = []
-        self.phase: list[int] = []
-        self.bus: list[str] = []
-        self.g: list[float] = []
-        self.b: list[float] = []
-        self.dss: list[tuple[str, ...]] = []
-        self.elems: list[dict] = []
-        self.shunts: list[tuple[tuple[int, ...], np.ndarray]] = []
-
-    def node(self, name: str, bus: str, phase: int, dss_nodes: tuple[str, ...] | None = None):
-        if name not in self.index:
-            self.index[name] = len(self.names)
-            self.names.append(name)
-            self.phase.append(phase)
-            self.bus.append(bus)
-            self.g.append(0.0)
-            self.b.append(0.0)
-            self.dss.append((name,) if dss_nodes is None else dss_nodes)
-        return self.index[name]
-
-    def element(
-        self,
-        name,
-        src,
-        dst,
-        z,
-        cur,
-        *,
-        ratio2=1.0,
-        group=-1,
-        loss=True,
-        delta_up=False,
-        vref_to=False,
-    ):
-        """``cur``: (1-based terminal, conductor indices in ``dst`` order) whose OpenDSS
-        currents give the element's phase currents."""
-        z = np.atleast_2d(np.asarray(z, dtype=complex))
-        if np.abs(z).max() < self.z_ideal:
-            z = np.zeros_like(z)
-        self.elems.append(
-            dict(
-                name=name,
-                src=list(src),
-                dst=list(dst),
-                z=z,
-                ratio2=float(ratio2),
-                group=group,
-                loss=loss,
-                delta_up=delta_up,
-                cur=cur,
-                vref_to=vref_to,
-            )
-        )
-
-    def shunt(self, nodes, y: np.ndarray) -> None:
-        """A phase-frame shunt admittance matrix (pu) at ``nodes``."""
-        if np.abs(y).max() > 0:
-            self.shunts.append((tuple(nodes), np.asarray(y, dtype=complex)))
+def _node_map(engine, tree: Tree) -> _NodeMap:
+    """Which OpenDSS nodes each model node stands for, and which model nodes are monitored
+    (a non-root node standing for a monitored OpenDSS node)."""
+    n = len(tree.names)
+    root = np.array([name.startswith("emf.") for name in tree.names])
+    dss_index = {name: k for k, name in enumerate(engine.nodes)}
+    node_dss = tuple(tuple(dss_index[x] for x in tree.dss[i] if x in dss_index) for i in range(n))
+    monitored = np.array(
+        [not root[i] and any(engine.monitored[k] for k in node_dss[i]) for i in range(n)]
+    )
+    covered = {k for ks in node_dss for k in ks}
+    unmapped = sum(1 for k in range(len(engine.nodes)) if engine.monitored[k] and k not in covered)
+    return _NodeMap(root=root, monitored=monitored, dss=node_dss, unmapped=unmapped)
 
 
-def _series_elements(dss):
-    """Closed series elements: (name, buses per terminal, phase nodes per terminal)."""
-    out = []
-    for cls, prefix in (
-        (dss.Lines, "Line"),
-        (dss.Transformers, "Transformer"),
-        (dss.Reactors, "Reactor"),
-    ):
-        i = cls.First()
-        while i:
-            name = f"{prefix}.{cls.Name().lower()}"
-            buses = [_bus(b) for b in dss.CktElement.BusNames()]
-            nc = dss.CktElement.NumConductors()
-            order = dss.CktElement.NodeOrder()
-            terms = [list(order[t * nc : (t + 1) * nc]) for t in range(len(buses))]
-            closed = all(not dss.CktElement.IsOpen(t + 1, 0) for t in range(len(buses)))
-            series = len(buses) >= 2 and any(
-                buses[t] != buses[0] or terms[t] != terms[0] for t in range(1, len(buses))
-            )
-            if prefix == "Reactor" and not any(p > 0 for p in terms[-1]):
-                series = False  # a shunt reactor
-            if closed and series:
-                out.append((name, buses, terms))
-            i = cls.Next()
-    return out
-
-
-def _orient(elements, source: str):
-    """Breadth-first depth of every bus from the source and each element's upstream terminal."""
-    graph: dict[str, list[int]] = {}
-    for k, (_, buses, _) in enumerate(elements):
-        for b in set(buses):
-            graph.setdefault(b, []).append(k)
-    depth, order, seq = {source: 0}, [source], []
-    seen: set[int] = set()
-    for bus in order:
-        for k in graph.get(bus, ()):
-            if k in seen:
-                continue
-            seen.add(k)
-            seq.append(k)
-            for b in elements[k][1]:
-                if b not in depth:
-                    depth[b] = depth[bus] + 1
-                    order.append(b)
-    return depth, seq
-
-
-# ---------------------------------------------------------------------------------- extraction
 def from_opendss(
     engine,
     *,
@@ -304,224 +249,65 @@ def from_opendss(
     if secondaries not in ("equivalent", "primary"):
         raise ValueError(f"secondaries must be 'equivalent' or 'primary', not {secondaries!r}")
     case, dss = engine.case, engine.dss
-    where = f"case {case.name!r}"
-    engine.solve(engine.default_scenario())
-    kv_base: dict[str, float] = {}
-    for bus in dss.Circuit.AllBusNames():
-        dss.Circuit.SetActiveBus(bus)
-        kv_base[bus.lower()] = dss.Bus.kVBase()
-
-    def zbase(bus: str) -> float:
-        if kv_base.get(bus, 0.0) <= 0:
-            raise ValueError(f"{where}: bus {bus!r} has no voltage base (set VoltageBases)")
-        return (kv_base[bus] * 1e3) ** 2 / (s_base_kva * 1e3)
-
-    bld = _Builder(z_ideal)
+    tree = walk(engine, s_base_kva=s_base_kva, secondaries=secondaries, z_ideal=z_ideal)
+    phases = _branch_phases(tree)
+    loads = load_entries(engine, tree)
+    if loads.other_models:
+        tree.notes.append(f"load models {list(loads.other_models)} treated as constant PQ")
+    pvs = pv_entries(engine, tree)
+    caps = capacitor_entries(engine, tree)
+    nodes = _node_map(engine, tree)
+    if nodes.unmapped:
+        tree.notes.append(f"{nodes.unmapped} monitored OpenDSS nodes have no model node (lumped)")
+    buses = list(dict.fromkeys(tree.bus))
+    bus_index = {b: k for k, b in enumerate(buses)}
+    source_kv = tree.kv_base[tree.bus[tree.elements[0].dst[0]]]  # the EMF nodes' base
     dss.Vsources.First()
-    vs_name = f"Vsource.{dss.Vsources.Name().lower()}"
-    source = _bus(dss.CktElement.BusNames()[0])
-    src_nodes = [p for p in dss.CktElement.NodeOrder()[: dss.CktElement.NumPhases()]]
-    y_src = _yprim(dss)[: len(src_nodes), : len(src_nodes)]
-    emf = [bld.node(f"emf.{p}", "emf", p - 1, ()) for p in src_nodes]
-    at_source = [bld.node(f"{source}.{p}", source, p - 1) for p in src_nodes]
-    bld.element(
-        vs_name,
-        emf,
-        at_source,
-        np.linalg.inv(y_src) / zbase(source),
-        (1, tuple(range(len(src_nodes)))),
-        loss=False,
-        vref_to=True,
+    ints = dict(dtype=np.int64)
+    return BranchNetwork(
+        name=case.name,
+        s_base_kva=s_base_kva,
+        node_names=tuple(tree.names),
+        node_phase=np.asarray(tree.phase, **ints),
+        root=nodes.root,
+        root_v=float(dss.Vsources.PU()),
+        monitored=nodes.monitored,
+        node_bus=np.asarray([bus_index[b] for b in tree.bus], **ints),
+        bus_names=tuple(buses),
+        node_g=np.asarray(tree.g),
+        node_b=np.asarray(tree.b),
+        node_dss=nodes.dss,
+        node_kv=np.asarray([tree.kv_base.get(b, source_kv) for b in tree.bus]),
+        elem_names=tuple(el.name for el in tree.elements),
+        elem_loss=np.asarray([el.loss for el in tree.elements], dtype=bool),
+        elem_z=tuple(el.z for el in tree.elements),
+        elem_cur=tuple(el.current for el in tree.elements),
+        elem_vref_to=np.asarray([el.vref_to for el in tree.elements], dtype=bool),
+        bp_elem=phases.elem,
+        bp_from=phases.src,
+        bp_to=phases.dst,
+        bp_ratio2=phases.ratio2,
+        bp_group=phases.group,
+        shunt_nodes=tuple(at for at, _ in tree.shunts),
+        shunt_y=tuple(y for _, y in tree.shunts),
+        load_names=tuple(engine.loads),
+        ld_elem=loads.elem,
+        ld_node=loads.node,
+        ld_vnodes=loads.vnodes,
+        ld_role=loads.role,
+        ld_share=loads.share,
+        ld_zip=loads.zip,
+        pv_names=tuple(pv.name for pv in case.pvs),
+        pv_kva=np.asarray([pv.kva_rated for pv in case.pvs]),
+        pv_elem=pvs.elem,
+        pv_node=pvs.node,
+        pv_share=pvs.share,
+        group_names=tuple(g.name for g in case.regulators),
+        tap_ratios=np.asarray([case.taps.ratio(k) for k in range(case.taps.positions)]),
+        cap_names=tuple(u.name for u in case.capacitors),
+        cap_unit=caps.unit,
+        cap_node=caps.node,
+        cap_q=caps.q,
+        cap_on=caps.on,
+        notes=tuple(tree.notes),
     )
-
-    regulator_group = {t: g for g, grp in enumerate(case.regulators) for t in grp.transformers}
-    elements = _series_elements(dss)
-    depth, seq = _orient(elements, source)
-    secondary: dict[str, int] = {}  # secondary bus -> its equivalent (or lumped primary) node
-    notes: list[str] = []
-    for k in seq:
-        name, buses, terms = elements[k]
-        up_t = int(np.argmin([depth.get(b, 1 << 30) for b in buses]))
-        dss.Circuit.SetActiveElement(name)
-        if name.startswith("Transformer."):
-            _transformer(
-                dss,
-                bld,
-                name,
-                buses,
-                terms,
-                up_t,
-                kv_base,
-                zbase,
-                s_base_kva,
-                regulator_group,
-                secondaries,
-                secondary,
-                where,
-            )
-        else:
-            _line(dss, bld, name, buses, terms, up_t, zbase, secondaries, secondary, where)
-
-    _project_delta_upstream(bld)
-    if secondaries == "equivalent" and secondary:
-        notes.append(f"{len(secondary)} split-phase secondary buses as single-phase equivalents")
-    if secondaries == "primary" and secondary:
-        notes.append(f"{len(secondary)} split-phase secondary buses lumped onto their primary")
-    from jaxvvo.micp.devices import assemble
-
-    return assemble(engine, bld, s_base_kva, kv_base, secondary, notes, where)
-
-
-def _transformer(
-    dss,
-    bld,
-    name,
-    buses,
-    terms,
-    up_t,
-    kv_base,
-    zbase,
-    s_base,
-    regulator_group,
-    secondaries,
-    secondary,
-    where,
-):
-    short = name.split(".", 1)[1]
-    t = dss.Transformers
-    t.Name(short)
-    nw, phases = t.NumWindings(), dss.CktElement.NumPhases()
-    kva, pct_r, kvs, taps, delta = [], [], [], [], []
-    for w in range(1, nw + 1):
-        t.Wdg(w)
-        kva.append(t.kVA())
-        pct_r.append(t.R())
-        kvs.append(t.kV() / (math.sqrt(3) if phases == 3 else 1.0))
-        taps.append(t.Tap())
-        delta.append(t.IsDelta())
-    nll = _prop(dss, name, "%noloadloss") / 100 * kva[0] / s_base / phases
-    imag = _prop(dss, name, "%imag") / 100 * kva[0] / s_base / phases
-    if nw == 3 and phases == 1 and buses[1] == buses[2] and up_t == 0:
-        prim = terms[0][0]
-        up, x = buses[0], buses[1]
-        if up in secondary:
-            raise ValueError(f"{where}: {name} is fed from a split-phase secondary")
-        src = bld.node(f"{up}.{prim}", up, prim - 1)
-        if secondaries == "primary":
-            secondary[x] = src
-            bld.g[src] += nll
-            bld.b[src] -= imag
-            return
-        xh, xt, xl = t.Xhl(), t.Xht(), t.Xlt()
-        zh = (pct_r[0] + 1j * (xh + xt - xl) / 2) / 100
-        zx = (pct_r[1] + 1j * (xh + xl - xt) / 2) / 100
-        z = (zh + zx / 2) * s_base / kva[0]
-        ratio = (kvs[1] * taps[1] / kv_base[x]) / (kvs[0] * taps[0] / kv_base[up])
-        node = bld.node(f"{x}~s", x, prim - 1, tuple(f"{x}.{p}" for p in (1, 2)))
-        secondary[x] = node
-        bld.element(name, [src], [node], z, (2, (0,)), ratio2=ratio**2, vref_to=True)
-        bld.g[node] += nll
-        bld.b[node] -= imag
-        return
-    if nw != 2:
-        raise ValueError(
-            f"{where}: {name} has {nw} windings; the DistFlow model takes two-winding "
-            "units and split-phase (center-tap) service transformers"
-        )
-    group = regulator_group.get(short, -1)
-    if up_t != 0 and group >= 0:
-        raise ValueError(
-            f"{where}: regulator {name} is fed from its tapped winding; reverse "
-            "regulators are not modelled"
-        )
-    if phases == 1 and any(delta):
-        raise ValueError(f"{where}: single-phase delta {name} is not modelled")
-    if up_t == 1:
-        kvs, taps, delta = kvs[::-1], taps[::-1], delta[::-1]
-    up, dn = buses[up_t], buses[1 - up_t]
-    if up in secondary:
-        raise ValueError(f"{where}: {name} is fed from a split-phase secondary")
-    ph_up, ph_dn = terms[up_t][:phases], terms[1 - up_t][:phases]
-    z = np.eye(phases) * (sum(pct_r) / 100 + 1j * t.Xhl() / 100) * s_base / (kva[0] / phases)
-    if group >= 0:  # the tap is the decision; the model multiplies by tap^2
-        ratio = (kvs[1] / kv_base[dn]) / (kvs[0] / kv_base[up])
-    else:
-        ratio = (kvs[1] * taps[1] / kv_base[dn]) / (kvs[0] * taps[0] / kv_base[up])
-    src = [bld.node(f"{up}.{p}", up, p - 1) for p in ph_up]
-    dst = [bld.node(f"{dn}.{p}", dn, p - 1) for p in ph_dn]
-    bld.element(
-        name,
-        src,
-        dst,
-        z,
-        (2 - up_t, tuple(range(phases))),
-        ratio2=ratio**2,
-        group=group,
-        delta_up=bool(delta[0]) and phases == 3,
-        vref_to=True,
-    )
-    for d in dst:
-        bld.g[d] += nll
-        bld.b[d] -= imag
-
-
-def _line(dss, bld, name, buses, terms, up_t, zbase, secondaries, secondary, where):
-    up, dn = buses[up_t], buses[1 - up_t]
-    y = _yprim(dss)
-    nc = len(terms[0])
-    sel = [c for c in range(nc) if terms[0][c] > 0 and terms[1][c] > 0]
-    s_up = [c + up_t * nc for c in sel]
-    s_dn = [c + (1 - up_t) * nc for c in sel]
-    ys = -y[np.ix_(s_up, s_dn)]
-    z = np.linalg.inv(ys)
-    p_up = [terms[up_t][c] for c in sel]
-    p_dn = [terms[1 - up_t][c] for c in sel]
-    if up in secondary:
-        node = secondary[up]
-        if secondaries == "primary":
-            secondary[dn] = node
-            return
-        zb = zbase(dn)
-        if len(sel) == 2:
-            zeq = (z[0, 0] + z[1, 1] - z[0, 1] - z[1, 0]) / 4 / zb
-        else:  # a single 120 V conductor: its own impedance (approximate)
-            zeq = z[0, 0] / zb
-        new = bld.node(f"{dn}~s", dn, bld.phase[node], tuple(f"{dn}.{p}" for p in (1, 2)))
-        secondary[dn] = new
-        bld.element(name, [node], [new], zeq, (2 - up_t, (sel[0],)))
-        return
-    srt = np.argsort(p_dn)
-    zb_up, zb_dn = zbase(up), zbase(dn)
-    src = [bld.node(f"{up}.{p_up[s]}", up, p_up[s] - 1) for s in srt]
-    dst = [bld.node(f"{dn}.{p_dn[s]}", dn, p_dn[s] - 1) for s in srt]
-    bld.element(
-        name, src, dst, z[np.ix_(srt, srt)] / zb_dn, (2 - up_t, tuple(int(sel[s]) for s in srt))
-    )
-    sh_up = (y[np.ix_(s_up, s_up)] - ys)[np.ix_(srt, srt)] * zb_up
-    sh_dn = (y[np.ix_(s_dn, s_dn)] - ys)[np.ix_(srt, srt)] * zb_dn
-    bld.shunt(src, sh_up)
-    bld.shunt(dst, sh_dn)
-
-
-def _project_delta_upstream(bld) -> None:
-    """Remove the zero sequence from elements that carry only a delta primary's flow."""
-    feeding = {}
-    children: dict[str, int] = {}
-    for e, el in enumerate(bld.elems):
-        for d in el["dst"]:
-            feeding.setdefault(d, e)
-        for b in {bld.bus[s] for s in el["src"]}:
-            children[b] = children.get(b, 0) + 1
-    proj = np.eye(3) - np.ones((3, 3)) / 3
-    for el in bld.elems:
-        if not el["delta_up"]:
-            continue
-        bus = bld.bus[el["src"][0]]
-        e = feeding.get(el["src"][0])
-        while e is not None and children.get(bus, 0) == 1:
-            anc = bld.elems[e]
-            if len(anc["dst"]) != 3:
-                break
-            anc["z"] = proj @ anc["z"] @ proj
-            bus = bld.bus[anc["src"][0]]
-            e = feeding.get(anc["src"][0])
