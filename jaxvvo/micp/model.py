@@ -37,6 +37,19 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from jaxvvo.micp.constraints import (
+    Bounds,
+    Columns,
+    SparseRows,
+    Structure,
+    VoltageBand,
+    capacitor_mccormick,
+    power_balance,
+    structure,
+    tap_hull,
+    violation_rows,
+    voltage_drop,
+)
 from jaxvvo.micp.linearize import Linearization
 from jaxvvo.micp.network import BranchNetwork
 
@@ -116,35 +129,77 @@ class Program:
         return x[self.blocks[name]]
 
 
-class _Rows:
-    """COO accumulator for one constraint family."""
+def _layout(net: BranchNetwork, sets: Structure, *, integers: bool, hard: bool):
+    """``(blocks, columns, n)``: the variables in order, integers only when not fixed and
+    violation binaries only with soft limits."""
+    R, K = len(net.group_names), len(net.tap_ratios)
+    T = len(sets.tapped)
+    sizes = {"v": net.n_nodes, "P": net.n_branch_phases, "Q": net.n_branch_phases}
+    sizes.update(l=net.n_branch_phases, q_pv=len(net.pv_names))
+    if integers:
+        sizes.update(lam=R * K, z=T * K, s=T, u=len(net.cap_names), w=len(sets.switched))
+    if not hard:
+        sizes["y"] = len(sets.monitored_buses)
+    blocks, offset = {}, 0
+    for name, size in sizes.items():
+        blocks[name] = slice(offset, offset + size)
+        offset += size
+    empty = np.zeros(0, dtype=np.int64)
+    columns = Columns(
+        **{
+            name: np.arange(blocks[name].start, blocks[name].stop) if name in blocks else empty
+            for name in Columns._fields
+        }
+    )
+    return blocks, columns, offset
 
-    def __init__(self):
-        self.r, self.c, self.v, self.rhs = [], [], [], []
-        self.m = 0
 
-    def add(self, rows, cols, vals):
-        rows, cols = np.asarray(rows), np.asarray(cols)
-        vals = np.broadcast_to(np.asarray(vals, dtype=float), rows.shape)
-        self.r.append(rows.ravel())
-        self.c.append(cols.ravel())
-        self.v.append(vals.ravel())
+def _voltage_band(net, config: MICPConfig, v_min, v_max, hard, v_shift) -> VoltageBand:
+    """Bounds of ``v``: the physical range, the hard band (shifted) at monitored nodes when
+    ``hard``, the source voltage at the roots."""
+    physical_lo, physical_hi = config.v_physical[0] ** 2, config.v_physical[1] ** 2
+    band_lo, band_hi = (v_min + config.margin) ** 2, (v_max - config.margin) ** 2
+    shift = np.zeros((net.n_nodes, 2)) if v_shift is None else np.asarray(v_shift, dtype=float)
+    lower, upper = np.full(net.n_nodes, physical_lo), np.full(net.n_nodes, physical_hi)
+    if hard:
+        mon = net.monitored
+        lower[mon] = band_lo - shift[mon, 0]
+        upper[mon] = np.maximum(band_hi - shift[mon, 1], lower[mon])
+    lower[net.root], upper[net.root] = net.root_v**2, net.root_v**2
+    return VoltageBand(physical_lo, physical_hi, band_lo, band_hi, shift, lower, upper)
 
-    def new(self, count: int, rhs) -> np.ndarray:
-        ids = np.arange(self.m, self.m + count)
-        self.m += count
-        self.rhs.append(np.broadcast_to(np.asarray(rhs, dtype=float), (count,)))
-        return ids
 
-    def matrix(self, n: int):
-        if self.m == 0:
-            return sp.csr_matrix((0, n)), np.zeros(0)
-        a = sp.coo_matrix(
-            (np.concatenate(self.v), (np.concatenate(self.r), np.concatenate(self.c))),
-            shape=(self.m, n),
-        ).tocsr()
-        a.sum_duplicates()
-        return a, np.concatenate(self.rhs)
+def _continuous_bounds(net, lin, step, config, cols: Columns, band, n) -> Bounds:
+    """Bounds of ``v`` (the band), ``l`` (the current guard; zero on ideal branches) and
+    ``q_pv`` (inverter capability at the step's active power)."""
+    bounds = Bounds(np.full(n, -np.inf), np.full(n, np.inf), np.zeros(n, dtype=bool))
+    lb, ub = bounds.lb, bounds.ub
+    lb[cols.v], ub[cols.v] = band.lower, band.upper
+    lb[cols.l], ub[cols.l] = 0.0, np.where(lin.bp_z2 > 0, config.i_max**2, 0.0)
+    p_pv = np.asarray(step.pv_kw, dtype=float)
+    q_max = np.sqrt(np.maximum(net.pv_kva**2 - p_pv**2, 0.0)) / net.s_base_kva
+    lb[cols.q_pv], ub[cols.q_pv] = -q_max, q_max
+    return bounds
+
+
+def _objective(net, lin, config: MICPConfig, cols: Columns, n: int, hard: bool):
+    """``(c [n], loss [n])``: the loss in MW is ``loss @ x``; ``c`` costs it at ``c_p``, every
+    squared current at no less than ``c_p r_floor |z|`` plus ``l_reg``, and each violation
+    binary at ``c_v``."""
+    loss = np.zeros(n)
+    counts = net.elem_loss[net.bp_elem]
+    loss[cols.l] = np.where(counts, lin.bp_r, 0.0)
+    loss[cols.v] += lin.node_g
+    loss *= net.s_base_kva / 1000.0
+    c = config.c_p * loss
+    # A branch phase with little resistance (reactor, source, regulator) could carry a slack
+    # cone for free, its x^2 l term raising the voltage downstream: cost its current as if it
+    # had at least r_floor |z|.
+    floor = config.r_floor * np.sqrt(lin.bp_z2) * net.s_base_kva / 1000.0
+    c[cols.l] = np.maximum(c[cols.l], config.c_p * floor) + config.l_reg
+    if not hard:
+        c[cols.y] = config.c_v
+    return c, loss
 
 
 def build_program(
@@ -173,193 +228,25 @@ def build_program(
         (column 0) and upper (column 1) limit, e.g. exact minus model at the last solution.
     """
     config = MICPConfig() if config is None else config
-    N, F = net.n_nodes, net.n_branch_phases
-    R, C = len(net.group_names), len(net.cap_names)
-    G, K = len(net.pv_names), len(net.tap_ratios)
-    tapped = np.flatnonzero(net.bp_group >= 0)
-    sw = np.flatnonzero(net.cap_unit >= 0)
-    mon_buses = np.unique(net.node_bus[net.monitored])
-    sizes = {"v": N, "P": F, "Q": F, "l": F, "q_pv": G}
+    sets = structure(net)
+    blocks, cols, n = _layout(net, sets, integers=fixed is None, hard=hard)
+    band = _voltage_band(net, config, v_min, v_max, hard, v_shift)
+    bounds = _continuous_bounds(net, lin, step, config, cols, band, n)
+    eq, ineq = SparseRows(), SparseRows()
+    balance = power_balance(eq, net, lin, step, cols, sets, fixed)
+    drop = voltage_drop(eq, net, lin, cols, sets, fixed)
     if fixed is None:
-        sizes.update(lam=R * K, z=len(tapped) * K, s=len(tapped), u=C, w=len(sw))
+        tap_hull(eq, ineq, bounds, net, cols, sets, band, drop)
+        capacitor_mccormick(eq, ineq, bounds, net, cols, sets, band, balance)
     if not hard:
-        sizes["y"] = len(mon_buses)
-    blocks, off = {}, 0
-    for name, size in sizes.items():
-        blocks[name] = slice(off, off + size)
-        off += size
-    n = off
-    ix = {k: np.arange(s.start, s.stop) for k, s in blocks.items()}
-    lb, ub = np.full(n, -np.inf), np.full(n, np.inf)
-    integer = np.zeros(n, dtype=bool)
-
-    vp_lo, vp_hi = config.v_physical[0] ** 2, config.v_physical[1] ** 2
-    v_lo, v_hi = (v_min + config.margin) ** 2, (v_max - config.margin) ** 2
-    shift = np.zeros((N, 2)) if v_shift is None else np.asarray(v_shift, dtype=float)
-    vlb, vub = np.full(N, vp_lo), np.full(N, vp_hi)
-    if hard:
-        vlb[net.monitored] = v_lo - shift[net.monitored, 0]
-        vub[net.monitored] = np.maximum(v_hi - shift[net.monitored, 1], vlb[net.monitored])
-    vlb[net.root], vub[net.root] = net.root_v**2, net.root_v**2
-    lb[ix["v"]], ub[ix["v"]] = vlb, vub
-    lb[ix["l"]], ub[ix["l"]] = 0.0, np.where(lin.bp_z2 > 0, config.i_max**2, 0.0)
-    p_pv = np.asarray(step.pv_kw, dtype=float)
-    q_max = np.sqrt(np.maximum(net.pv_kva**2 - p_pv**2, 0.0)) / net.s_base_kva
-    lb[ix["q_pv"]], ub[ix["q_pv"]] = -q_max, q_max
-
-    eq, ub_rows = _Rows(), _Rows()
-    non_root = np.flatnonzero(~net.root)
-    row_of = np.full(N, -1)
-    # ---- power balance: rows for P then Q at every non-root node
-    p_rows = eq.new(len(non_root), 0.0)
-    row_of[non_root] = p_rows
-    q_rows = eq.new(len(non_root), 0.0)
-    q_row_of = np.full(N, -1)
-    q_row_of[non_root] = q_rows
-    to_p, fr_p = row_of[net.bp_to], row_of[net.bp_from]
-    to_q, fr_q = q_row_of[net.bp_to], q_row_of[net.bp_from]
-    fr_ok = fr_p >= 0
-    eq.add(to_p, ix["P"], 1.0)
-    eq.add(to_p, ix["l"], -lin.bp_r)
-    eq.add(fr_p[fr_ok], ix["P"][fr_ok], -1.0)
-    eq.add(to_q, ix["Q"], 1.0)
-    eq.add(to_q, ix["l"], -lin.bp_x)
-    eq.add(fr_q[fr_ok], ix["Q"][fr_ok], -1.0)
-    # shunts: -g v (consumed P), +b v (consumed Q is -b v)
-    eq.add(row_of[non_root], ix["v"][non_root], -lin.node_g[non_root])
-    eq.add(q_row_of[non_root], ix["v"][non_root], lin.node_b[non_root])
-    # loads: p = p0 const + p0 slope (v_a + v_b)
-    lkw = np.asarray(step.load_kw, dtype=float)[net.ld_elem]
-    lkvar = np.asarray(step.load_kvar, dtype=float)[net.ld_elem]
-    p0 = lin.ld_pp * lkw + lin.ld_pq * lkvar
-    q0 = lin.ld_qp * lkw + lin.ld_qq * lkvar
-    const, slope = lin.ld_const, lin.ld_slope
-    rhs_p = np.zeros(eq.m)
-    np.add.at(rhs_p, row_of[net.ld_node], p0 * const)
-    np.add.at(rhs_p, q_row_of[net.ld_node], q0 * const)
-    for col in (0, 1):
-        vn = net.ld_vnodes[:, col]
-        eq.add(row_of[net.ld_node], ix["v"][vn], -p0 * slope)
-        eq.add(q_row_of[net.ld_node], ix["v"][vn], -q0 * slope)
-    # PV: +p (constant), +q variable
-    np.add.at(rhs_p, row_of[net.pv_node], -net.pv_share * p_pv[net.pv_elem])
-    eq.add(q_row_of[net.pv_node], ix["q_pv"][net.pv_elem], net.pv_share * net.s_base_kva)
-    # capacitors: fixed ones (and all, when integers are fixed) as +Q_c v
-    cap_state = net.cap_on.copy()
-    if fixed is not None:
-        caps = np.asarray(fixed[1], dtype=float)
-        cap_state[sw] = caps[net.cap_unit[sw]]
-        const_caps = np.arange(len(net.cap_node))
-    else:
-        const_caps = np.flatnonzero(net.cap_unit < 0)
-    eq.add(
-        q_row_of[net.cap_node[const_caps]],
-        ix["v"][net.cap_node[const_caps]],
-        net.cap_q[const_caps] * cap_state[const_caps],
-    )
-
-    # ---- voltage equations
-    v_rows = eq.new(F, 0.0)
-    eq.add(v_rows, ix["v"][net.bp_to], 1.0)
-    eq.add(v_rows[lin.cp_row], ix["P"][lin.cp_col], 2 * lin.cp_p)
-    eq.add(v_rows[lin.cp_row], ix["Q"][lin.cp_col], 2 * lin.cp_q)
-    eq.add(v_rows, ix["l"], -lin.bp_z2)
-    kappa_bp = net.bp_ratio2.copy()
-    if fixed is not None:
-        taps = np.asarray(fixed[0], dtype=np.int64)
-        kappa_bp[tapped] *= net.tap_ratios[taps[net.bp_group[tapped]]] ** 2
-        plain = np.arange(F)
-    else:
-        plain = np.flatnonzero(net.bp_group < 0)
-    eq.add(v_rows[plain], ix["v"][net.bp_from[plain]], -kappa_bp[plain])
-    s_col = ix["v"][net.bp_from].copy()
-
-    if fixed is None:
-        # ---- taps: one-hot convex hull
-        t2 = net.tap_ratios**2
-        lam = ix["lam"].reshape(R, K)
-        zt = ix["z"].reshape(len(tapped), K)
-        integer[ix["lam"]] = True
-        lb[ix["lam"]], ub[ix["lam"]] = 0.0, 1.0
-        eq.add(v_rows[tapped], ix["s"], -net.bp_ratio2[tapped])
-        one = eq.new(R, 1.0)
-        eq.add(np.repeat(one, K), lam.ravel(), 1.0)
-        vl, vu = vlb[net.bp_from[tapped]], vub[net.bp_from[tapped]]
-        hull = eq.new(len(tapped), 0.0)
-        eq.add(np.repeat(hull, K), zt.ravel(), 1.0)
-        eq.add(hull, ix["v"][net.bp_from[tapped]], -1.0)
-        srow = eq.new(len(tapped), 0.0)
-        eq.add(srow, ix["s"], 1.0)
-        eq.add(np.repeat(srow, K), zt.ravel(), -np.tile(t2, len(tapped)))
-        lam_of = lam[net.bp_group[tapped]]
-        up = ub_rows.new(len(tapped) * K, 0.0)
-        ub_rows.add(up, zt.ravel(), 1.0)
-        ub_rows.add(up, lam_of.ravel(), -np.repeat(vu, K))
-        lo = ub_rows.new(len(tapped) * K, 0.0)
-        ub_rows.add(lo, zt.ravel(), -1.0)
-        ub_rows.add(lo, lam_of.ravel(), np.repeat(vl, K))
-        lb[ix["z"]], ub[ix["z"]] = 0.0, np.repeat(vu, K)
-        lb[ix["s"]], ub[ix["s"]] = t2[0] * vl, t2[-1] * vu
-        s_col[tapped] = ix["s"]
-        kappa_bp[tapped] = net.bp_ratio2[tapped]
-        # ---- capacitors: exact McCormick of w = u v
-        integer[ix["u"]] = True
-        lb[ix["u"]], ub[ix["u"]] = 0.0, 1.0
-        cn = net.cap_node[sw]
-        u_of = ix["u"][net.cap_unit[sw]]
-        vl, vu = vlb[cn], vub[cn]
-        lb[ix["w"]], ub[ix["w"]] = 0.0, vu
-        eq.add(q_row_of[cn], ix["w"], net.cap_q[sw])
-        m = len(sw)
-        r = ub_rows.new(m, 0.0)  # w <= vu u
-        ub_rows.add(r, ix["w"], 1.0)
-        ub_rows.add(r, u_of, -vu)
-        r = ub_rows.new(m, 0.0)  # w >= vl u
-        ub_rows.add(r, ix["w"], -1.0)
-        ub_rows.add(r, u_of, vl)
-        r = ub_rows.new(m, -vl)  # w <= v - vl (1 - u)
-        ub_rows.add(r, ix["w"], 1.0)
-        ub_rows.add(r, ix["v"][cn], -1.0)
-        ub_rows.add(r, u_of, -vl)
-        r = ub_rows.new(m, vu)  # w >= v - vu (1 - u)
-        ub_rows.add(r, ix["w"], -1.0)
-        ub_rows.add(r, ix["v"][cn], 1.0)
-        ub_rows.add(r, u_of, vu)
-
-    if not hard:
-        integer[ix["y"]] = True
-        lb[ix["y"]], ub[ix["y"]] = 0.0, 1.0
-        y_of_bus = np.full(len(net.bus_names), -1)
-        y_of_bus[mon_buses] = np.arange(len(mon_buses))
-        mon = np.flatnonzero(net.monitored)
-        yv = ix["y"][y_of_bus[net.node_bus[mon]]]
-        r = ub_rows.new(len(mon), v_hi - shift[mon, 1])
-        ub_rows.add(r, ix["v"][mon], 1.0)
-        ub_rows.add(r, yv, -(vp_hi - v_hi))
-        r = ub_rows.new(len(mon), -(v_lo - shift[mon, 0]))
-        ub_rows.add(r, ix["v"][mon], -1.0)
-        ub_rows.add(r, yv, -(v_lo - vp_lo))
-
+        violation_rows(ineq, bounds, net, cols, sets, band)
     A_eq, b_eq = eq.matrix(n)
-    b_eq = b_eq + np.pad(rhs_p, (0, len(b_eq) - len(rhs_p)))
-    A_ub, b_ub = ub_rows.matrix(n)
-
-    # ---- cones on branch phases with impedance; ideal ones need no current
+    b_eq = b_eq + np.pad(balance.rhs, (0, len(b_eq) - len(balance.rhs)))
+    A_ub, b_ub = ineq.matrix(n)
+    # cones on branch phases with impedance; ideal ones need no current
     lossy = np.flatnonzero(lin.bp_z2 > 0)
-    cones = np.stack([ix["P"][lossy], ix["Q"][lossy], ix["l"][lossy], s_col[lossy]], axis=1)
-    loss = np.zeros(n)
-    counts = net.elem_loss[net.bp_elem]
-    loss[ix["l"]] = np.where(counts, lin.bp_r, 0.0)
-    loss[ix["v"]] += lin.node_g
-    loss *= net.s_base_kva / 1000.0
-    c = config.c_p * loss
-    # A branch phase with little resistance (reactor, source, regulator) could carry a slack
-    # cone for free, its x^2 l term raising the voltage downstream: cost its current as if it
-    # had at least r_floor |z|.
-    floor = config.r_floor * np.sqrt(lin.bp_z2) * net.s_base_kva / 1000.0
-    c[ix["l"]] = np.maximum(c[ix["l"]], config.c_p * floor) + config.l_reg
-    if not hard:
-        c[ix["y"]] = config.c_v
+    cones = np.stack([cols.P[lossy], cols.Q[lossy], cols.l[lossy], drop.s_col[lossy]], axis=1)
+    c, loss = _objective(net, lin, config, cols, n, hard)
     return Program(
         c=c,
         c0=0.0,
@@ -367,15 +254,15 @@ def build_program(
         b_eq=b_eq,
         A_ub=A_ub,
         b_ub=b_ub,
-        lb=lb,
-        ub=ub,
-        integer=integer,
+        lb=bounds.lb,
+        ub=bounds.ub,
+        integer=bounds.integer,
         cones=cones,
-        kappa=kappa_bp[lossy],
+        kappa=drop.kappa[lossy],
         cone_bp=lossy,
         blocks=blocks,
         loss=loss,
         hard=hard,
         fixed=None if fixed is None else (np.asarray(fixed[0]), np.asarray(fixed[1])),
-        violation_buses=mon_buses if not hard else np.zeros(0, dtype=np.int64),
+        violation_buses=sets.monitored_buses if not hard else np.zeros(0, dtype=np.int64),
     )
