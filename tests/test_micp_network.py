@@ -15,6 +15,7 @@ from jaxvvo.micp import (
     from_opendss,
     judge,
     linearize,
+    make_judge,
     reference_from_opendss,
     scenario_of,
     solve_conic,
@@ -114,7 +115,7 @@ def test_balanced_sanity_micp_is_tight_and_exact(balanced, load, pv):
     assert res.mode == "hard" and res.method in ("scip", "rrf")
     assert res.gap <= 1e-4 + 1e-9
     assert res.cone_gap < 1e-6 and abs(res.fake_loss_kw) < 1e-4
-    verdict = judge(engine, net, res, step.load_kw, step.load_kvar, step.pv_kw)
+    verdict = judge(make_judge(engine), net, res, step.load_kw, step.load_kvar, step.pv_kw)
     assert abs(verdict.loss_error_pct) < 0.1  # percent, i.e. 1e-3 relative
     assert verdict.v_error_max < 1e-4 and verdict.violations == 0
 

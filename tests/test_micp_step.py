@@ -12,6 +12,7 @@ from jaxvvo.micp import (
     from_opendss,
     judge,
     linearize,
+    make_judge,
     solve_step,
 )
 
@@ -66,7 +67,7 @@ def test_infeasible_limits_fall_back_to_violation_binaries(ieee13):
     assert res.mode == "violations"
     assert "hard voltage limits infeasible" in res.message
     _check_ranges(engine, res, pv)
-    verdict = judge(engine, net, res, step.load_kw, step.load_kvar, pv)
+    verdict = judge(make_judge(engine), net, res, step.load_kw, step.load_kvar, pv)
     assert verdict.converged and verdict.violations > 0
 
 
@@ -107,7 +108,7 @@ def test_inexact_hard_relaxation_tries_the_violation_model(ieee13, ieee13_series
     assert res.mode == "violations" and "relaxation not exact" in res.message
     assert res.cone_gap < 1e-3 and res.objective < inexact.objective
     _check_ranges(engine, res, step.pv_kw)
-    bad, good = (judge(engine, net, r, *step) for r in (inexact, res))
+    bad, good = (judge(make_judge(engine), net, r, *step) for r in (inexact, res))
     # fake current is no physics: OpenDSS's loss is far from the inexact model's, not this one's
     assert abs(bad.loss_error_pct) > 30 and abs(good.loss_error_pct) < 10
     assert good.violations < bad.violations

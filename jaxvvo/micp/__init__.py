@@ -1,16 +1,17 @@
 """The MICP baseline: mixed-integer conic Volt-VAR optimisation on a three-phase DistFlow model.
 
 Modules, in the order data flows: :mod:`~jaxvvo.micp.network` (branch model of a compiled
-OpenDSS case), :mod:`~jaxvvo.micp.linearize` (LinDist3Flow coefficients),
-:mod:`~jaxvvo.micp.model` (the per-step programme), :mod:`~jaxvvo.micp.solvers` (Clarabel,
-SCIP), :mod:`~jaxvvo.micp.rrf` (relax-round-fix), :mod:`~jaxvvo.micp.step` (one step with the
-violation fallback), :mod:`~jaxvvo.micp.judge` (exact power flow verdict),
-:mod:`~jaxvvo.micp.series` (the half-hours), :mod:`~jaxvvo.micp.baseline` (a run),
-:mod:`~jaxvvo.cli.micp` (``jaxvvo micp``).
+OpenDSS case: :mod:`~jaxvvo.micp.walk` of its circuit into a :mod:`~jaxvvo.micp.tree`, the
+:mod:`~jaxvvo.micp.devices` on it), :mod:`~jaxvvo.micp.linearize` (LinDist3Flow coefficients),
+:mod:`~jaxvvo.micp.model` (the per-step programme, its :mod:`~jaxvvo.micp.constraints`),
+:mod:`~jaxvvo.micp.solvers` (Clarabel, SCIP), :mod:`~jaxvvo.micp.rrf` (relax-round-fix),
+:mod:`~jaxvvo.micp.step` (one step with the violation fallback), :mod:`~jaxvvo.micp.judge`
+(exact power flow verdict), :mod:`~jaxvvo.micp.series` (the half-hours),
+:mod:`~jaxvvo.micp.baseline` (a run), :mod:`~jaxvvo.cli.micp` (``jaxvvo micp``).
 """
 
 from jaxvvo.micp.baseline import BaselineConfig, StepRecord, metrics_row, run_baseline
-from jaxvvo.micp.judge import BACKENDS, Exact, Judgement, judge, scenario_of
+from jaxvvo.micp.judge import BACKENDS, Exact, Judge, Judgement, judge, make_judge, scenario_of
 from jaxvvo.micp.linearize import (
     Linearization,
     Reference,
@@ -32,6 +33,7 @@ __all__ = [
     "Decision",
     "Exact",
     "HalfHourSeries",
+    "Judge",
     "Judgement",
     "Linearization",
     "MICPConfig",
@@ -51,6 +53,7 @@ __all__ = [
     "half_hour_series",
     "judge",
     "linearize",
+    "make_judge",
     "metrics_row",
     "reference_from_opendss",
     "relax_round_fix",

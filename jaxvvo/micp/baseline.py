@@ -19,9 +19,17 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from tqdm import tqdm
 
 from jaxvvo.metrics import MetricsRow, summarize, vvr
-from jaxvvo.micp.judge import Judgement, exact_squared_voltages, judge, scenario_of
+from jaxvvo.micp.judge import (
+    Judge,
+    Judgement,
+    exact_squared_voltages,
+    judge,
+    make_judge,
+    scenario_of,
+)
 from jaxvvo.micp.linearize import linearize, reference_from_opendss
 from jaxvvo.micp.model import MICPConfig, StepInput
 from jaxvvo.micp.network import from_opendss
@@ -41,7 +49,7 @@ class BaselineConfig:
         OpenDSS at the previous step's settings and this step's forecast).
       coupling: ``"effective"`` or ``"self"`` impedance in loss and quadratic terms.
       secondaries: split-phase secondaries as ``"equivalent"`` nodes or lumped on the ``"primary"``.
-      judge: exact power flow for the verdict (:data:`jaxvvo.micp.judge.BACKENDS`).
+      judge: exact power flow for the verdict (a backend of :data:`jaxvvo.micp.judge.BACKENDS`).
       plan: plan on the ``"forecast"`` injections (online) or the ``"actual"`` ones (oracle).
     """
 
@@ -71,9 +79,21 @@ def run_baseline(
     steps: Iterable[int],
     config: BaselineConfig | None = None,
     *,
+    judge_by: Judge | None = None,
     progress: bool = False,
 ) -> list[StepRecord]:
-    """Run the baseline on ``steps`` (indices into ``series``); see the module docstring."""
+    """Run the baseline on ``steps`` (indices into ``series``); see the module docstring.
+
+    Args:
+      judge_by: the exact power flow of the verdicts, made once by the caller
+        (:func:`~jaxvvo.micp.judge.make_judge` of ``engine``, backend ``config.judge``); made
+        here when None.
+      progress: show a progress bar.
+
+    Raises:
+      ValueError: a bad setting, or ``judge_by`` of another backend than ``config.judge``.
+      RuntimeError: the exact power flow did not converge at a decision.
+    """
     config = BaselineConfig() if config is None else config
     if config.linearization not in ("balanced", "calibrated"):
         raise ValueError(
@@ -81,17 +101,18 @@ def run_baseline(
         )
     if config.plan not in ("forecast", "actual"):
         raise ValueError(f"plan must be 'forecast' or 'actual', not {config.plan!r}")
+    if judge_by is not None and judge_by.backend != config.judge:
+        raise ValueError(
+            f"judge_by is the {judge_by.backend!r} judge, the config asks for {config.judge!r}"
+        )
     case = engine.case
     net = from_opendss(engine, secondaries=config.secondaries)
     lin = linearize(net, coupling=config.coupling)
+    by = make_judge(engine, config.judge) if judge_by is None else judge_by
     default = engine.default_scenario()
     prev = Decision(default.taps, default.caps, np.zeros(len(case.pvs)))
     steps = list(steps)
-    it = steps
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(steps, desc=f"micp {case.name}", unit="step")
+    it = tqdm(steps, desc=f"micp {case.name}", unit="step") if progress else steps
     records = []
     for t in it:
         actual = (series.load_kw[t], series.load_kvar[t], series.pv_kw[t])
@@ -118,9 +139,9 @@ def run_baseline(
             v_max=case.v_max,
             exact=exact if config.options.corrections else None,
         )
-        kw = dict(backend=config.judge, v_min=case.v_min, v_max=case.v_max)
-        verdict = judge(engine, net, res, *actual, **kw)
-        planned = verdict if config.plan == "actual" else judge(engine, net, res, *fc, **kw)
+        limits = dict(v_min=case.v_min, v_max=case.v_max)
+        verdict = judge(by, net, res, *actual, **limits)
+        planned = verdict if config.plan == "actual" else judge(by, net, res, *fc, **limits)
         for j, what in ((verdict, "actual"), (planned, "planned")):
             if not j.converged:
                 raise RuntimeError(

@@ -5,6 +5,11 @@
 :class:`SparseRows` accumulator: :func:`power_balance`, :func:`voltage_drop`, and, when the
 integers are decisions, :func:`tap_hull` and :func:`capacitor_mccormick`; with soft limits
 :func:`violation_rows`. The equations are those of :mod:`jaxvvo.micp.model`.
+
+The families share their arguments: ``eq`` and ``ineq`` (the equality and ``<=`` rows),
+``bounds`` (filled in place), ``net`` (:class:`~jaxvvo.micp.network.BranchNetwork`), ``lin``
+(:class:`~jaxvvo.micp.linearize.Linearization`), ``step`` (the step's injections), ``cols``,
+``sets``, ``band`` and ``fixed`` (``(taps, caps)`` when the integers are fixed, else None).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 
+from jaxvvo.micp.linearize import Linearization
 from jaxvvo.micp.network import BranchNetwork
 
 __all__ = [
@@ -151,7 +157,15 @@ def binary(bounds: Bounds, columns: np.ndarray) -> None:
     bounds.lb[columns], bounds.ub[columns] = 0.0, 1.0
 
 
-def power_balance(eq, net, lin, step, cols: Columns, sets: Structure, fixed) -> Balance:
+def power_balance(
+    eq: SparseRows,
+    net: BranchNetwork,
+    lin: Linearization,
+    step,
+    cols: Columns,
+    sets: Structure,
+    fixed,
+) -> Balance:
     """P then Q balance rows at every non-root node: branch flows, shunts, loads, PV and the
     capacitors that are constants (fixed ones; all of them when integers are fixed)."""
     p_row = np.full(net.n_nodes, -1)
@@ -216,7 +230,14 @@ def _constant_capacitors(eq, net, cols: Columns, sets: Structure, q_row, fixed) 
     eq.add(q_row[node], cols.v[node], net.cap_q[constant] * state[constant])
 
 
-def voltage_drop(eq, net, lin, cols: Columns, sets: Structure, fixed) -> VoltageDrop:
+def voltage_drop(
+    eq: SparseRows,
+    net: BranchNetwork,
+    lin: Linearization,
+    cols: Columns,
+    sets: Structure,
+    fixed,
+) -> VoltageDrop:
     """``v_j = kappa_f s_f - 2 sum (cp_p P + cp_q Q) + z2_f l_f`` for every branch phase; with
     fixed taps ``kappa`` includes ``t^2`` and ``s_f = v_from``; otherwise tapped phases take
     ``s`` from the tap hull (:func:`tap_hull`)."""
@@ -236,7 +257,16 @@ def voltage_drop(eq, net, lin, cols: Columns, sets: Structure, fixed) -> Voltage
     return VoltageDrop(rows=rows, kappa=kappa, s_col=cols.v[net.bp_from].copy())
 
 
-def tap_hull(eq, ineq, bounds: Bounds, net, cols, sets: Structure, band, drop) -> None:
+def tap_hull(
+    eq: SparseRows,
+    ineq: SparseRows,
+    bounds: Bounds,
+    net: BranchNetwork,
+    cols: Columns,
+    sets: Structure,
+    band: VoltageBand,
+    drop: VoltageDrop,
+) -> None:
     """The one-hot convex hull of the taps: ``sum lam = 1`` per group, ``sum z = v_from``,
     ``s = sum t_k^2 z`` and ``v_L lam <= z <= v_U lam`` per tapped phase; the tapped phases'
     voltage rows and cones take ``s``."""
@@ -269,7 +299,16 @@ def tap_hull(eq, ineq, bounds: Bounds, net, cols, sets: Structure, band, drop) -
     drop.kappa[tapped] = net.bp_ratio2[tapped]
 
 
-def capacitor_mccormick(eq, ineq, bounds: Bounds, net, cols, sets, band, balance) -> None:
+def capacitor_mccormick(
+    eq: SparseRows,
+    ineq: SparseRows,
+    bounds: Bounds,
+    net: BranchNetwork,
+    cols: Columns,
+    sets: Structure,
+    band: VoltageBand,
+    balance: Balance,
+) -> None:
     """Switched capacitors: binaries ``u``, ``q = Q_c w`` with the exact McCormick envelope of
     ``w = u v``."""
     binary(bounds, cols.u)
@@ -295,7 +334,14 @@ def capacitor_mccormick(eq, ineq, bounds: Bounds, net, cols, sets, band, balance
     ineq.add(r, u_of, v_hi)
 
 
-def violation_rows(ineq, bounds: Bounds, net, cols, sets: Structure, band) -> None:
+def violation_rows(
+    ineq: SparseRows,
+    bounds: Bounds,
+    net: BranchNetwork,
+    cols: Columns,
+    sets: Structure,
+    band: VoltageBand,
+) -> None:
     """Soft limits: ``v <= V_U^2 + M y``, ``v >= V_L^2 - M y`` with one binary per monitored
     bus, ``M`` the distance to the physical range."""
     binary(bounds, cols.y)

@@ -5,18 +5,22 @@ to an exact power flow of the same case; :func:`judge` returns the exact loss an
 to the model's, so that each step reports the model error (loss in percent, voltage in pu over
 the model's monitored nodes, each compared with every OpenDSS node it stands for).
 
-Exact power flows are plain functions ``(engine, scenario) -> Exact`` in :data:`BACKENDS`:
+A :class:`Judge` is an exact power flow bound to one compiled case, made once by
+:func:`make_judge` (the backends by name in :data:`BACKENDS`):
 
 * ``"opendss"``: :meth:`jaxvvo.grid.opendss.OpenDSSCase.solve` (Tolerance 1e-10, controls off).
 * ``"surrogate"``: the JAX power flow (:func:`powerflow.solve` on
-  :func:`powerflow_network` of the same engine, float64, tolerance 1e-10 pu). It agrees
-  with ``"opendss"`` to about 1e-9 pu and 1e-8 in relative loss (``tests/test_micp_judge.py``);
-  its network is extracted once per engine and its solve compiled once per network.
+  :func:`~jaxvvo.grid.surrogate.powerflow_network` of the same engine, float64, tolerance
+  1e-10 pu). It agrees with ``"opendss"`` to about 1e-9 pu and 1e-8 in relative loss
+  (``tests/test_micp_judge.py``); its network is extracted once per judge, at its first
+  verdict (or passed in by the caller), and its solve compiled once per network.
+
+Violations are counted by :func:`jaxvvo.metrics.violation_counts` on the case's monitored
+phases.
 """
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -26,10 +30,22 @@ import numpy as np
 import powerflow
 from jaxvvo.grid.scenario import Scenario
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
+from jaxvvo.metrics import violation_counts
 from jaxvvo.micp.network import BranchNetwork
 from jaxvvo.micp.step import Decision, StepResult
 
-__all__ = ["BACKENDS", "Exact", "Judgement", "exact_squared_voltages", "judge", "scenario_of"]
+__all__ = [
+    "BACKENDS",
+    "Exact",
+    "Judge",
+    "Judgement",
+    "exact_squared_voltages",
+    "judge",
+    "make_judge",
+    "opendss_judge",
+    "scenario_of",
+    "surrogate_judge",
+]
 
 
 class Exact(NamedTuple):
@@ -40,29 +56,89 @@ class Exact(NamedTuple):
     converged: bool
 
 
-def _opendss(engine, scenario) -> Exact:
-    r = engine.solve(scenario)
-    return Exact(vpu=r.vpu, loss_kw=float(r.p_loss_kw), converged=bool(r.converged))
+class Judge(NamedTuple):
+    """An exact power flow bound to one compiled case.
+
+    Attributes:
+      backend: its name (a key of :data:`BACKENDS`).
+      solve: ``Scenario -> Exact`` for the case.
+      monitored: [N_dss] bool, the case's monitored phases (where violations count).
+    """
+
+    backend: str
+    solve: Callable[[Scenario], Exact]
+    monitored: np.ndarray
 
 
-# One extracted network per engine, dropped with the engine (an id() key could be reused).
-_SURROGATE_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+def opendss_judge(engine) -> Judge:
+    """OpenDSS itself: :meth:`~jaxvvo.grid.opendss.OpenDSSCase.solve` of ``engine``."""
+
+    def solve(scenario) -> Exact:
+        r = engine.solve(scenario)
+        return Exact(vpu=r.vpu, loss_kw=float(r.p_loss_kw), converged=bool(r.converged))
+
+    return Judge("opendss", solve, np.asarray(engine.monitored, dtype=bool))
 
 
-def _surrogate(engine, scenario) -> Exact:
-    # float64 whatever the caller's setting: the verdict must match OpenDSS to ~1e-9 pu
-    with jax.enable_x64(True):
-        net = _SURROGATE_NETWORKS.get(engine)
-        if net is None:
-            net = _SURROGATE_NETWORKS[engine] = powerflow_network(engine)
-        inj, ctrl = powerflow_inputs(scenario, engine.case)
-        res = powerflow.solve(net, inj, ctrl)  # jitted inside: one compiled call
-        vpu, loss, ok = np.asarray(res.vpu), float(res.p_loss_kw), bool(res.converged)
-    return Exact(vpu=vpu, loss_kw=loss, converged=ok)
+def surrogate_judge(engine, network: powerflow.Network | None = None) -> Judge:
+    """The JAX power flow of ``engine``'s feeder, in float64 whatever the caller's setting.
+
+    Args:
+      engine: the compiled case (its scenarios' order of loads, PV units and controls).
+      network: its float64 :func:`~jaxvvo.grid.surrogate.powerflow_network` (built under
+        ``jax.enable_x64``); when None, extracted from ``engine`` at the first verdict.
+
+    Raises:
+      ValueError: ``network`` is not float64.
+    """
+    if network is not None and np.asarray(network.base).dtype != np.float64:
+        raise ValueError(
+            "the surrogate judge needs a float64 power-flow network "
+            f"(this one is {np.asarray(network.base).dtype}): build it under jax.enable_x64"
+        )
+    case = engine.case
+
+    # Extracted at the first verdict, not here: the extraction solves the engine's circuit and
+    # OpenDSS starts each solve from the last one, so extracting before a run's first OpenDSS
+    # solves would move their results (and the extracted source EMF) in the last digits.
+    def solve(scenario) -> Exact:
+        nonlocal network
+        # float64 whatever the caller's setting: the verdict must match OpenDSS to ~1e-9 pu
+        with jax.enable_x64(True):
+            if network is None:
+                network = powerflow_network(engine)
+            inj, ctrl = powerflow_inputs(scenario, case)
+            res = powerflow.solve(network, inj, ctrl)  # jitted inside: one compiled call
+            vpu, loss, ok = np.asarray(res.vpu), float(res.p_loss_kw), bool(res.converged)
+        return Exact(vpu=vpu, loss_kw=loss, converged=ok)
+
+    return Judge("surrogate", solve, np.asarray(engine.monitored, dtype=bool))
 
 
-#: Exact power flows by name; add one function here to judge with another engine.
-BACKENDS: dict[str, Callable] = {"opendss": _opendss, "surrogate": _surrogate}
+#: Judges by name, each ``engine -> Judge``; add one factory here to judge with another engine.
+BACKENDS: dict[str, Callable[..., Judge]] = {
+    "opendss": opendss_judge,
+    "surrogate": surrogate_judge,
+}
+
+
+def make_judge(engine, backend: str = "opendss", *, network=None) -> Judge:
+    """The judge ``backend`` of ``engine``.
+
+    Args:
+      network: for ``"surrogate"``, its power-flow network built once by the caller
+        (:func:`surrogate_judge`); None to extract it here.
+
+    Raises:
+      ValueError: an unknown backend, or a network for a backend other than ``"surrogate"``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown judge {backend!r}; known: {sorted(BACKENDS)}")
+    if network is None:
+        return BACKENDS[backend](engine)
+    if backend != "surrogate":
+        raise ValueError(f"the {backend!r} judge takes no power-flow network")
+    return surrogate_judge(engine, network)
 
 
 class Judgement(NamedTuple):
@@ -116,29 +192,28 @@ def exact_squared_voltages(net: BranchNetwork, vpu: np.ndarray) -> np.ndarray:
 
 
 def judge(
-    engine,
+    by: Judge,
     net: BranchNetwork,
     result: StepResult,
     load_kw,
     load_kvar,
     pv_kw,
     *,
-    backend: str = "opendss",
     v_min: float = 0.95,
     v_max: float = 1.05,
 ) -> Judgement:
-    """Apply ``result.decision`` at the given (actual) injections to an exact power flow."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown judge {backend!r}; known: {sorted(BACKENDS)}")
+    """Apply ``result.decision`` at the given (actual) injections to the exact power flow of
+    ``by`` (:func:`make_judge`); ``violations`` is -1 when it did not converge."""
     scenario = scenario_of(result.decision, load_kw, load_kvar, pv_kw)
-    ex = BACKENDS[backend](engine, scenario)
+    ex = by.solve(scenario)
     vpu = np.asarray(ex.vpu, dtype=float)
-    mon = np.asarray(engine.monitored, dtype=bool)
-    violations = int(((vpu[mon] < v_min) | (vpu[mon] > v_max)).sum()) if ex.converged else -1
+    violations = -1
+    if ex.converged:
+        violations = int(violation_counts(vpu, by.monitored, v_min=v_min, v_max=v_max)[0])
     i, k = _pairs(net)
     dv = np.abs(result.model_v[i] - vpu[k])
     return Judgement(
-        backend=backend,
+        backend=by.backend,
         loss_kw=ex.loss_kw,
         vpu=vpu,
         converged=ex.converged,

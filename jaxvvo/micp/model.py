@@ -99,8 +99,8 @@ class Program:
 
     ``blocks`` maps a variable name (``v``, ``P``, ``Q``, ``l``, ``q_pv``, ``lam``, ``z``, ``s``,
     ``u``, ``w``, ``y``) to its slice; ``loss`` [n] gives the loss in MW as ``loss @ x``;
-    ``violation_buses`` [B] the bus index of each ``y``; ``cone_r`` [K] the resistance of each
-    cone's branch phase (to weigh the cone gap).
+    ``violation_buses`` [B] the bus index of each ``y``; ``cone_bp`` [K] the branch phase of
+    each cone (rows of ``cones``: columns of ``P``, ``Q``, ``l``, ``s``; ``kappa`` [K]).
     """
 
     c: np.ndarray
@@ -133,9 +133,8 @@ def _layout(net: BranchNetwork, sets: Structure, *, integers: bool, hard: bool):
     """``(blocks, columns, n)``: the variables in order, integers only when not fixed and
     violation binaries only with soft limits."""
     R, K = len(net.group_names), len(net.tap_ratios)
-    T = len(sets.tapped)
-    sizes = {"v": net.n_nodes, "P": net.n_branch_phases, "Q": net.n_branch_phases}
-    sizes.update(l=net.n_branch_phases, q_pv=len(net.pv_names))
+    F, T = net.n_branch_phases, len(sets.tapped)
+    sizes = {"v": net.n_nodes, "P": F, "Q": F, "l": F, "q_pv": len(net.pv_names)}
     if integers:
         sizes.update(lam=R * K, z=T * K, s=T, u=len(net.cap_names), w=len(sets.switched))
     if not hard:

@@ -83,6 +83,8 @@ def cone_gap(prog: Program, x: np.ndarray) -> tuple[float, float]:
 
 def solve_conic(prog: Program, *, settings: dict | None = None) -> Solution:
     """Solve the continuous programme (integers relaxed) with Clarabel."""
+    # clarabel is the optional `micp` extra: imported where it is used, so that the rest of
+    # jaxvvo.micp (models, networks, judges) imports without it
     import clarabel
 
     t0 = time.perf_counter()
@@ -167,6 +169,7 @@ def solve_scip(
     threads: int = 1,
 ) -> Solution:
     """Solve the MICP with SCIP (PySCIPOpt), optionally starting from the incumbent ``warm``."""
+    # pyscipopt is the optional `micp` extra: imported where it is used (as clarabel above)
     from pyscipopt import Model, quicksum
 
     t0 = time.perf_counter()

@@ -31,9 +31,9 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxvvo.micp.linearize import Linearization
-from jaxvvo.micp.model import MICPConfig, StepInput
+from jaxvvo.micp.model import MICPConfig, Program, StepInput
 from jaxvvo.micp.network import BranchNetwork
-from jaxvvo.micp.rrf import micp_point, relax_round_fix
+from jaxvvo.micp.rrf import RRFResult, micp_point, relax_round_fix
 from jaxvvo.micp.solvers import cone_gap, solve_scip
 
 __all__ = ["Decision", "SolverOptions", "StepResult", "solve_step"]
@@ -113,7 +113,28 @@ class StepResult(NamedTuple):
     corrections: int
 
 
+class _Answer(NamedTuple):
+    """A solver's point in a programme: the decision's source."""
+
+    program: Program
+    x: np.ndarray
+    method: str
+    status: str
+    objective: float
+    bound: float
+
+
+class _Attempt(NamedTuple):
+    """One mode's outcome: its answer (None when nothing feasible was found) and the solver
+    summaries."""
+
+    answer: _Answer | None
+    rrf_info: dict
+    scip_info: dict | None
+
+
 def _solve_mode(net, lin, step, config, options, hard, v_min, v_max, deadline, v_shift):
+    """Relax-round-fix, then SCIP where ``options`` ask for it, under hard or soft limits."""
     rrf = relax_round_fix(
         net,
         lin,
@@ -141,10 +162,7 @@ def _solve_mode(net, lin, step, config, options, hard, v_min, v_max, deadline, v
     )
     relaxation_infeasible = "infeasible" in rrf.relaxation[1].status
     if not use_scip or relaxation_infeasible:
-        if rrf.taps is None:
-            return None, rrf_info, None
-        prog, sol = rrf.program, rrf.solution
-        return (prog, sol.x, "rrf", sol.status, rrf.objective, rrf.bound), rrf_info, None
+        return _Attempt(_rrf_answer(rrf, rrf.bound), rrf_info, None)
     micp = rrf.relaxation[0]
     warm = None if rrf.taps is None else micp_point(net, micp, rrf.program, rrf.solution.x)
     left = max(deadline - time.perf_counter(), 1.0)
@@ -160,11 +178,28 @@ def _solve_mode(net, lin, step, config, options, hard, v_min, v_max, deadline, v
     )
     bound = max(sc.bound, rrf.bound) if np.isfinite(sc.bound) else rrf.bound
     if sc.feasible and sc.objective <= rrf.objective + 1e-9 * max(1, abs(rrf.objective)):
-        return (micp, sc.x, "scip", sc.status, sc.objective, bound), rrf_info, scip_info
-    if rrf.taps is not None:
-        prog, sol = rrf.program, rrf.solution
-        return (prog, sol.x, "rrf", sol.status, rrf.objective, bound), rrf_info, scip_info
-    return None, rrf_info, scip_info
+        return _Attempt(
+            _Answer(micp, sc.x, "scip", sc.status, sc.objective, bound), rrf_info, scip_info
+        )
+    return _Attempt(_rrf_answer(rrf, bound), rrf_info, scip_info)
+
+
+class _Kept(NamedTuple):
+    """The best answer so far under the exact check: its rank (exact violations, objective),
+    attempt, decision and mode."""
+
+    rank: tuple[int, float]
+    attempt: _Attempt
+    decision: Decision
+    mode: str
+
+
+def _rrf_answer(rrf: RRFResult, bound: float) -> _Answer | None:
+    """Relax-round-fix's fixed-integer point, None when it found none."""
+    if rrf.taps is None:
+        return None
+    sol = rrf.solution
+    return _Answer(rrf.program, sol.x, "rrf", sol.status, rrf.objective, bound)
 
 
 def _decision(net, prog, x) -> Decision:
@@ -210,7 +245,7 @@ def solve_step(
     v_shift = None
     messages: list[str] = []
     done = 0
-    best = None
+    best: _Kept | None = None
 
     def with_violations():
         # the violation-binary model, given at least 5 s even past the deadline
@@ -229,51 +264,52 @@ def solve_step(
 
     while True:
         mode = "hard"
-        out, rrf_info, scip_info = _solve_mode(
+        attempt = _solve_mode(
             net, lin, step, config, options, True, v_min, v_max, deadline, v_shift
         )
-        if out is None:
+        if attempt.answer is None:
             mode = "violations"
             messages.append(
                 "hard voltage limits infeasible: solved with one violation binary "
                 f"per monitored bus ({len(np.unique(net.node_bus[net.monitored]))}"
                 " buses)"
             )
-            out, rrf_info, scip_info = with_violations()
-            if out is None:
+            attempt = with_violations()
+            if attempt.answer is None:
                 raise RuntimeError(
                     f"case {net.name!r}: no feasible point even with violation "
                     "binaries (check the voltage range v_physical)"
                 )
         elif options.cone_tol < np.inf:
-            g, fake = cone_gap(out[0], out[1])
+            g, fake = cone_gap(attempt.answer.program, attempt.answer.x)
             if g > options.cone_tol:
                 alt = with_violations()
                 note = (
                     f"hard-limit relaxation not exact (cone gap {g:.2g}, fake loss {fake:.3g} kW)"
                 )
-                if alt[0] is not None and alt[0][4] < out[4]:
+                hard_objective = attempt.answer.objective
+                if alt.answer is not None and alt.answer.objective < hard_objective:
                     messages.append(
                         f"{note}: kept the violation model's answer, objective "
-                        f"{alt[0][4]:.6g} < {out[4]:.6g}"
+                        f"{alt.answer.objective:.6g} < {hard_objective:.6g}"
                     )
                     mode = "violations"
-                    out, rrf_info, scip_info = alt
+                    attempt = alt
                 else:
                     messages.append(f"{note}; the violation model did not cost less")
-        prog, x, method, status, obj, bound = out
-        decision = _decision(net, prog, x)
+        answer = attempt.answer
+        decision = _decision(net, answer.program, answer.x)
         if exact is None or options.corrections == 0:
             break
         v_exact = exact(decision)
-        v_model = prog.var("v", x)
+        v_model = answer.program.var("v", answer.x)
         mon = net.monitored
         bad = mon & ((v_exact[:, 0] < (v_min**2)) | (v_exact[:, 1] > (v_max**2)))
         # A re-solve can move the settings so far that the shift no longer holds: keep the
         # answer with the fewest exact violations (then the lowest objective).
-        rank = (int(bad.sum()), float(obj))
-        if best is None or rank < best[0]:
-            best = (rank, out, decision, mode, rrf_info, scip_info)
+        rank = (int(bad.sum()), float(answer.objective))
+        if best is None or rank < best.rank:
+            best = _Kept(rank, attempt, decision, mode)
         elif done:
             messages.append(f"correction {done} did not help: kept the previous settings")
         if not bad.any() or done >= options.corrections:
@@ -287,16 +323,17 @@ def solve_step(
             "the exact power flow; re-solved with exact-minus-model voltage shifts"
         )
     if best is not None:
-        _, out, decision, mode, rrf_info, scip_info = best
-        prog, x, method, status, obj, bound = out
+        attempt, decision, mode = best.attempt, best.decision, best.mode
+    prog, x = attempt.answer.program, attempt.answer.x
+    obj, bound = attempt.answer.objective, attempt.answer.bound
     v = prog.var("v", x)
     gap_rel, fake = cone_gap(prog, x)
     return StepResult(
         decision=decision,
         mode=mode,
         message="; ".join(messages),
-        method=method,
-        status=status,
+        method=attempt.answer.method,
+        status=attempt.answer.status,
         objective=float(obj),
         bound=float(bound),
         gap=float(max(obj - bound, 0.0) / max(abs(obj), 1e-12)),
@@ -305,7 +342,7 @@ def solve_step(
         cone_gap=gap_rel,
         fake_loss_kw=fake,
         seconds=time.perf_counter() - t0,
-        rrf=rrf_info,
-        scip=scip_info,
+        rrf=attempt.rrf_info,
+        scip=attempt.scip_info,
         corrections=done,
     )
