@@ -146,12 +146,14 @@ def relax_round_fix(
 
     cache: dict[tuple, tuple[Program, Solution]] = {}
 
+    def fixed(t, c, hard_limits: bool):
+        limits = dict(hard=hard_limits, v_min=v_min, v_max=v_max, v_shift=v_shift)
+        return evaluate_fixed(net, lin, step, config, t, c, **limits)
+
     def value(t, c):
         key = (tuple(t), tuple(c))
         if key not in cache:
-            cache[key] = evaluate_fixed(
-                net, lin, step, config, t, c, hard=hard, v_min=v_min, v_max=v_max, v_shift=v_shift
-            )
+            cache[key] = fixed(t, c, hard)
         sol = cache[key][1]
         if sol.feasible:
             return sol.objective
@@ -160,18 +162,7 @@ def relax_round_fix(
         # Infeasible under hard limits: rank by the elastic (violation) model so that the
         # search walks towards feasibility; every such point ranks below any feasible one.
         if key not in elastic:
-            elastic[key] = evaluate_fixed(
-                net,
-                lin,
-                step,
-                config,
-                t,
-                c,
-                hard=False,
-                v_min=v_min,
-                v_max=v_max,
-                v_shift=v_shift,
-            )[1]
+            elastic[key] = fixed(t, c, False)[1]
         e = elastic[key]
         return _INFEASIBLE + (e.objective if e.feasible else _INFEASIBLE)
 

@@ -247,26 +247,16 @@ def solve_step(
     done = 0
     best: _Kept | None = None
 
+    def attempt_mode(hard: bool, until: float) -> _Attempt:
+        return _solve_mode(net, lin, step, config, options, hard, v_min, v_max, until, v_shift)
+
     def with_violations():
         # the violation-binary model, given at least 5 s even past the deadline
-        return _solve_mode(
-            net,
-            lin,
-            step,
-            config,
-            options,
-            False,
-            v_min,
-            v_max,
-            max(deadline, time.perf_counter() + 5),
-            v_shift,
-        )
+        return attempt_mode(False, max(deadline, time.perf_counter() + 5))
 
     while True:
         mode = "hard"
-        attempt = _solve_mode(
-            net, lin, step, config, options, True, v_min, v_max, deadline, v_shift
-        )
+        attempt = attempt_mode(True, deadline)
         if attempt.answer is None:
             mode = "violations"
             messages.append(
