@@ -112,14 +112,20 @@ def run_baseline(
     default = engine.default_scenario()
     prev = Decision(default.taps, default.caps, np.zeros(len(case.pvs)))
     steps = list(steps)
+    # the series' arrays are computed from its factorised store on every access: take the
+    # steps' rows once (one [T, L] product each), not the whole array at every step
+    rows = np.asarray(steps, dtype=np.int64)
+    actuals = [np.asarray(series.load_kw)[rows], np.asarray(series.load_kvar)[rows]]
+    actuals.append(np.asarray(series.pv_kw)[rows])
+    forecasts = actuals
+    if config.plan != "actual":
+        forecasts = [np.asarray(series.load_kw_hat)[rows], np.asarray(series.load_kvar_hat)[rows]]
+        forecasts.append(np.asarray(series.pv_kw_hat)[rows])
     it = tqdm(steps, desc=f"micp {case.name}", unit="step") if progress else steps
     records = []
-    for t in it:
-        actual = (series.load_kw[t], series.load_kvar[t], series.pv_kw[t])
-        if config.plan == "actual":
-            fc = actual
-        else:
-            fc = (series.load_kw_hat[t], series.load_kvar_hat[t], series.pv_kw_hat[t])
+    for i, t in enumerate(it):
+        actual = tuple(a[i] for a in actuals)
+        fc = tuple(f[i] for f in forecasts)
         step = StepInput(*fc)
         if config.linearization == "calibrated":
             ref, _ = reference_from_opendss(net, engine, scenario_of(prev, *fc))
