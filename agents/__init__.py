@@ -23,7 +23,7 @@ from agents.ddpg import DDPGState, make_ddpg, make_robust_ddpg
 from agents.dqn import DQNState, make_dqn
 from agents.evaluate import decision_time_ms, rollout
 from agents.registry import make_agent, uses_robust_obs
-from agents.run import FitResult, fit, load_logs, logs_to_frame, restore_state
+from agents.run import FitResult, fit, load_logs, logs_to_frame, restore_state, vmapped_trainer
 from agents.sac import SACState, make_sac
 from agents.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
 from agents.train import TrainConfig, Trainer, TrainState, make_trainer
@@ -70,4 +70,5 @@ __all__ = [
     "save_pytree",
     "table_column",
     "uses_robust_obs",
+    "vmapped_trainer",
 ]

@@ -21,11 +21,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+import chex
 import jax
 
 from agents.spaces import VVOAction
 
-__all__ = ["Agent", "Transition"]
+__all__ = ["Agent", "Transition", "check_batch"]
 
 
 class Transition(NamedTuple):
@@ -49,3 +50,14 @@ class Agent(NamedTuple):
     act: Callable[..., VVOAction]
     update: Callable[[jax.Array, Any, Transition], tuple[Any, dict]]
     q: Callable[[Any, jax.Array, VVOAction], jax.Array]
+
+
+def check_batch(batch: Transition, obs_dim: int) -> None:
+    """Shape checks of a minibatch for ``update`` (static: at trace time, free under ``jit``):
+    ``obs`` and ``next_obs`` ``[B, obs_dim]``, ``reward`` and ``done`` ``[B]``, the action's
+    leaves ``[B, ...]``."""
+    chex.assert_rank([batch.obs, batch.next_obs], 2)
+    chex.assert_axis_dimension(batch.obs, -1, obs_dim)
+    chex.assert_equal_shape([batch.obs, batch.next_obs])
+    chex.assert_rank([batch.reward, batch.done], 1)
+    chex.assert_equal_shape_prefix([batch.obs, batch.reward, batch.done, *batch.action], 1)

@@ -23,14 +23,15 @@ How the paper is read (Sections III.D, IV.C, Algorithm 1, Table II):
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from agents.base import Agent, Transition
+from agents.base import Agent, Transition, check_batch
 from agents.config import DDPGConfig
-from agents.losses import mse, soft_update, td_target
+from agents.losses import gradient_step, mse, soft_update, td_target
 from agents.networks import MLP, critic_input
 from agents.spaces import ActionSpec, action_from_unit, action_to_unit
 
@@ -54,6 +55,7 @@ class DDPGState:
 
 def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
     """DDPG on observations of size ``obs_dim`` controlling the devices of ``spec``."""
+    chex.assert_scalar_positive(obs_dim)
     n_disc = spec.n_discrete
     acts = config.hidden_activations
     actor = MLP(
@@ -88,6 +90,7 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
 
     def act(key, state: DDPGState, obs, *, step=0, explore: bool = True):
         del step
+        chex.assert_axis_dimension(obs, -1, obs_dim)
         disc, cont = policy(state.actor, obs)
         if explore:
             kd, kc = jax.random.split(key)
@@ -101,6 +104,7 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
 
     def update(key, state: DDPGState, batch: Transition):
         del key
+        check_batch(batch, obs_dim)
         disc, cont = action_to_unit(spec, batch.action)
         next_disc, next_cont = policy(state.actor_target, batch.next_obs)
         next_q = q_value(state.critic_target, batch.next_obs, next_disc, next_cont)
@@ -110,16 +114,16 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
             q = q_value(params, batch.obs, disc, cont)
             return mse(q, target), q
 
-        (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
-        c_updates, critic_opt = critic_tx.update(c_grads, state.critic_opt, state.critic)
-        critic_params = optax.apply_updates(state.critic, c_updates)
+        (c_loss, q), critic_params, critic_opt = gradient_step(
+            critic_tx, critic_loss, state.critic, state.critic_opt
+        )
 
         def actor_loss(params):
-            return -jnp.mean(q_value(critic_params, batch.obs, *policy(params, batch.obs)))
+            return -jnp.mean(q_value(critic_params, batch.obs, *policy(params, batch.obs))), None
 
-        a_loss, a_grads = jax.value_and_grad(actor_loss)(state.actor)
-        a_updates, actor_opt = actor_tx.update(a_grads, state.actor_opt, state.actor)
-        actor_params = optax.apply_updates(state.actor, a_updates)
+        (a_loss, _), actor_params, actor_opt = gradient_step(
+            actor_tx, actor_loss, state.actor, state.actor_opt
+        )
 
         new = DDPGState(
             actor=actor_params,

@@ -22,15 +22,16 @@ device (33 outputs per regulator, 2 per capacitor, 100 per inverter on ``linspac
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
 
-from agents.base import Agent, Transition
+from agents.base import Agent, Transition, check_batch
 from agents.config import DQNConfig
-from agents.losses import hard_update, huber, td_target
+from agents.losses import gradient_step, hard_update, huber, td_target
 from agents.networks import MLP, Branches
 from agents.spaces import ActionSpec, VVOAction
 
@@ -49,6 +50,7 @@ class DQNState:
 
 def make_dqn(spec: ActionSpec, obs_dim: int, config: DQNConfig) -> Agent:
     """Branching DQN on observations of size ``obs_dim`` for the devices of ``spec``."""
+    chex.assert_scalar_positive(obs_dim)
     n_levels = config.q_options
     heads = Branches(spec.discrete_sizes + (n_levels,) * spec.n_inverters)
     sizes = jnp.asarray(heads.sizes, jnp.int32)
@@ -79,6 +81,7 @@ def make_dqn(spec: ActionSpec, obs_dim: int, config: DQNConfig) -> Agent:
         return DQNState(params=params, target=params, opt=tx.init(params), step=jnp.int32(0))
 
     def act(key, state: DQNState, obs, *, step=0, explore: bool = True):
+        chex.assert_axis_dimension(obs, -1, obs_dim)
         qs = q_heads(state.params, obs)
         choice = jnp.argmax(qs, axis=-1).astype(jnp.int32)
         if explore:
@@ -90,6 +93,7 @@ def make_dqn(spec: ActionSpec, obs_dim: int, config: DQNConfig) -> Agent:
 
     def update(key, state: DQNState, batch: Transition):
         del key
+        check_batch(batch, obs_dim)
         choice = to_choice(batch.action)
         next_q = jnp.max(q_heads(state.target, batch.next_obs), axis=-1)
         target = td_target(batch.reward, batch.done, config.gamma, jnp.mean(next_q, axis=-1))
@@ -100,9 +104,7 @@ def make_dqn(spec: ActionSpec, obs_dim: int, config: DQNConfig) -> Agent:
             q_sa = jnp.sum(qs * jax.nn.one_hot(choice, heads.width, dtype=qs.dtype), axis=-1)
             return huber(q_sa, jnp.broadcast_to(target[..., None], q_sa.shape)), q_sa
 
-        (value, q_sa), grads = jax.value_and_grad(loss, has_aux=True)(state.params)
-        updates, opt = tx.update(grads, state.opt, state.params)
-        params = optax.apply_updates(state.params, updates)
+        (value, q_sa), params, opt = gradient_step(tx, loss, state.params, state.opt)
         step = state.step + 1
         new = DQNState(
             params=params,

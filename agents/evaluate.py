@@ -2,8 +2,9 @@
 
 :func:`rollout` is pure and jittable: ``n_steps`` decisions with ``explore=False`` (the DDPG actor
 ``mu(s)``, SAC's modes and ``tanh(mean)``, DQN's greedy heads), the environment auto-resetting
-as it does in training. It returns the per-step record (actions, rewards, the ``info`` entries
-asked for) as arrays ``[T, ...]``, unreduced: the metrics table (loss mean/std, VVR Eq. 22,
+as it does in training. It returns the per-step record (actions, rewards, the scalar ``info``
+entries and the array entries asked for, such as the node voltages) as arrays ``[T, ...]``,
+unreduced: the metrics table (loss mean/std, VVR Eq. 22,
 voltage extremes) is :mod:`jaxvvo.metrics`'s job. :func:`decision_time_ms` measures the paper's
 "executive time" (Table VI): milliseconds per decision of the jitted policy on one observation.
 """
@@ -18,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from agents.base import Agent
+from agents.train import scalar_info
 
 __all__ = ["decision_time_ms", "rollout"]
 
@@ -30,17 +32,18 @@ def rollout(
     key: jax.Array,
     n_steps: int,
     *,
-    info_keys: Sequence[str] | None = None,
+    info_keys: Sequence[str] = (),
     explore: bool = False,
     init=None,
 ):
     """Run the policy for ``n_steps`` (static) from a reset; returns a dict of ``[T, ...]`` arrays.
 
     Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action),
-    ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for each ``info_keys`` entry
-    (default: every scalar entry of ``info``; name array entries such as voltages to keep them).
-    ``init``: ``(obs, env_state)`` to start from instead of ``env.reset`` (e.g. the first row of
-    a test split, to sweep it in order).
+    ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for every scalar entry of
+    ``info`` (:func:`agents.train.scalar_info`) and for each name in ``info_keys``: the array
+    entries to keep as well, such as ``"vpu"`` (node voltages) of an environment made with
+    ``info_voltages=True``. ``init``: ``(obs, env_state)`` to start from instead of ``env.reset``
+    (e.g. the first row of a test split, to sweep it in order).
     """
     k_reset, k_run = jax.random.split(key)
     obs, env_state = env.reset(k_reset, env_params) if init is None else init
@@ -52,10 +55,10 @@ def rollout(
         next_obs, env_state, reward, terminated, truncated, info = env.step(
             k_env, env_state, action, env_params
         )
-        keys = info_keys if info_keys is not None else [k for k in info if jnp.ndim(info[k]) == 0]
-        missing = [k for k in keys if k not in info]
+        missing = [k for k in info_keys if k not in info]
         if missing:
             raise KeyError(f"rollout: info has no {missing}; it has {sorted(info)}")
+        kept = {**scalar_info(info), **{k: info[k] for k in info_keys}}
         record = {
             "obs": obs,
             "taps": action.taps,
@@ -64,7 +67,7 @@ def rollout(
             "reward": reward,
             "terminated": terminated,
             "truncated": truncated,
-            **{f"info/{k}": info[k] for k in keys},
+            **{f"info/{k}": v for k, v in kept.items()},
         }
         return (next_obs, env_state, t + 1), record
 

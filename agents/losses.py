@@ -1,4 +1,4 @@
-"""Losses and target-network updates shared by the agents.
+"""Losses, the optimiser step and target-network updates shared by the agents.
 
 Shapes: ``B`` batch. Target updates are thin names over optax's own (``incremental_update``,
 ``periodic_update``) so that every agent reads the same way and the conventions are in one place.
@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import optax
 
 __all__ = [
+    "gradient_step",
     "hard_update",
     "huber",
     "mse",
@@ -34,6 +35,16 @@ def mse(prediction: jax.Array, target: jax.Array) -> jax.Array:
 def huber(prediction: jax.Array, target: jax.Array, delta: float = 1.0) -> jax.Array:
     """Mean Huber loss (the error clipping of Mnih et al. 2015's DQN)."""
     return jnp.mean(optax.huber_loss(prediction, target, delta=delta))
+
+
+def gradient_step(tx: optax.GradientTransformation, loss_fn, params, opt_state):
+    """One optimiser step of ``tx`` on ``loss_fn(params) -> (loss, aux)``.
+
+    Returns ``((loss, aux), new_params, new_opt_state)``, the loss and ``aux`` at ``params``.
+    """
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params)
+    updates, opt_state = tx.update(grads, opt_state, params)
+    return (loss, aux), optax.apply_updates(params, updates), opt_state
 
 
 def soft_update(target, online, tau: float):

@@ -14,6 +14,9 @@ before any reset) so a truncated step can bootstrap.
   observation fixes and negative elsewhere: the optimal return is 0.
 - :class:`EndlessReward`: reward 1 forever, truncated every ``horizon`` steps, never terminated:
   ``Q = 1 / (1 - gamma)`` everywhere, which only holds where truncation bootstraps.
+
+:func:`train_on_random` trains an agent off-policy on a probe's random transitions;
+:func:`two_step_q` and :func:`greedy_score` read what it learned.
 """
 
 from __future__ import annotations
@@ -25,7 +28,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from agents.base import Agent, Transition
 from agents.spaces import ActionSpec, VVOAction
+from agents.train import offline_updates
 
 __all__ = [
     "ConstantReward",
@@ -36,6 +41,7 @@ __all__ = [
     "greedy_score",
     "random_action",
     "random_transitions",
+    "train_on_random",
     "two_step_q",
 ]
 
@@ -69,8 +75,6 @@ def random_transitions(env, key: jax.Array, n: int, params=None):
     ``next_obs`` is the ``final_obs`` the step reached and ``done`` its termination, the way
     :mod:`agents.train` stores them; this is the off-policy data for checking an update alone.
     """
-    from agents.base import Transition
-
     k_reset, k_run = jax.random.split(key)
     obs, state = env.reset(k_reset, params)
 
@@ -83,6 +87,23 @@ def random_transitions(env, key: jax.Array, n: int, params=None):
         return (next_obs, state), record
 
     return jax.lax.scan(body, (obs, state), jax.random.split(k_run, n))[1]
+
+
+_OFFLINE_UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
+
+
+def train_on_random(
+    agent: Agent, env, n_updates: int, *, n_transitions: int = 3000, batch_size: int = 64
+):
+    """``agent`` from its ``init`` (key 0) after ``n_updates`` off-policy updates on minibatches
+    of ``n_transitions`` random transitions of ``env`` (:func:`random_transitions`, key 1; the
+    updates' key 2): returns ``(state, metrics[n_updates], data)``."""
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
+    data = random_transitions(env, jax.random.PRNGKey(1), n_transitions)
+    state, metrics = _OFFLINE_UPDATES(
+        agent, state, data, jax.random.PRNGKey(2), n_updates, batch_size
+    )
+    return state, metrics, data
 
 
 def _info(reward, final_obs, action: VVOAction):

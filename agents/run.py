@@ -28,11 +28,13 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
 
 from agents.checkpoint import load_json, restore_pytree, save_json, save_pytree
 from agents.train import Trainer
 
-__all__ = ["FitResult", "fit", "load_logs", "logs_to_frame", "restore_state"]
+__all__ = ["FitResult", "fit", "load_logs", "logs_to_frame", "restore_state", "vmapped_trainer"]
 
 
 class FitResult(NamedTuple):
@@ -44,8 +46,10 @@ class FitResult(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def _vmapped(trainer: Trainer):
-    """The trainer's functions vmapped over seeds and jitted, once per trainer (cached)."""
+def vmapped_trainer(trainer: Trainer):
+    """``(init, pretrain, chunk)``: the trainer's functions vmapped over seeds (leading axis
+    ``S`` of keys and states; ``env_params`` and the history shared) and jitted, once per
+    trainer (cached); ``chunk`` donates its state."""
     init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)))
     pretrain = jax.jit(jax.vmap(trainer.pretrain))
     chunk = jax.jit(jax.vmap(trainer.chunk, in_axes=(0, None, None)), donate_argnums=0)
@@ -64,8 +68,6 @@ def load_logs(path: str | Path) -> dict:
 
 def logs_to_frame(logs: dict):
     """Per-step logs ``{name: [S, T]}`` as a tidy :class:`pandas.DataFrame` (seed, step, ...)."""
-    import pandas as pd
-
     n_seeds, n_steps = next(iter(logs.values())).shape[:2]
     frame = {
         "seed": np.repeat(np.arange(n_seeds), n_steps),
@@ -79,7 +81,7 @@ def logs_to_frame(logs: dict):
 
 def restore_state(trainer: Trainer, keys, env_params, out_dir, history=None):
     """The checkpointed training state in ``out_dir`` (for evaluation or inspection)."""
-    init, _, _ = _vmapped(trainer)
+    init, _, _ = vmapped_trainer(trainer)
     template = jax.eval_shape(init, keys, env_params, history)
     return restore_pytree(Path(out_dir) / "checkpoint.npz", template)
 
@@ -116,8 +118,6 @@ def fit(
     and compared on resume. ``max_chunks``: stop after that many chunks in this call (the rest
     resumes on the next call); ``finished`` says whether the run is complete.
     """
-    from tqdm.auto import tqdm
-
     out = Path(out_dir)
     cfg = trainer.config
     keys = jnp.asarray(keys)
@@ -132,7 +132,7 @@ def fit(
     }
     out.mkdir(parents=True, exist_ok=True)
     _check_run(out, run)
-    init, pretrain, chunk = _vmapped(trainer)
+    init, pretrain, chunk = vmapped_trainer(trainer)
     ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
     if meta_path.exists() and ckpt.exists():
         meta = load_json(meta_path)

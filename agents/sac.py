@@ -28,15 +28,16 @@ decoupled from devices, scaling linearly with the number of devices rather than 
 
 from __future__ import annotations
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
 
-from agents.base import Agent, Transition
+from agents.base import Agent, Transition, check_batch
 from agents.config import SACConfig
-from agents.losses import mse, soft_update, squashed_gaussian, td_target
+from agents.losses import gradient_step, mse, soft_update, squashed_gaussian, td_target
 from agents.networks import MLP, Branches, apply_twin, critic_input, init_twin
 from agents.spaces import ActionSpec, VVOAction
 
@@ -59,6 +60,7 @@ class SACState:
 
 def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
     """SAC on observations of size ``obs_dim`` controlling the devices of ``spec``."""
+    chex.assert_scalar_positive(obs_dim)
     if spec.n_discrete < 1:
         raise ValueError("make_sac: the action spec has no regulator or capacitor")
     heads = Branches(spec.discrete_sizes)
@@ -128,6 +130,7 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
 
     def act(key, state: SACState, obs, *, step=0, explore: bool = True):
         del step
+        chex.assert_axis_dimension(obs, -1, obs_dim)
         if explore:
             _, choice, q, _, _ = sample(key, state.actor, obs)
         else:
@@ -138,6 +141,7 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
         return VVOAction(taps=choice[..., :r], caps=choice[..., r:], q=q)
 
     def update(key, state: SACState, batch: Transition):
+        check_batch(batch, obs_dim)
         k_next, k_pi = jax.random.split(key)
         dtype = batch.obs.dtype
         next_oh, _, next_q, next_logp, next_h = sample(k_next, state.actor, batch.next_obs)
@@ -150,18 +154,18 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
             qs = q_values(params, batch.obs, one_hot, q_act)
             return mse(qs[0], target) + mse(qs[1], target), qs
 
-        (c_loss, qs), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
-        c_updates, critic_opt = critic_tx.update(c_grads, state.critic_opt, state.critic)
-        critic_params = optax.apply_updates(state.critic, c_updates)
+        (c_loss, qs), critic_params, critic_opt = gradient_step(
+            critic_tx, critic_loss, state.critic, state.critic_opt
+        )
 
         def actor_loss(params):
             oh, _, q, logp, h = sample(k_pi, params, batch.obs, straight_through=True)
             q_min = jnp.min(q_values(critic_params, batch.obs, oh, q), axis=0)
             return jnp.mean(alpha * (logp - h) - q_min), jnp.mean(h - logp)
 
-        (a_loss, ent), a_grads = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
-        a_updates, actor_opt = actor_tx.update(a_grads, state.actor_opt, state.actor)
-        actor_params = optax.apply_updates(state.actor, a_updates)
+        (a_loss, ent), actor_params, actor_opt = gradient_step(
+            actor_tx, actor_loss, state.actor, state.actor_opt
+        )
 
         new = SACState(
             actor=actor_params,

@@ -12,9 +12,8 @@ for robust DDPG; one regulator, two capacitors, three inverters):
 - ``full_run_s``: a full 13-bus training of one seed extrapolated from ``step_us[1]``: 19,354
   steps plus 500 pre-training updates, compilation excluded (the goal is below 120 s).
 
-The environment is the VVO environment with the JAX power flow on synthetic profiles where the
-``powerflow`` package is importable, and otherwise a probe environment of the same observation
-size (agent cost only: the table says which). Times are wall-clock minima over repeats and also
+The environment is the VVO environment with the JAX power flow on synthetic profiles (the
+table's ``env`` column says so). Times are wall-clock minima over repeats and also
 CPU times (``process_time``, all threads) since this machine is shared; quote the ratios.
 """
 
@@ -26,13 +25,22 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from agents import TrainConfig, Transition, get_config, make_agent, make_trainer  # noqa: E402
+from agents.probes import TargetAction, random_transitions  # noqa: E402
+from agents.run import vmapped_trainer  # noqa: E402
+from jaxvvo.data import synthetic_series  # noqa: E402
+from jaxvvo.env import make_env, make_params  # noqa: E402
+from jaxvvo.grid import powerflow_network  # noqa: E402
+from jaxvvo.grid.opendss import OpenDSSCase  # noqa: E402
+
 
 def _timed(fn, repeats: int):
-    import jax
-
     jax.block_until_ready(fn())  # compile and warm up
     walls, cpus = [], []
     for _ in range(repeats):
@@ -44,45 +52,20 @@ def _timed(fn, repeats: int):
 
 
 def _vvo_env(robust: bool):
-    """The 13-bus VVO environment on synthetic profiles, or None without ``powerflow``."""
-    try:
-        import powerflow  # noqa: F401
-    except ImportError:
-        return None
-    import jax.numpy as jnp
-
-    from jaxvvo.data import synthetic_series
-    from jaxvvo.env import make_env, make_params
-    from jaxvvo.grid.opendss import OpenDSSCase
-
+    """The 13-bus VVO environment with the JAX power flow on synthetic profiles."""
     engine = OpenDSSCase("builtin:ieee13")
     data = synthetic_series(engine, days=30)
     env = make_env(engine, robust=robust)
-    params = make_params(env, engine, data, split="train", observe="actual", dtype=jnp.float32)
+    net = powerflow_network(engine)
+    kw = {"dtype": jnp.float32, "network": net}
+    params = make_params(env, engine, data, split="train", observe="actual", **kw)
     return env, params
 
 
-def _obs_dim(robust: bool) -> int:
-    from jaxvvo.env import make_env
-    from jaxvvo.grid.opendss import OpenDSSCase
-
-    return make_env(OpenDSSCase("builtin:ieee13"), physics=None, robust=robust).obs_dim
-
-
 def bench(algo: str, steps: int, repeats: int) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from agents import TrainConfig, Transition, get_config, make_agent, make_trainer
-    from agents.probes import TargetAction, random_transitions
-    from agents.run import _vmapped
-
     robust = algo == "robust_ddpg"
-    vvo = _vvo_env(robust)
-    if vvo is None:
-        env, params, kind = TargetAction(obs_dim=_obs_dim(robust)), None, "probe"
-    else:
-        (env, params), kind = vvo, "vvo+powerflow"
+    env, params = _vvo_env(robust)
+    kind = "vvo+powerflow"
     cfg = get_config(algo, "ieee13")
     agent = make_agent(algo, env.action_spec, env.obs_dim, cfg)
 
@@ -101,7 +84,7 @@ def bench(algo: str, steps: int, repeats: int) -> dict:
     row["update_cpu_us"] = 1e6 * cpu / steps
 
     trainer = make_trainer(env, agent, cfg, TrainConfig(total_steps=steps, chunk_steps=steps))
-    init, _, chunk = _vmapped(trainer)
+    init, _, chunk = vmapped_trainer(trainer)
     for seeds in (1, 4):
         st = init(jax.random.split(jax.random.PRNGKey(3), seeds), params, None)
         holder = {"s": st}

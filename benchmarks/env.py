@@ -23,7 +23,17 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout under test
+
+from jaxvvo.data import synthetic_series
+from jaxvvo.env import VVOAction, make_env, make_params
+from jaxvvo.env.twin import OpenDSSVVOEnv
+from jaxvvo.grid import powerflow_network
+from jaxvvo.grid.opendss import OpenDSSCase
 
 
 def _time(fn, repeat: int) -> float:
@@ -36,8 +46,6 @@ def _time(fn, repeat: int) -> float:
 
 
 def time_twin(engine, data, n_steps: int) -> dict:
-    from jaxvvo.env.twin import OpenDSSVVOEnv
-
     twin = OpenDSSVVOEnv(engine, data, split="all", observe="actual")
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (n_steps + 5, twin.action_space.shape[0])).astype(np.float32)
@@ -68,11 +76,6 @@ def time_twin(engine, data, n_steps: int) -> dict:
 
 
 def _time_batch(env, params, b: int, n_steps: int) -> dict:
-    import jax
-    import jax.numpy as jnp
-
-    from jaxvvo.env import VVOAction
-
     spec = env.spec
     keys = jax.random.split(jax.random.key(0), b)
     _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
@@ -106,10 +109,9 @@ def _time_batch(env, params, b: int, n_steps: int) -> dict:
 
 
 def time_surrogate(engine, data, batches, n_steps: int, budget: float) -> dict:
-    from jaxvvo.env import make_env, make_params
-
     env = make_env(engine)
-    params = make_params(env, engine, data, split="all", observe="actual")
+    net = powerflow_network(engine)
+    params = make_params(env, engine, data, split="all", observe="actual", network=net)
     out = {}
     for b in batches:
         r = out[b] = _time_batch(env, params, b, n_steps)
@@ -134,15 +136,8 @@ def main(argv=None) -> int:
     parser.add_argument("--twin-only", action="store_true", help="time the OpenDSS side only")
     parser.add_argument("--x64", action="store_true", help="run JAX in float64")
     args = parser.parse_args(argv)
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout under test
-    import jax
-
     if args.x64:
-        jax.config.update("jax_enable_x64", True)
-
-    from jaxvvo.data import synthetic_series
-    from jaxvvo.grid.opendss import OpenDSSCase
+        jax.config.update("jax_enable_x64", True)  # before any array: none is made at import
 
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; float64: "
           f"{jax.config.jax_enable_x64}")  # fmt: skip

@@ -20,10 +20,19 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 # the checkout under test, ahead of benchmarks/ (whose conformal.py would shadow the package)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.env import split_rows, surrogate_physics
+from jaxvvo.env.history import baseline_metrics, historical_dataset
+from jaxvvo.env.spaces import inverter_kvar
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario
+from jaxvvo.metrics import violation_counts, vvr_from_counts
 
 
 def main(argv=None) -> int:
@@ -31,17 +40,8 @@ def main(argv=None) -> int:
     p.add_argument("case", nargs="?", default="ieee13")
     p.add_argument("--split", default="test")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--load-normalization", choices=("mean", "peak"), default="mean")
+    p.add_argument("--load-normalization", choices=LOAD_NORMALIZATIONS, default="mean")
     args = p.parse_args(argv)
-
-    import jax
-    import jax.numpy as jnp
-
-    from jaxvvo.data import build_case_series
-    from jaxvvo.env import split_rows, surrogate_physics
-    from jaxvvo.env.history import baseline_metrics, historical_dataset
-    from jaxvvo.env.spaces import inverter_kvar
-    from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 
     engine = OpenDSSCase(args.case)
     case = engine.case
@@ -75,8 +75,7 @@ def main(argv=None) -> int:
             g[:R].astype(jnp.int32), g[R : R + C].astype(jnp.int32),
         )  # fmt: skip
         r = physics(net, s)
-        v = r.vpu[mon]
-        n = jnp.sum((v < case.v_min) | (v > case.v_max))
+        n = violation_counts(r.vpu, mon, v_min=case.v_min, v_max=case.v_max)
         return jnp.where(r.converged, n, mon.sum())
 
     best_of = jax.jit(lambda row: jax.vmap(violations, in_axes=(None, 0))(row, grid).min())
@@ -89,7 +88,7 @@ def main(argv=None) -> int:
         "load_normalization": args.load_normalization,
         "half_hours": int(b - a),
         "grid_actions": int(grid.shape[0]),
-        "floor_vvr_pct": float(100 * best.sum() / (best.size * mon.sum())),
+        "floor_vvr_pct": vvr_from_counts(best, int(mon.sum())),
         "floor_steps_with_violation": int((best > 0).sum()),
         "historical_vvr_pct": float(hist["vvr"]),
         "historical_loss_mw_mean": float(hist["loss_mw_mean"]),

@@ -5,8 +5,9 @@ computed the same way:
 
 * power loss: mean and standard deviation over the steps, in MW (:func:`loss_stats`);
 * voltage violation ratio, Eq. (22): phase voltages outside ``[v_min, v_max]`` over all
-  steps, divided by ``steps x monitored phases``, in percent (:func:`vvr`); strict inequalities,
-  so a voltage exactly at a limit is not a violation;
+  steps, divided by ``steps x monitored phases``, in percent (:func:`vvr`, or
+  :func:`vvr_from_counts` of per-step counts); strict inequalities, so a voltage exactly at a
+  limit is not a violation;
 * minimum, maximum and mean voltage over the monitored phases and all steps (:func:`voltage_stats`);
 * seconds per step (:func:`summarize`).
 
@@ -14,6 +15,10 @@ Voltages are ``vpu[T, N]`` per-unit magnitudes with a boolean ``monitored[N]`` m
 OpenDSS results, :attr:`jaxvvo.grid.opendss.OpenDSSCase.monitored`). A non-finite voltage (a power
 flow that did not converge) is an error, never silently counted. :func:`write_table` prints the
 rows as an aligned table and writes them as CSV.
+
+:func:`violation_counts` is the one violation counter of the project: written with array
+operators and methods only, it counts numpy arrays as well as JAX arrays inside ``jit`` and
+``vmap`` (the environment's reward, :mod:`jaxvvo.env.reward`, counts with it).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
 __all__ = [
     "MetricsRow",
@@ -32,24 +38,30 @@ __all__ = [
     "violation_counts",
     "voltage_stats",
     "vvr",
+    "vvr_from_counts",
     "write_table",
 ]
 
 
-def _voltages(vpu, monitored) -> np.ndarray:
+def _checked(vpu, monitored) -> tuple[np.ndarray, np.ndarray]:
+    """``(vpu[T, N], monitored[N])`` as numpy, the monitored voltages checked finite."""
     v = np.atleast_2d(np.asarray(vpu, dtype=float))
     mask = np.asarray(monitored, dtype=bool)
     if mask.shape != (v.shape[-1],):
         raise ValueError(f"monitored has shape {mask.shape}, expected ({v.shape[-1]},)")
     if not mask.any():
         raise ValueError("no monitored phase voltages")
-    sel = v[:, mask]
-    bad = np.flatnonzero(~np.isfinite(sel).all(axis=1))
+    bad = np.flatnonzero(~np.isfinite(v[:, mask]).all(axis=1))
     if bad.size:
         raise ValueError(
             f"non-finite voltages at steps {bad[:10].tolist()} (did the power flow converge?)"
         )
-    return sel
+    return v, mask
+
+
+def _voltages(vpu, monitored) -> np.ndarray:
+    v, mask = _checked(vpu, monitored)
+    return v[:, mask]
 
 
 def loss_stats(loss_kw, *, ddof: int = 0) -> tuple[float, float]:
@@ -64,17 +76,37 @@ def loss_stats(loss_kw, *, ddof: int = 0) -> tuple[float, float]:
     return float(np.mean(loss)), std
 
 
-def violation_counts(vpu, monitored, *, v_min: float = 0.95, v_max: float = 1.05) -> np.ndarray:
-    """[T] number of monitored phase voltages strictly outside ``[v_min, v_max]`` per step."""
-    sel = _voltages(vpu, monitored)
-    return ((sel < v_min) | (sel > v_max)).sum(axis=1)
+def violation_counts(vpu, monitored, *, v_min=0.95, v_max=1.05):
+    """Monitored phase voltages strictly outside ``[v_min, v_max]``, per step.
+
+    Args:
+      vpu: ``[..., N]`` voltage magnitudes (pu): a numpy array, or a JAX array (also traced,
+        inside ``jit``/``vmap``).
+      monitored: ``[N]`` bool array, the phases that count (numpy or JAX).
+      v_min, v_max: limits (pu), numbers or scalar arrays.
+
+    Returns:
+      ``[...]`` integer counts, of ``vpu``'s array kind. Nothing is checked here (it runs
+      traced): a NaN voltage compares false and is not counted, so a caller with failed solves
+      decides what they count (:func:`vvr` raises; the environment counts every monitored phase).
+    """
+    outside = (vpu < v_min) | (vpu > v_max)
+    if outside.ndim > 1:  # explicit broadcast: JAX may be set to refuse implicit rank promotion
+        monitored = monitored.reshape((1,) * (outside.ndim - 1) + outside.shape[-1:])
+    return (outside & monitored).sum(axis=-1)
+
+
+def vvr_from_counts(counts, n_monitored: int) -> float:
+    """Voltage violation ratio, Eq. (22), in percent, of per-step violation counts ``[T]``:
+    ``100 sum(counts) / (T n_monitored)``."""
+    return 100.0 * float(np.sum(counts)) / (np.size(counts) * n_monitored)
 
 
 def vvr(vpu, monitored, *, v_min: float = 0.95, v_max: float = 1.05) -> float:
     """Voltage violation ratio, Eq. (22), in percent: violations / (steps x monitored phases)."""
-    sel = _voltages(vpu, monitored)
-    count = violation_counts(vpu, monitored, v_min=v_min, v_max=v_max).sum()
-    return 100.0 * float(count) / sel.size
+    v, mask = _checked(vpu, monitored)
+    counts = violation_counts(v, mask, v_min=v_min, v_max=v_max)
+    return vvr_from_counts(counts, int(mask.sum()))
 
 
 def voltage_stats(vpu, monitored) -> tuple[float, float, float]:
@@ -180,8 +212,6 @@ def format_table(rows: Sequence[MetricsRow]) -> str:
 def write_table(rows: Sequence[MetricsRow], path: str | Path | None = None) -> str:
     """Format ``rows`` (returned) and, with ``path``, write them as CSV (full precision)."""
     if path is not None:
-        import pandas as pd
-
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         pd.DataFrame([r.as_dict() for r in rows]).to_csv(path, index=False)

@@ -8,24 +8,21 @@ import pytest
 from agents.config import get_config
 from agents.ddpg import make_ddpg, make_robust_ddpg
 from agents.networks import MLP
-from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
+from agents.probes import (
+    TargetAction,
+    TwoStep,
+    greedy_score,
+    random_transitions,
+    train_on_random,
+    two_step_q,
+)
 from agents.spaces import action_to_unit
-from agents.train import offline_updates
 
 CFG = get_config("ddpg", "ieee13")
 # One agent for every test here: TwoStep and TargetAction share the 13-bus action spec and a
 # two-dimensional observation, so each jitted function compiles once for the whole module.
 AGENT = make_ddpg(TwoStep().action_spec, 2, CFG)
 INIT = jax.jit(AGENT.init)
-UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
-
-
-def _trained(env, n_updates=3000):
-    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
-    state, _ = UPDATES(
-        AGENT, INIT(jax.random.PRNGKey(0)), data, jax.random.PRNGKey(2), n_updates, 64
-    )
-    return state, data
 
 
 def test_one_update_is_eqs_16_to_21():
@@ -74,7 +71,7 @@ def test_one_update_is_eqs_16_to_21():
 def test_critic_learns_the_two_step_values():
     # Q(s0, a) = gamma * 1, Q(s1, a) = 1 for every action
     env = TwoStep()
-    state, _ = _trained(env)
+    state, _, _ = train_on_random(AGENT, env, 3000)
     qs = np.asarray(two_step_q(AGENT, state, env.action_spec))
     for t, value in ((0, CFG.gamma), (1, 1.0)):
         assert abs(qs[t].mean() - value) < 0.03, (t, qs[t].mean())
@@ -84,7 +81,7 @@ def test_critic_learns_the_two_step_values():
 def test_actor_finds_the_best_hybrid_action():
     # reward 0 at an observation-dependent tap, capacitor pattern and inverter Q; random ~ -2.5
     env = TargetAction()
-    state, data = _trained(env)
+    state, _, data = train_on_random(AGENT, env, 3000)
     assert float(data.reward.mean()) < -2.0
     score = greedy_score(env, AGENT, state)
     assert score["reward"] > -0.6, score

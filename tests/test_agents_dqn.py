@@ -6,20 +6,20 @@ import numpy as np
 
 from agents.config import get_config
 from agents.dqn import make_dqn
-from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
+from agents.probes import (
+    TargetAction,
+    TwoStep,
+    greedy_score,
+    random_transitions,
+    train_on_random,
+    two_step_q,
+)
 from agents.spaces import VVOAction
-from agents.train import offline_updates
 
 CFG = get_config("dqn", "ieee13")
 SPEC = TwoStep().action_spec
 AGENT = make_dqn(SPEC, 2, CFG)
 INIT = jax.jit(AGENT.init)
-UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
-
-
-def _trained(env, n_updates=3000):
-    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
-    return UPDATES(AGENT, INIT(jax.random.PRNGKey(0)), data, jax.random.PRNGKey(2), n_updates, 64)
 
 
 def test_heads_are_linear_in_the_devices():
@@ -93,7 +93,7 @@ def test_stored_actions_map_to_the_nearest_level():
 
 def test_every_head_learns_the_two_step_values():
     env = TwoStep()
-    state, _ = _trained(env)
+    state, _, _ = train_on_random(AGENT, env, 3000)
     qs = np.asarray(two_step_q(AGENT, state, env.action_spec))
     for t, value in ((0, CFG.gamma), (1, 1.0)):
         assert np.abs(qs[t] - value).max() < 0.03, (t, qs[t].min(), qs[t].max())
@@ -101,7 +101,7 @@ def test_every_head_learns_the_two_step_values():
 
 def test_greedy_heads_find_the_best_combined_action():
     env = TargetAction()
-    state, _ = _trained(env)
+    state, _, _ = train_on_random(AGENT, env, 3000)
     score = greedy_score(env, AGENT, state)
     assert score["reward"] > -1.0, score
     assert score["cap_accuracy"] > 0.75 and score["q_error"] < 0.4, score

@@ -24,6 +24,8 @@ def test_rollout_follows_the_environment_and_the_greedy_policy():
     np.testing.assert_array_equal(record["taps"][0::2], record["taps"][[0, 0, 0]])
     assert set(record) >= {"info/reward", "info/tap_mean", "q", "caps"}
     assert "info/final_obs" not in record  # arrays only when asked for
+    asked = rollout(env, None, agent, state, jax.random.PRNGKey(1), 2, info_keys=["final_obs"])
+    assert asked["info/final_obs"].shape == (2, env.obs_dim) and "info/tap_mean" in asked
     with pytest.raises(KeyError, match="no \\['vpu'\\]"):
         rollout(env, None, agent, state, jax.random.PRNGKey(1), 2, info_keys=["vpu"])
     assert 0 < decision_time_ms(agent, state, record["obs"][0], repeats=20) < 1000

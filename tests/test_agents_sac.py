@@ -8,22 +8,18 @@ from scipy import stats
 from agents.config import get_config
 from agents.losses import squashed_gaussian
 from agents.networks import MLP
-from agents.probes import TargetAction, TwoStep, greedy_score, random_transitions, two_step_q
+from agents.probes import (
+    TargetAction,
+    TwoStep,
+    greedy_score,
+    train_on_random,
+    two_step_q,
+)
 from agents.sac import make_sac
-from agents.train import offline_updates
 
 CFG = get_config("sac", "ieee13")
 AGENT = make_sac(TwoStep().action_spec, 2, CFG)
 INIT = jax.jit(AGENT.init)
-UPDATES = jax.jit(offline_updates, static_argnums=(0, 4, 5))
-
-
-def _trained(env, n_updates=2000):
-    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
-    state, metrics = UPDATES(
-        AGENT, INIT(jax.random.PRNGKey(0)), data, jax.random.PRNGKey(2), n_updates, 64
-    )
-    return state, metrics
 
 
 def test_squashed_gaussian_density_is_the_change_of_variables():
@@ -74,7 +70,7 @@ def test_soft_q_values_on_two_steps():
     # Q(s1, a) = 1 (terminal); Q(s0, a) = gamma (1 + alpha H(pi(.|s1))): the soft value of s1
     # is its reward plus the temperature times the policy's entropy there.
     env = TwoStep()
-    state, _ = _trained(env)
+    state, _, _ = train_on_random(AGENT, env, 2000)
     qs = np.asarray(two_step_q(AGENT, state, env.action_spec))
     assert abs(qs[1].mean() - 1.0) < 0.05, qs[1].mean()
 
@@ -98,7 +94,7 @@ def test_soft_q_values_on_two_steps():
 
 def test_actor_finds_the_best_hybrid_action():
     env = TargetAction()
-    state, _ = _trained(env)
+    state, _, _ = train_on_random(AGENT, env, 2000)
     score = greedy_score(env, AGENT, state)
     assert score["reward"] > -1.0, score
     assert score["cap_accuracy"] > 0.9 and score["q_error"] < 0.15, score

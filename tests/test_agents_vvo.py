@@ -7,8 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from agents import ALGORITHMS, load_logs
-from jaxvvo.cli.train import ALGORITHMS as CLI_ALGORITHMS
+from agents import load_logs
 from jaxvvo.cli.train import Setup, _as_transition, evaluate_run, train_run
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import PhysicsResult, make_costs, make_env, make_params, split_rows
@@ -59,6 +58,7 @@ def stand_in():
                 physics=linear_physics,
                 robust=env.layout.robust,
                 episode_length=b - first - 2,
+                info_voltages=True,
             )
             p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
             return long_env, p
@@ -70,10 +70,6 @@ def stand_in():
 
     setup.data = data
     return setup, len(frame), engine
-
-
-def test_cli_knows_the_algorithms():
-    assert CLI_ALGORITHMS == ALGORITHMS
 
 
 def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):

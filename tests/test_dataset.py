@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 
 from jaxvvo.data import synthetic_series
-from jaxvvo.env import make_env
-from jaxvvo.env.history import (
+from jaxvvo.env import (
     baseline_metrics,
     historical_dataset,
     history_transitions,
+    make_env,
     read_dataset,
     settings_before,
     write_dataset,

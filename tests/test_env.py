@@ -180,6 +180,18 @@ def test_failed_power_flow_is_flagged_and_penalised(setup, jitted):
     assert bool(out[3]) and int(out[1].step) == 0  # terminated, and reset
 
 
+def test_the_network_is_given_explicitly(setup):
+    engine, env, params = setup
+    data = synthetic_series(engine)
+    with pytest.raises(ValueError, match="network=net"):
+        make_params(env, engine, data, split="train")
+    plain = make_env(engine, physics=None)
+    assert make_params(plain, engine, data, split="train").network is None
+    with pytest.raises(ValueError, match="network=net"):
+        env.step(jax.random.key(0), env.reset(jax.random.key(0), params)[1], None,
+                 params._replace(network=None))  # fmt: skip
+
+
 def test_custom_costs_reach_the_reward(setup, jitted):
     _engine, _env, params = setup
     free = params._replace(costs=make_costs(c_p=0.0, c_v=0.0, c_u=1.0, scale=1.0))

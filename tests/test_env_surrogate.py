@@ -10,6 +10,7 @@ from jaxvvo.data import synthetic_series
 from jaxvvo.env import VVOAction, make_env, make_params
 from jaxvvo.env.core import pre_physics
 from jaxvvo.env.twin import OpenDSSVVOEnv
+from jaxvvo.grid import powerflow_network
 from jaxvvo.grid.opendss import OpenDSSCase
 
 powerflow = pytest.importorskip("powerflow")
@@ -22,7 +23,8 @@ TOL_PU = 1e-6
 def _compare(engine, n_steps=10, robust=False):
     data = synthetic_series(engine)
     env = make_env(engine, robust=robust, obs_dtype=jnp.float64)
-    params = make_params(env, engine, data, split="test", observe="forecast")
+    net = powerflow_network(engine)
+    params = make_params(env, engine, data, split="test", observe="forecast", network=net)
     twin = OpenDSSVVOEnv(engine, params=params, robust=robust, obs_dtype=np.float64)
     step = jax.jit(env.step)
     solve = jax.jit(lambda p, s, a: env.physics(p.network, pre_physics(env, p, s, a)))

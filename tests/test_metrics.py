@@ -1,5 +1,7 @@
 """Shared evaluation metrics against numbers computed by hand."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,6 +13,7 @@ from jaxvvo.metrics import (
     violation_counts,
     voltage_stats,
     vvr,
+    vvr_from_counts,
     write_table,
 )
 
@@ -25,6 +28,20 @@ def test_violations_are_strict_and_per_phase():
     np.testing.assert_array_equal(violation_counts(VPU, MON), [2, 1])
     assert vvr(VPU, MON) == pytest.approx(100 * 3 / 6, abs=1e-12)
     assert vvr(VPU, MON, v_min=0.9, v_max=1.1) == 0.0
+
+
+def test_one_counter_for_numpy_and_jax():
+    # the same function counts under jit and vmap, with limits as traced scalars too
+    count = jax.jit(jax.vmap(violation_counts, in_axes=(0, None)))
+    np.testing.assert_array_equal(count(jnp.asarray(VPU), MON), [2, 1])
+    limited = jax.jit(lambda v, lo, hi: violation_counts(v, MON, v_min=lo, v_max=hi))
+    np.testing.assert_array_equal(limited(jnp.asarray(VPU), 0.9, 1.1), [0, 0])
+    assert isinstance(violation_counts(VPU, MON), np.ndarray)
+    assert int(violation_counts(VPU[0], MON)) == 2  # one step: a scalar count
+    nan = VPU.copy()
+    nan[0, 1] = np.nan  # not counted here (vvr raises, the environment decides)
+    np.testing.assert_array_equal(violation_counts(nan, MON), [1, 1])
+    assert vvr_from_counts([2, 1], 3) == pytest.approx(50.0, abs=1e-12)
 
 
 def test_voltage_and_loss_statistics():

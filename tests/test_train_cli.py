@@ -8,7 +8,6 @@ import types
 
 import pytest
 
-import agents
 import jaxvvo.cli.train as tc
 from agents.run import _check_run
 from jaxvvo.cli import build_parser
@@ -32,7 +31,7 @@ def stubbed(monkeypatch):
         _check_run(out, {**run_info, "n_seeds": len(keys)})
         return types.SimpleNamespace(finished=False, logs={})
 
-    monkeypatch.setattr(agents, "fit", fit)
+    monkeypatch.setattr(tc, "fit", fit)  # the name train_run calls
     monkeypatch.setattr(tc, "_trainer", lambda *a, **k: (None, None, _Cfg()))
 
     def setup(case, *, algo, history_path=None, progress=True, **kw):

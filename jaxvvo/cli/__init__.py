@@ -74,4 +74,3 @@ def main(argv: list[str] | None = None) -> int:
     except (FeederNotFoundError, FeederCompileError, ValueError) as err:
         print(f"jaxvvo {args.command}: error: {err}", file=sys.stderr)
         return 2
-

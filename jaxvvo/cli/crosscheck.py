@@ -11,7 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 
+import jax
+
 from jaxvvo.cli import add_command
+from jaxvvo.grid.crosscheck import crosscheck
 
 __all__ = ["register"]
 
@@ -19,10 +22,6 @@ __all__ = ["register"]
 def _run(args: argparse.Namespace) -> int:
     if args.scenarios < 1:
         raise ValueError("--scenarios must be at least 1")
-    import jax
-
-    from jaxvvo.grid.crosscheck import crosscheck
-
     jax.config.update("jax_enable_x64", True)  # a program entry point: float64 checks need it
     s = crosscheck(
         args.case,

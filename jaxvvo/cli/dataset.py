@@ -3,21 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import time
+from pathlib import Path
 
 from jaxvvo.cli import add_command
+from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.env import split_rows
+from jaxvvo.env.history import (
+    MAX_VOLTAGE_COLUMNS,
+    baseline_metrics,
+    historical_dataset,
+    write_dataset,
+)
+from jaxvvo.grid import OpenDSSCase
 
 __all__ = ["register"]
 
 
 def _run(args) -> int:
-    import time
-    from pathlib import Path
-
-    from jaxvvo.data import build_case_series
-    from jaxvvo.env import split_rows
-    from jaxvvo.env.history import baseline_metrics, historical_dataset, write_dataset
-    from jaxvvo.grid import OpenDSSCase
-
     engine = OpenDSSCase(args.case)
     data = build_case_series(
         engine, load_normalization=args.load_normalization, progress=not args.quiet
@@ -54,11 +57,11 @@ def register(sub) -> None:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="store every node voltage (default: feeders of at most "
-        "jaxvvo.env.history.MAX_VOLTAGE_COLUMNS = 1000 nodes)",
+        f"jaxvvo.env.history.MAX_VOLTAGE_COLUMNS = {MAX_VOLTAGE_COLUMNS} nodes)",
     )
     p.add_argument(
         "--load-normalization",
-        choices=("mean", "peak"),
+        choices=LOAD_NORMALIZATIONS,
         default="mean",
         help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
     )

@@ -6,14 +6,13 @@ import argparse
 import json
 
 from jaxvvo.cli import add_command
+from jaxvvo.grid.opendss import OpenDSSCase
 
 __all__ = ["case_summary", "register"]
 
 
 def case_summary(spec: str) -> dict:
     """Counts and device names of a case or feeder, from its compiled OpenDSS circuit."""
-    from jaxvvo.grid.opendss import OpenDSSCase
-
     engine = OpenDSSCase(spec)
     case = engine.case
     result = engine.solve(engine.default_scenario())

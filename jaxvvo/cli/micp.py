@@ -10,36 +10,35 @@ writes ``metrics.csv``, ``steps.csv`` and a plot.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from jaxvvo.cli import add_command
+from jaxvvo.cli.plots import plot_micp
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.metrics import write_table
+from jaxvvo.micp.baseline import BaselineConfig, metrics_row, run_baseline
+from jaxvvo.micp.model import MICPConfig
+from jaxvvo.micp.series import half_hour_series
+from jaxvvo.micp.step import SolverOptions
 
 __all__ = ["register"]
 
 
 def _require_solvers() -> None:
-    missing = []
-    for module in ("clarabel", "pyscipopt"):
-        try:
-            __import__(module)
-        except ImportError:
-            missing.append(module)
+    # found, not imported: jaxvvo.micp.solvers imports them where a step is solved
+    missing = [m for m in ("clarabel", "pyscipopt") if importlib.util.find_spec(m) is None]
     if missing:
         raise ValueError(f"jaxvvo micp needs {', '.join(missing)}: pip install 'jaxvvo[micp]'")
 
 
 def _run(args: argparse.Namespace) -> int:
     _require_solvers()
-    import numpy as np
-
-    from jaxvvo.grid.opendss import OpenDSSCase
-    from jaxvvo.metrics import write_table
-    from jaxvvo.micp.baseline import BaselineConfig, metrics_row, run_baseline
-    from jaxvvo.micp.model import MICPConfig
-    from jaxvvo.micp.series import half_hour_series
-    from jaxvvo.micp.step import SolverOptions
-
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be >= 1, not {args.steps}")
     if args.time_limit <= 0:
@@ -133,42 +132,19 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _write(out, name, row, per_step, records, engine) -> None:
-    from pathlib import Path
-
-    import numpy as np
-    import pandas as pd
-
-    from jaxvvo.metrics import write_table
-
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     write_table([row], folder / "metrics.csv")
     pd.DataFrame(per_step).to_csv(folder / "steps.csv", index=False)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    hours = [r.time for r in records]
-    mon = engine.monitored
-    v = np.stack([r.judgement.vpu[mon] for r in records])
-    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    a.plot(hours, [r.judgement.loss_kw for r in records], label="exact, actual injections")
-    a.plot(hours, [r.planned.loss_kw for r in records], ":", label="exact, planned injections")
-    a.plot(hours, [r.planned.model_loss_kw for r in records], "--", label="DistFlow model")
-    a.set_ylabel("loss (kW)")
-    a.legend()
-    b.fill_between(hours, v.min(axis=1), v.max(axis=1), alpha=0.3, label="min-max")
-    b.plot(hours, v.mean(axis=1), label="mean")
-    for lim in (engine.case.v_min, engine.case.v_max):
-        b.axhline(lim, color="k", lw=0.8, ls=":")
-    b.set_xlabel("hour of the series")
-    b.set_ylabel("voltage (pu)")
-    b.legend()
-    fig.suptitle(f"MICP baseline, {name}")
-    fig.tight_layout()
-    fig.savefig(folder / f"micp_{name}.png", dpi=120)
-    plt.close(fig)
+    case = engine.case
+    plot_micp(
+        folder / f"micp_{name}.png",
+        records,
+        engine.monitored,
+        title=f"MICP baseline, {name}",
+        v_min=case.v_min,
+        v_max=case.v_max,
+    )
     print(f"wrote {folder}/metrics.csv, steps.csv, micp_{name}.png", file=sys.stderr)
 
 

@@ -1,21 +1,44 @@
-"""Figures of EnbPI intervals: the paper's Fig. 7 (a PV unit) and Fig. 8 (total load), and
-coverage by hour of day. Matplotlib with the Agg backend, saved as PNG."""
+"""Every figure of the command line, one function each, saved as PNG.
+
+* EnbPI intervals (``jaxvvo conformal``): :func:`plot_interval` (the paper's Fig. 7, a PV unit,
+  and Fig. 8, total load) and :func:`plot_coverage_by_hour`;
+* training (``jaxvvo train``): :func:`plot_training`, reward and voltage deviation (Fig. 9);
+* online testing (``jaxvvo evaluate``): :func:`plot_voltage_profile` (Fig. 10) and
+  :func:`plot_actions` (Fig. 11);
+* the MICP baseline (``jaxvvo micp``): :func:`plot_micp`, loss and voltages per half-hour.
+
+Each draws on a bare :class:`matplotlib.figure.Figure` (no pyplot: no global backend or state is
+touched) and returns the path written.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
-__all__ = ["plot_coverage_by_hour", "plot_interval", "two_day_window"]
+__all__ = [
+    "plot_actions",
+    "plot_coverage_by_hour",
+    "plot_interval",
+    "plot_micp",
+    "plot_training",
+    "plot_voltage_profile",
+    "two_day_window",
+]
 
 
 def _figure(width: float, height: float):
-    # A bare Figure (no pyplot): no global backend or state is touched.
-    from matplotlib.figure import Figure
-
     fig = Figure(figsize=(width, height), dpi=120)
     return fig, fig.subplots()
+
+
+def _save(fig: Figure, path, **kwargs) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, **kwargs)
+    return path
 
 
 def two_day_window(time: np.ndarray, mask: np.ndarray, *, days: int = 2, start=None) -> slice:
@@ -70,10 +93,7 @@ def plot_interval(
     ax.legend(loc="upper left", fontsize=8)
     fig.autofmt_xdate()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def plot_coverage_by_hour(path: str | Path, reports: dict, *, alpha: float = 0.05) -> Path:
@@ -91,7 +111,101 @@ def plot_coverage_by_hour(path: str | Path, reports: dict, *, alpha: float = 0.0
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower left")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
+
+
+def _smooth(x: np.ndarray, window: int) -> np.ndarray:
+    window = max(1, min(window, x.shape[-1]))
+    kernel = np.ones(window) / window
+    return np.stack([np.convolve(row, kernel, mode="valid") for row in x])
+
+
+def plot_training(path: str | Path, logs: dict, *, title: str) -> Path:
+    """Offline training (Fig. 9): the reward per step and, where logged, the largest voltage
+    deviation ``max(|v_max - 1|, |v_min - 1|)``, as daily moving averages over the seeds'
+    ``[S, T]`` logs (line: the seeds' mean, band: their range)."""
+    fig = Figure(figsize=(8, 5.5), constrained_layout=True)
+    axes = fig.subplots(2, 1, sharex=True)
+    panels = [("reward", "reward per step")]
+    if "info/v_max" in logs and "info/v_min" in logs:
+        dev = np.maximum(np.abs(logs["info/v_max"] - 1.0), np.abs(logs["info/v_min"] - 1.0))
+        logs = {**logs, "max |v - 1| (pu)": dev}
+        panels.append(("max |v - 1| (pu)", "max voltage deviation (pu)"))
+    for ax, (name, label) in zip(axes, panels, strict=False):
+        y = _smooth(np.asarray(logs[name], float), 48)
+        mean, lo, hi = y.mean(0), y.min(0), y.max(0)
+        x = np.arange(mean.size) + 48 // 2
+        ax.plot(x, mean, lw=1.2)
+        ax.fill_between(x, lo, hi, alpha=0.25, lw=0)
+        ax.set_ylabel(label)
+    axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
+    fig.suptitle(f"{title}: offline training ({logs['reward'].shape[0]} seeds)")
+    return _save(fig, path, dpi=120)
+
+
+def plot_actions(path: str | Path, record: dict, *, title: str) -> Path:
+    """One day of control actions (Fig. 11): taps, capacitor states, inverter Q fractions of a
+    sweep record (``taps[T, R]``, ``caps[T, C]``, ``q[T, G]``)."""
+    day = min(48, len(record["reward"]))
+    hours = np.arange(day) / 2
+    fig = Figure(figsize=(8, 6), constrained_layout=True)
+    axes = fig.subplots(3, 1, sharex=True)
+    for key, ax, label in (
+        ("taps", axes[0], "regulator tap"),
+        ("caps", axes[1], "capacitor on"),
+        ("q", axes[2], "inverter Q (fraction)"),
+    ):
+        values = np.asarray(record[key])[:day]
+        for j in range(values.shape[1]):
+            ax.step(hours, values[:, j], where="post", label=f"{key} {j}")
+        ax.set_ylabel(label)
+        if values.shape[1] > 1:
+            ax.legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("hour of the first day of the split")
+    fig.suptitle(f"{title}: control actions over one day")
+    return _save(fig, path, dpi=120)
+
+
+def plot_voltage_profile(
+    path: str | Path, record: dict, monitored, *, title: str, v_min, v_max
+) -> Path:
+    """Voltage profile (Fig. 10): each monitored phase's range and mean over a sweep record's
+    ``vpu[T, N]``, with the limits (pu) dashed."""
+    v = np.asarray(record["vpu"])[:, np.asarray(monitored, bool)]
+    x = np.arange(v.shape[1])
+    fig = Figure(figsize=(8, 4), constrained_layout=True)
+    ax = fig.subplots()
+    ax.fill_between(x, v.min(0), v.max(0), alpha=0.3, lw=0, label="min-max over the steps")
+    ax.plot(x, v.mean(0), lw=1.2, label="mean")
+    for lim in (v_min, v_max):
+        ax.axhline(float(lim), color="k", ls="--", lw=0.8)
+    ax.set_xlabel("monitored phase voltage (node order of the case)")
+    ax.set_ylabel("voltage (pu)")
+    ax.legend(fontsize=8)
+    fig.suptitle(f"{title}: voltage profile in online testing")
+    return _save(fig, path, dpi=120)
+
+
+def plot_micp(path: str | Path, records, monitored, *, title: str, v_min, v_max) -> Path:
+    """The MICP baseline per half-hour (:class:`jaxvvo.micp.baseline` records): exact loss at
+    the actual and at the planned injections and the model's loss, and the monitored voltages'
+    range and mean (exact, actual injections) with the limits dotted."""
+    hours = [r.time for r in records]
+    v = np.stack([r.judgement.vpu[monitored] for r in records])
+    fig = Figure(figsize=(8, 6))
+    a, b = fig.subplots(2, 1, sharex=True)
+    a.plot(hours, [r.judgement.loss_kw for r in records], label="exact, actual injections")
+    a.plot(hours, [r.planned.loss_kw for r in records], ":", label="exact, planned injections")
+    a.plot(hours, [r.planned.model_loss_kw for r in records], "--", label="DistFlow model")
+    a.set_ylabel("loss (kW)")
+    a.legend()
+    b.fill_between(hours, v.min(axis=1), v.max(axis=1), alpha=0.3, label="min-max")
+    b.plot(hours, v.mean(axis=1), label="mean")
+    for lim in (v_min, v_max):
+        b.axhline(lim, color="k", lw=0.8, ls=":")
+    b.set_xlabel("hour of the series")
+    b.set_ylabel("voltage (pu)")
+    b.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path, dpi=120)

@@ -27,14 +27,40 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import jax
 import numpy as np
+import pandas as pd
 
+from agents import (
+    ALGORITHMS,
+    TrainConfig,
+    Transition,
+    decision_time_ms,
+    fit,
+    get_config,
+    make_agent,
+    make_trainer,
+    restore_state,
+    rollout,
+    uses_robust_obs,
+)
+from agents.checkpoint import load_json
 from jaxvvo.cli import add_command
+from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
+from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
+from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.env import make_costs, make_env, make_params, split_rows
+from jaxvvo.env.core import observation, reset_state
+from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
+from jaxvvo.grid import powerflow_network
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.metrics import write_table
 
-__all__ = ["ALGORITHMS", "Setup", "build_setup", "evaluate_run", "register", "train_run"]
+__all__ = ["Setup", "build_setup", "evaluate_run", "register", "train_run"]
 
 
 class Setup(NamedTuple):
@@ -43,8 +69,9 @@ class Setup(NamedTuple):
     ``env`` and ``params``: the training environment and its split; ``history``: pre-training
     transitions (an ``agents.Transition`` of ``[H]`` arrays) or ``None``; ``eval_env(split)``
     returns ``(env, params)`` whose one episode sweeps the split in order from its first
-    midnight (``params.series.starts[0]``), forecasts observed. A setup function is called as
-    ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
+    midnight (``params.series.starts[0]``), forecasts observed, the environment made with
+    ``info_voltages=True`` (the metrics are computed from every step's node voltages). A setup
+    function is called as ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
     ``load_normalization=...`` when that is not ``"mean"``. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
@@ -69,24 +96,14 @@ def build_setup(
     """The default setup: the case's profiles (:mod:`jaxvvo.data`, loads normalised by
     ``load_normalization``), the JAX power flow, the historical controllers' transitions; costs
     with Table II's reward scale."""
-    from agents import get_config, uses_robust_obs
-    from jaxvvo.data import build_case_series
-    from jaxvvo.env import make_costs, make_env, make_params, split_rows
-    from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
-    from jaxvvo.grid.opendss import OpenDSSCase
-
-    try:
-        import powerflow  # noqa: F401
-    except ImportError as err:
-        raise ValueError(
-            "the JAX power flow (package powerflow) is not available in this checkout"
-        ) from err
     engine = OpenDSSCase(case)
     data = build_case_series(engine, load_normalization=load_normalization, progress=progress)
+    net = powerflow_network(engine)  # one network for the training and the test splits
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
-    params = make_params(env, engine, data, split="train", observe="actual", costs=costs)
+    kw = {"costs": costs, "network": net}
+    params = make_params(env, engine, data, split="train", observe="actual", **kw)
     if history_path is not None:
         frame = read_dataset(history_path)
     else:
@@ -99,8 +116,10 @@ def build_setup(
         a, b = split_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
         first = _first_midnight(data.time, a, b)
-        long_env = make_env(engine, robust=env.layout.robust, episode_length=b - first - 2)
-        p = make_params(long_env, engine, data, split=split, observe="forecast", costs=costs)
+        long_env = make_env(
+            engine, robust=env.layout.robust, episode_length=b - first - 2, info_voltages=True
+        )
+        p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
         return long_env, p
 
     def series_row0(split: str) -> int:
@@ -111,8 +130,6 @@ def build_setup(
 
 
 def _first_midnight(time, a: int, b: int) -> int:
-    import pandas as pd
-
     index = pd.DatetimeIndex(np.asarray(time)[a:b])
     midnight = np.flatnonzero((index.hour == 0) & (index.minute == 0))
     ok = midnight[midnight >= 1]
@@ -122,16 +139,12 @@ def _first_midnight(time, a: int, b: int) -> int:
 
 
 def _as_transition(batch):
-    from agents import Transition
-
     if batch is None:
         return None
     return Transition(batch.obs, batch.action, batch.reward, batch.next_obs, batch.done)
 
 
 def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
-    from agents import TrainConfig, get_config, make_agent, make_trainer
-
     spec = setup.env.action_spec
     cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices)
     agent = make_agent(algo, spec, setup.env.obs_dim, cfg)
@@ -142,8 +155,6 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
 
 
 def _setup_kwargs(load_normalization: str) -> dict:
-    from jaxvvo.data import LOAD_NORMALIZATIONS
-
     if load_normalization not in LOAD_NORMALIZATIONS:
         raise ValueError(
             f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, "
@@ -154,8 +165,6 @@ def _setup_kwargs(load_normalization: str) -> dict:
 
 
 def _keys(seed: int, n: int):
-    import jax
-
     return jax.random.split(jax.random.PRNGKey(seed), n)
 
 
@@ -176,11 +185,6 @@ def train_run(
     load_normalization: str = "mean",
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict."""
-    from dataclasses import asdict
-
-    from agents import fit
-    from agents.checkpoint import load_json
-
     if seeds < 1 or steps < 1:
         raise ValueError(f"--seeds and --steps must be >= 1, got {seeds} and {steps}")
     extra = _setup_kwargs(load_normalization)
@@ -212,7 +216,7 @@ def train_run(
         max_chunks=max_chunks,
     )
     if result.finished:
-        _plot_training(result.logs, Path(out) / "training.png", setup.case_name, algo)
+        plot_training(Path(out) / "training.png", result.logs, title=f"{setup.case_name}, {algo}")
     reward = result.logs.get("reward")
     return {
         "finished": result.finished,
@@ -233,20 +237,6 @@ def evaluate_run(
     ``metrics_<split>.csv`` (:mod:`jaxvvo.metrics` rows: one per seed, one pooled),
     ``actions.png`` (Fig. 11) and ``voltages.png`` (Fig. 10, seed 0); returns a summary.
     """
-    import jax
-
-    from agents import decision_time_ms, restore_state
-    from agents.checkpoint import load_json
-    from jaxvvo.cli.evaluate import (
-        make_sweep,
-        metrics_rows,
-        plot_actions,
-        plot_voltage_profile,
-        record_frame,
-    )
-    from jaxvvo.env.core import observation, reset_state
-    from jaxvvo.metrics import write_table
-
     out = Path(out)
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
@@ -263,21 +253,29 @@ def evaluate_run(
     history = setup.history if run["pretrain"] else None
     state = restore_state(trainer, keys, setup.params, out, history)
     env, params = setup.eval_env(split)
+    if not env.info_voltages:
+        raise ValueError("the setup's eval_env must make its environment with info_voltages=True")
     n = steps or int(env.episode_length)
     if n > env.episode_length:
         raise ValueError(f"--steps {n}: the {split} split holds {env.episode_length} steps")
-    sweep = make_sweep(env, params, agent, n)
+
+    # the split in order from its first midnight: one episode, no reset within the n steps
+    start = reset_state(env, None, params, start=params.series.starts[0])
+
+    @jax.jit
+    def sweep(agent_state, key):
+        init = (observation(env, params, start), start)
+        return rollout(
+            env, params, agent, agent_state, key, n, info_keys=("vpu",), explore=False, init=init
+        )
+
     seeds = [jax.tree_util.tree_map(lambda x, i=i: x[i], state.agent) for i in range(len(keys))]
-    records = [
-        {k: np.asarray(v) for k, v in jax.device_get(sweep(s, k)).items()}
-        for s, k in zip(seeds, keys, strict=True)
-    ]
+    records = [sweep_record(jax.device_get(sweep(s, k))) for s, k in zip(seeds, keys, strict=True)]
     if setup.series_row0 is not None:
         row0 = setup.series_row0(split)
         for r in records:
             r["row"] = row0 + r["info/t"].astype(np.int64)
-    obs0 = observation(env, params, reset_state(env, None, params, start=params.series.starts[0]))
-    ms = decision_time_ms(agent, seeds[0], obs0)
+    ms = decision_time_ms(agent, seeds[0], observation(env, params, start))
     costs = params.costs
     rows = metrics_rows(
         records,
@@ -295,42 +293,19 @@ def evaluate_run(
     )
     record_frame(records).to_csv(out / f"eval_{split}.csv", index=False)
     title = f"{setup.case_name}, {run['algo']}"
-    plot_actions(records[0], out / "actions.png", title)
+    plot_actions(out / "actions.png", records[0], title=title)
     plot_voltage_profile(
-        records[0], env.monitored, out / "voltages.png", title, costs.v_min, costs.v_max
+        out / "voltages.png",
+        records[0],
+        env.monitored,
+        title=title,
+        v_min=costs.v_min,
+        v_max=costs.v_max,
     )
     if progress:
         print(table)
     pooled = rows[-1].as_dict()
     return {"split": split, "steps": n, "seeds": len(keys), "ms_per_decision": ms, **pooled}
-
-
-def _smooth(x: np.ndarray, window: int) -> np.ndarray:
-    window = max(1, min(window, x.shape[-1]))
-    kernel = np.ones(window) / window
-    return np.stack([np.convolve(row, kernel, mode="valid") for row in x])
-
-
-def _plot_training(logs: dict, path: Path, case: str, algo: str) -> None:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(8, 5.5), constrained_layout=True)
-    axes = fig.subplots(2, 1, sharex=True)
-    panels = [("reward", "reward per step")]
-    if "info/v_max" in logs and "info/v_min" in logs:
-        dev = np.maximum(np.abs(logs["info/v_max"] - 1.0), np.abs(logs["info/v_min"] - 1.0))
-        logs = {**logs, "max |v - 1| (pu)": dev}
-        panels.append(("max |v - 1| (pu)", "max voltage deviation (pu)"))
-    for ax, (name, label) in zip(axes, panels, strict=False):
-        y = _smooth(np.asarray(logs[name], float), 48)
-        mean, lo, hi = y.mean(0), y.min(0), y.max(0)
-        x = np.arange(mean.size) + 48 // 2
-        ax.plot(x, mean, lw=1.2)
-        ax.fill_between(x, lo, hi, alpha=0.25, lw=0)
-        ax.set_ylabel(label)
-    axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
-    fig.suptitle(f"{case}, {algo}: offline training ({logs['reward'].shape[0]} seeds)")
-    fig.savefig(path, dpi=120)
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -357,10 +332,6 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-#: ``agents.ALGORITHMS``, spelled out so that ``jaxvvo --help`` does not import JAX.
-ALGORITHMS = ("robust_ddpg", "ddpg", "sac", "dqn")
-
-
 def register(sub) -> None:
     p = add_command(sub, "train")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
@@ -376,7 +347,7 @@ def register(sub) -> None:
     p.add_argument("--no-pretrain", action="store_true", help="skip pre-training on the history")
     p.add_argument(
         "--load-normalization",
-        choices=("mean", "peak"),
+        choices=LOAD_NORMALIZATIONS,
         default="mean",
         help="load series normalised to mean 1 (default; snapshot = average load, scaled by "
         "the case's load scale) or peak 1 (snapshot = peak load, OpenDSS's LoadShape convention)",

@@ -10,26 +10,8 @@
 - :mod:`.history`: the historical dataset (the utility's own controllers) and its transitions.
 """
 
-from jaxvvo.env.environment import (
-    ActionSpec,
-    Costs,
-    EnvParams,
-    EnvSeries,
-    EnvState,
-    ObsLayout,
-    PhysicsResult,
-    VVOAction,
-    VVOEnv,
-    action_from_box,
-    action_from_unit,
-    action_to_box,
-    action_to_unit,
-    make_costs,
-    make_env,
-    make_params,
-    split_rows,
-    surrogate_physics,
-)
+from jaxvvo.env.core import EnvParams, EnvState, PhysicsResult
+from jaxvvo.env.environment import VVOEnv, make_env, make_params, split_rows, surrogate_physics
 from jaxvvo.env.history import (
     MAX_VOLTAGE_COLUMNS,
     HistoryBatch,
@@ -39,6 +21,16 @@ from jaxvvo.env.history import (
     read_dataset,
     settings_before,
     write_dataset,
+)
+from jaxvvo.env.obs import EnvSeries, ObsLayout
+from jaxvvo.env.reward import Costs, make_costs
+from jaxvvo.env.spaces import (
+    ActionSpec,
+    VVOAction,
+    action_from_box,
+    action_from_unit,
+    action_to_box,
+    action_to_unit,
 )
 
 __all__ = [

@@ -9,7 +9,9 @@ first, ``info['final_obs']`` the one the step reached).
 
     >>> engine = OpenDSSCase("ieee13")
     >>> env = make_env(engine)                                  # static, hashable
-    >>> params = make_params(env, engine, case_series, split="train", observe="actual")
+    >>> net = powerflow_network(engine)                         # the surrogate's network
+    >>> params = make_params(env, engine, case_series, split="train", observe="actual",
+    ...                      network=net)
     >>> obs, state = env.reset(key, params)
     >>> obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
     >>> jax.vmap(env.step, in_axes=(0, 0, 0, None))(keys, states, actions, params)
@@ -29,11 +31,11 @@ pu) where the environment was made with ``info_voltages=True``.
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import chex
 import jax.numpy as jnp
 import numpy as np
 
@@ -49,40 +51,20 @@ from jaxvvo.env.core import (
     reset_state,
     transition,
 )
-from jaxvvo.env.obs import EnvSeries, ObsLayout, build_series, make_layout
+from jaxvvo.env.obs import EnvSeries, build_series, make_layout
 from jaxvvo.env.reward import Costs, make_costs
-from jaxvvo.env.spaces import (
-    ActionSpec,
-    VVOAction,
-    action_from_box,
-    action_from_unit,
-    action_to_box,
-    action_to_unit,
-)
+from jaxvvo.env.spaces import ActionSpec, VVOAction
 from jaxvvo.grid.surrogate import powerflow_network
 
-__all__ = [
-    "ActionSpec",
-    "Costs",
-    "EnvParams",
-    "EnvSeries",
-    "EnvState",
-    "ObsLayout",
-    "PhysicsResult",
-    "VVOAction",
-    "VVOEnv",
-    "action_from_box",
-    "action_from_unit",
-    "action_to_box",
-    "action_to_unit",
-    "make_costs",
-    "make_env",
-    "make_params",
-    "split_rows",
-    "surrogate_physics",
-]
+__all__ = ["VVOEnv", "make_env", "make_params", "split_rows", "surrogate_physics"]
 
 Physics = Callable[[Any, Any], PhysicsResult]
+
+_NO_NETWORK = (
+    "the environment's physics needs its network: make_params(..., network=net), with "
+    "net = jaxvvo.grid.powerflow_network(engine) for the JAX power flow (or the network "
+    "surrogate_physics(engine) returns)"
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +73,8 @@ class VVOEnv(EnvStatic):
 
     Attributes (beyond :class:`~jaxvvo.env.core.EnvStatic`):
       physics: ``physics(network, scenario) -> PhysicsResult``, jittable and vmappable; the
-        network is ``params.network``. :func:`make_env` puts the JAX power flow here.
+        network is ``params.network`` (given to :func:`make_params`). :func:`make_env` puts the
+        JAX power flow here.
     """
 
     physics: Physics | None = None
@@ -109,6 +92,8 @@ class VVOEnv(EnvStatic):
         """``(obs, state, reward, terminated, truncated, info)``, resetting where it ended."""
         if self.physics is None:
             raise ValueError("this VVOEnv has no physics (make_env(..., physics=...))")
+        if params.network is None:
+            raise ValueError(_NO_NETWORK)
         scenario = pre_physics(self, params, state, action)
         result = self.physics(params.network, scenario)
         final_obs, next_state, reward, terminated, truncated, info = transition(
@@ -159,7 +144,6 @@ def _surrogate(taps, tol) -> Physics:
             residual=r.residual,
         )
 
-    physics.jaxvvo_surrogate = True
     return physics
 
 
@@ -168,16 +152,6 @@ def _surrogate(taps, tol) -> Physics:
 #: less per iteration, which makes the vmapped environment 1.2-1.3x faster; where they do not
 #: converge (heavy load on large feeders) the mixed iteration runs from scratch.
 PLAIN_FIRST = 25
-
-#: The surrogate network of each engine, built once, found again by make_params; dropped with
-#: the engine (an id() key could be reused by a later engine).
-_NETWORKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _network(engine):
-    if engine not in _NETWORKS:
-        _NETWORKS[engine] = powerflow_network(engine)
-    return _NETWORKS[engine]
 
 
 def make_env(
@@ -196,9 +170,10 @@ def make_env(
     Args:
       robust: append the EnbPI bounds to the observation (the paper's ``s_adv``, Eq. 15).
       episode_length: half-hours per episode.
-      physics: ``"surrogate"`` (the JAX power flow; build its network with :func:`make_params`),
-        a callable ``physics(network, scenario) -> PhysicsResult``, or ``None`` (no physics: for
-        the OpenDSS twin, which brings its own).
+      physics: ``"surrogate"`` (the JAX power flow, whose network
+        :func:`jaxvvo.grid.powerflow_network` builds: hand it to :func:`make_params`), a callable
+        ``physics(network, scenario) -> PhysicsResult``, or ``None`` (no physics: for the
+        OpenDSS twin, which brings its own).
       terminate_on_failure: end the episode where the power flow fails (it is always penalised).
       obs_dtype: dtype of observations and rewards (float32 for the agents).
       pf_tol: the surrogate's convergence tolerance (see :func:`surrogate_physics`).
@@ -207,7 +182,6 @@ def make_env(
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
     if physics == "surrogate":
-        _network(engine)
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
         spec=ActionSpec.from_case(engine.case),
@@ -274,12 +248,15 @@ def make_params(
       taps_prev, caps_prev: [T, R] / [T, C] settings in force before each row of ``data``, where
         episodes starting there begin (e.g. the historical dataset's previous half-hour,
         :func:`jaxvvo.env.history.settings_before`); default the case's compiled settings.
-      network: the physics' numeric parameters; default the JAX power flow's network of
-        ``engine`` when ``env`` uses the surrogate, else ``None``.
+      network: the physics' numeric parameters, ``env.physics``'s first argument: required
+        where ``env`` has physics (the surrogate's: :func:`jaxvvo.grid.powerflow_network` of
+        ``engine``, built once by the caller and shared by every split), ``None`` without.
       dtype: float dtype of the series (default JAX's default float).
       need_starts: raise where no episode can start in the split (see
         :func:`~jaxvvo.env.obs.build_series`).
     """
+    if network is None and env.physics is not None:
+        raise ValueError(_NO_NETWORK)
     series = build_series(
         env.layout,
         engine,
@@ -295,7 +272,25 @@ def make_params(
     case = engine.case
     if costs is None:
         costs = make_costs(v_min=case.v_min, v_max=case.v_max, dtype=dtype)
-    if network is None and getattr(env.physics, "jaxvvo_surrogate", False):
-        network = _network(engine)
     kva = jnp.asarray([pv.kva_rated for pv in case.pvs], dtype=series.pv_kw.dtype)
+    _check_series(env, series, kva)
     return EnvParams(series=series, costs=costs, pv_kva=kva, network=network)
+
+
+def _check_series(env: VVOEnv, s: EnvSeries, pv_kva) -> None:
+    """The series' shapes against the environment's sizes: [T] rows of L loads, G inverters,
+    B buses, R taps, C capacitors; int32 settings and starts."""
+    lay = env.layout
+    n_load, n_pv, n_bus = len(lay.load_bus), len(lay.pv_bus), lay.n_bus
+    chex.assert_shape([s.load_kw, s.load_kvar], (None, n_load))
+    chex.assert_shape(s.pv_kw, (None, n_pv))
+    chex.assert_shape([s.p_bus, s.q_bus, s.p_obs, s.q_obs], (None, n_bus))
+    chex.assert_shape(s.bounds, (None, 4 if lay.robust else 0, n_bus))
+    chex.assert_shape(s.time, (None, 4))
+    chex.assert_shape(s.taps_prev, (None, env.spec.n_regulators))
+    chex.assert_shape(s.caps_prev, (None, env.spec.n_capacitors))
+    rows = [s.load_kw, s.load_kvar, s.pv_kw, s.p_bus, s.q_bus, s.p_obs, s.q_obs, s.bounds]
+    chex.assert_equal_shape_prefix([*rows, s.time, s.taps_prev, s.caps_prev], 1)
+    chex.assert_type([s.taps_prev, s.caps_prev, s.starts, s.n_starts], jnp.int32)
+    chex.assert_shape([s.scale], (n_bus,))
+    chex.assert_shape(pv_kva, (n_pv,))

@@ -39,12 +39,15 @@ voltage limits.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
 from jaxvvo.env.core import EnvState, observation, transition_from_summary
@@ -52,6 +55,7 @@ from jaxvvo.env.environment import make_params, split_rows
 from jaxvvo.env.reward import VoltageSummary, summarize
 from jaxvvo.env.spaces import VVOAction
 from jaxvvo.grid.scenario import Scenario
+from jaxvvo.metrics import vvr_from_counts
 
 __all__ = [
     "MAX_VOLTAGE_COLUMNS",
@@ -175,9 +179,6 @@ def historical_dataset(engine, data, *, rows=None, voltages: bool | None = None,
 
 def write_dataset(frame: pd.DataFrame, path) -> None:
     """Write a dataset to parquet, its ``attrs`` as the file's key-value metadata."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     table = pa.Table.from_pandas(frame, preserve_index=False)
     meta = dict(table.schema.metadata or {})
     meta.update({k.encode(): str(v).encode() for k, v in frame.attrs.items()})
@@ -186,8 +187,6 @@ def write_dataset(frame: pd.DataFrame, path) -> None:
 
 def read_dataset(path) -> pd.DataFrame:
     """Read a dataset written by :func:`write_dataset` (metadata back in ``attrs``)."""
-    import pyarrow.parquet as pq
-
     table = pq.read_table(path)
     frame = table.to_pandas()
     for k, v in (table.schema.metadata or {}).items():
@@ -254,9 +253,10 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     total = len(np.asarray(data.time))
     a, b = split_rows(data, split)
     taps_prev, caps_prev = settings_before(frame, engine, total)
+    # the step's pure pieces only (the physics is the dataset's): parameters without a network
     params = make_params(
-        env, engine, data, split=(a, b), observe="actual", costs=costs,
-        taps_prev=taps_prev, caps_prev=caps_prev, network=None, need_starts=False,
+        replace(env, physics=None), engine, data, split=(a, b), observe="actual", costs=costs,
+        taps_prev=taps_prev, caps_prev=caps_prev, need_starts=False,
     )  # fmt: skip
     first = max(a - 1, 0)  # global row of local row 0
     local = np.arange(1, b - first - 1)
@@ -341,7 +341,7 @@ def baseline_metrics(frame: pd.DataFrame) -> dict:
         "half_hours": len(frame),
         "loss_mw_mean": float(loss.mean()),
         "loss_mw_std": float(loss.std()),
-        "vvr": 100.0 * float(frame["n_violations"].sum()) / (len(frame) * n_ph),
+        "vvr": vvr_from_counts(frame["n_violations"].to_numpy(), n_ph),
         "v_min": float(frame["v_min"].min()),
         "v_max": float(frame["v_max"].max()),
         "v_mean": float(frame["v_mean"].mean()),

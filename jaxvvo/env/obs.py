@@ -43,6 +43,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 __all__ = ["EnvSeries", "ObsLayout", "build_series", "make_layout", "observe", "time_features"]
 
@@ -172,8 +173,6 @@ def time_features(time) -> np.ndarray:
 
 
 def _index(time):
-    import pandas as pd
-
     return time if isinstance(time, pd.DatetimeIndex) else pd.DatetimeIndex(time)
 
 

@@ -37,6 +37,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxvvo.metrics import violation_counts
+
 __all__ = ["Costs", "RewardTerms", "VoltageSummary", "make_costs", "reward_terms", "summarize"]
 
 
@@ -111,9 +113,9 @@ def summarize(vpu, p_loss_kw, converged, monitored, v_min, v_max) -> VoltageSumm
     ok = jnp.asarray(converged, dtype=bool) & jnp.isfinite(p_loss_kw)
     ok = ok & jnp.all(jnp.where(monitored, jnp.isfinite(vpu), True))
     v = jnp.where(monitored & jnp.isfinite(vpu), vpu, 1.0)
-    outside = monitored & ((v < v_min) | (v > v_max))
     n_mon = jnp.sum(monitored)
-    n_viol = jnp.where(ok, jnp.sum(outside), n_mon).astype(jnp.int32)
+    counted = violation_counts(v, monitored, v_min=v_min, v_max=v_max)
+    n_viol = jnp.where(ok, counted, n_mon).astype(jnp.int32)
     zero = jnp.zeros((), v.dtype)
     v_lo = jnp.min(jnp.where(monitored, v, jnp.inf))
     v_hi = jnp.max(jnp.where(monitored, v, -jnp.inf))
