@@ -66,9 +66,9 @@ def _dss_times(engine, scenarios, refs, *, fixed_controls: bool, repeats: int):
             for s, ref in zip(scenarios, refs, strict=True):
                 t0 = time.process_time()
                 engine.restore_fixed()
-                engine._set_injections(s)
+                engine.set_injections(s)
                 if not fixed_controls:
-                    engine._set_controls(s.taps, s.caps)
+                    engine.set_controls(s.taps, s.caps)
                 t1 = time.process_time()
                 dss.Solution.Solve()
                 t2 = time.process_time()
@@ -112,7 +112,7 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     refs_fixed = [(engine.solve(s).voltages, base) for s in fixed]
     dss = _dss_times(engine, scen, refs, fixed_controls=False, repeats=repeats)
     s0 = engine.default_scenario()
-    engine._set_controls(s0.taps, s0.caps)
+    engine.set_controls(s0.taps, s0.caps)
     dss_fixed = _dss_times(engine, fixed, refs_fixed, fixed_controls=True, repeats=repeats)
 
     stacked = Scenario(*(np.stack(c) for c in zip(*scen, strict=True)))

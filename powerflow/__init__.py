@@ -9,27 +9,32 @@ The linear network (lines, switches, transformers, regulators, capacitors, the s
 read from OpenDSS's primitive admittances and solved exactly by a backward/forward sweep over
 the radial tree (or dense region matrices on small feeders); loads and generators follow
 OpenDSS's models; Anderson mixing accelerates the fixed point; gradients come from implicit
-differentiation. The package knows no VVO case: ``jaxvvo.grid.from_opendss`` reads a compiled
-case into a network and ``jaxvvo.grid.from_scenario`` a scenario into the solver's inputs.
-Modules: :mod:`.extract`, :mod:`.injections` (reading OpenDSS),
-:mod:`.topology`, :mod:`.plan`, :mod:`.network` (the network), :mod:`.loads`, :mod:`.sweep`,
-:mod:`.dense`, :mod:`.anderson`, :mod:`.kernels`, :mod:`.implicit`, :mod:`.solver`.
+differentiation. The package knows no VVO case: an adapter (``jaxvvo.grid.surrogate``) reads
+a compiled case into a network and a scenario into the solver's inputs.
+Modules: :mod:`.elements`, :mod:`.extract`, :mod:`.injections` (reading OpenDSS);
+:mod:`.topology`, :mod:`.plan`, :mod:`.dense`, :mod:`.network` (the network); :mod:`.loads`,
+:mod:`.sources`, :mod:`.sweep`, :mod:`.anderson`, :mod:`.fixed_point`, :mod:`.dense_kernel`,
+:mod:`.kernels` (the iteration); :mod:`.implicit`, :mod:`.solver` (the solve);
+:mod:`.types` (inputs, outputs, settings).
 """
 
-from powerflow.extract import FeederArrays, UnsupportedElementError, extract
+from powerflow.elements import UnsupportedElementError
+from powerflow.extract import FeederArrays, extract
 from powerflow.kernels import iteration_map
-from powerflow.network import Network, default_float, from_arrays
+from powerflow.network import Network, from_arrays
 from powerflow.plan import Plan
 from powerflow.solver import (
-    DENSE_PLAIN_FIRST,
+    DEFAULT_TOL,
+    PLAIN_FIRST,
     default_controls,
     solve,
     solve_batch,
 )
-from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
+from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions, default_float
 
 __all__ = [
-    "DENSE_PLAIN_FIRST",
+    "DEFAULT_TOL",
+    "PLAIN_FIRST",
     "Controls",
     "FeederArrays",
     "Injections",

@@ -17,22 +17,26 @@ Per region, with ``P`` placing sources on nodes and ``O`` reading outputs off th
 
 An iteration is the load model, the regions bottom-up (``e``, times the tap, into the parent)
 and top-down (``y``), each one matrix product (in real arithmetic, batch-last, see
-:func:`powerflow.kernels._dense_kernel`), and Anderson mixing. Same fixed point and iterates as
+:mod:`powerflow.dense_kernel`), and Anderson mixing. Same fixed point and iterates as
 the sweep kernel. Readout matrices ``(Zr, Hr, Wr)`` then give every node voltage of a region from
 the converged sources and its top voltages, and the root's ``K`` the current drawn from the
 source, so no sweep runs at all. Built in float64 from row-combined sources and outputs, they
 keep float32 accurate where a sweep is ill-conditioned (a floating delta winding's zero
-sequence, fixed only by ppm_antifloat).
+sequence, fixed only by ppm_antifloat). :func:`build_dense` cuts the tree into regions, lays
+out the state region by region and probes each region for its :class:`RegionMatrices`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["DensePlan", "DenseRegion", "build_dense"]
+from powerflow.types import complex_dtype
+
+__all__ = ["DensePlan", "DenseRegion", "RegionMatrices", "build_dense"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,6 +82,31 @@ class DensePlan:
     y_base: np.ndarray
 
 
+class RegionMatrices(NamedTuple):
+    """One region's matrices (complex, the network's dtype), each stored transposed,
+    ``[inputs, outputs]``, for ``inputs @ M``; ``m`` the region's state entries (and
+    sources), ``o`` its node rows.
+
+    Attributes:
+      state_sources: [m, m] ``Z'^T``, the state from the region's sources.
+      state_top: [3, m] ``H'^T``, the state from its top voltages (zero at the root).
+      draw_sources: [m, 3] ``K'^T``, the current the region draws at its top; at the root,
+        from the source, in the root's compact slots.
+      state_no_load: [m] ``W'``, the state without sources (zero below a regulator).
+      nodes_sources: [m, o] ``Zr^T``, the node voltages from the sources (readout).
+      nodes_top: [3, o] ``Hr^T``, from the top voltages.
+      nodes_no_load: [o] ``Wr``, without sources.
+    """
+
+    state_sources: jnp.ndarray
+    state_top: jnp.ndarray
+    draw_sources: jnp.ndarray
+    state_no_load: jnp.ndarray
+    nodes_sources: jnp.ndarray
+    nodes_top: jnp.ndarray
+    nodes_no_load: jnp.ndarray
+
+
 def _probe(tree, ports, buses, top, root, src, probes, root_z, root_e, depth):
     """The exact region sweep on numpy arrays: ``src`` [nb, 3, P] drawn currents, ``probes``
     [3, P] top voltages (non-root). Returns (V [nb, 3, P], current drawn at the top [3, P])."""
@@ -92,6 +121,203 @@ def _probe(tree, ports, buses, top, root, src, probes, root_z, root_e, depth):
         if b != top:
             v[b] = ports[b][0] @ v[tree.parent[b]] + ports[b][1] @ j[b]
     return v, j[top]
+
+
+class _Regions(NamedTuple):
+    """The tree cut at its regulators.
+
+    Attributes:
+      tops: per region its top bus (the root first, then each edge's regulated bus).
+      of_bus: [nb] each bus's region.
+      rows, lags, edges: per region its injection rows, lagged-shunt entries and the regulator
+        edges right below it.
+      top_down: the regions by the depth of their tops.
+      depth: [nb] each bus's depth in the tree.
+    """
+
+    tops: list
+    of_bus: np.ndarray
+    rows: list
+    lags: list
+    edges: list
+    top_down: list
+    depth: np.ndarray
+
+
+class _StateLayout(NamedTuple):
+    """Where each region's block starts in the state (``start``), each edge's primary nodes
+    in its parent's block (``edge_offset``), and the base voltage (V) of every entry."""
+
+    start: dict
+    edge_offset: dict
+    y_base: np.ndarray
+
+
+def _depths(tree):
+    """``(breadth-first order from the root, depth [nb])``."""
+    n = tree.parent.size
+    depth = np.zeros(n, dtype=np.int64)
+    order = [tree.root]
+    children = [[] for _ in range(n)]
+    for b in range(n):
+        if tree.parent[b] >= 0:
+            children[tree.parent[b]].append(b)
+    for b in order:
+        for c in children[b]:
+            depth[c] = depth[b] + 1
+            order.append(c)
+    return order, depth
+
+
+def _regions(tree, row_nodes, lag_buses, ideal_edges) -> _Regions:
+    """Cut the tree at every regulator edge and sort rows, lags and edges into the regions."""
+    order, depth = _depths(tree)
+    tops = [tree.root] + [c for c, _, _ in ideal_edges]
+    of_bus = np.full(tree.parent.size, -1, dtype=np.int64)
+    for r, t in enumerate(tops):
+        of_bus[t] = r
+    for b in order:
+        if of_bus[b] < 0:
+            of_bus[b] = of_bus[tree.parent[b]]
+    regions = range(len(tops))
+    row_region = [of_bus[(a or b)[0]] for a, b in row_nodes]
+    return _Regions(
+        tops=tops,
+        of_bus=of_bus,
+        rows=[[k for k, rr in enumerate(row_region) if rr == r] for r in regions],
+        lags=[[k for k, b in enumerate(lag_buses) if of_bus[b] == r] for r in regions],
+        edges=[
+            [k for k, (c, _, _) in enumerate(ideal_edges) if of_bus[tree.parent[c]] == r]
+            for r in regions
+        ],
+        top_down=sorted(regions, key=lambda r: depth[tops[r]]),
+        depth=depth,
+    )
+
+
+def _state_layout(tree, regions: _Regions, row_nodes, lag_buses, ideal_edges, bus_base):
+    """Blocks of the state, top-down: per region its rows, 3 per lag entry, 3 per edge."""
+    start, pos = {}, 0
+    for r in regions.top_down:
+        start[r] = pos
+        pos += len(regions.rows[r]) + 3 * len(regions.lags[r]) + 3 * len(regions.edges[r])
+    y_base = np.ones(pos)
+    edge_offset = {}
+    for r in regions.top_down:
+        p = start[r]
+        for k in regions.rows[r]:
+            y_base[p] = bus_base[(row_nodes[k][0] or row_nodes[k][1])[0]]
+            p += 1
+        for k in regions.lags[r]:
+            y_base[p : p + 3] = bus_base[lag_buses[k]]
+            p += 3
+        for k in regions.edges[r]:
+            edge_offset[k] = p - start[r]
+            y_base[p : p + 3] = bus_base[tree.parent[ideal_edges[k][0]]]
+            p += 3
+    return _StateLayout(start=start, edge_offset=edge_offset, y_base=y_base)
+
+
+def _region_terms(tree, slots, regions: _Regions, r, row_nodes, lag_buses, ideal_edges):
+    """Region ``r``'s sources as drawn node currents, ``[((bus, slot), sign), ...]`` each:
+    rows (+a, -b), lag entries (3, the bus's compact slots as the network's ``lag_y``), edge
+    primaries (3). The state reads the same combinations (a row's voltage is V_a - V_b)."""
+    terms = []
+    for k in regions.rows[r]:
+        terms.append(
+            [
+                (nd, sign)
+                for nd, sign in zip(row_nodes[k], (1.0, -1.0), strict=True)
+                if nd is not None
+            ]
+        )
+    for k in regions.lags[r]:
+        bs = slots[lag_buses[k]]
+        terms.extend([[((lag_buses[k], bs[c]), 1.0)] if c < len(bs) else [] for c in range(3)])
+    for k in regions.edges[r]:
+        p = tree.parent[ideal_edges[k][0]]
+        terms.extend([[((p, s), 1.0)] for s in range(3)])
+    return terms
+
+
+def _combine(terms, v):
+    """[len(terms), P] the combinations ``terms`` of node voltages ``v`` [nb, 3, P]."""
+    out = np.zeros((len(terms), v.shape[-1]), complex)
+    for i, combination in enumerate(terms):
+        for (b, s), sign in combination:
+            out[i] += sign * v[b, s]
+    return out
+
+
+def _at_nodes(nodes, v):
+    """[o, P] the voltages ``v`` [nb, 3, P] at ``nodes`` ``[(bus, slot), ...]``."""
+    if not nodes:
+        return np.zeros((0, *v.shape[2:]), complex)
+    return np.stack([v[b, s] for b, s in nodes])
+
+
+def _region_matrices(
+    tree, ports, slots, regions, r, terms, out_nodes, root_z, root_e
+) -> RegionMatrices:
+    """Region ``r``'s matrices (complex128, host side), from unit probes of the exact region
+    sweep: unit sources, unit top voltages and, at the root, the source alone."""
+    n, m = tree.parent.size, len(terms)
+    top, buses = regions.tops[r], [b for b in range(n) if regions.of_bus[b] == r]
+    src = np.zeros((n, 3, m), complex)
+    for i, combination in enumerate(terms):
+        for (b, s), sign in combination:
+            if s in slots[b]:
+                src[b, s, i] += sign
+
+    def probe(sources, top_voltages, emf):
+        return _probe(
+            tree, ports, buses, top, r == 0, sources, top_voltages, root_z, emf, regions.depth
+        )
+
+    if r == 0:
+        v, e = probe(src, None, np.zeros(3))
+        v0, _ = probe(np.zeros((n, 3, 1), complex), None, root_e)
+        draw = np.zeros((3, m), complex)
+        rs = slots[tree.root]
+        draw[: len(rs)] = e[rs]  # compact slots of the root, as the network's root rows
+        return RegionMatrices(
+            state_sources=_combine(terms, v).T,
+            state_top=np.zeros((m, 3), complex).T,
+            draw_sources=draw.T,
+            state_no_load=_combine(terms, v0)[:, 0],
+            nodes_sources=_at_nodes(out_nodes, v).T,
+            nodes_top=np.zeros((len(out_nodes), 3), complex).T,
+            nodes_no_load=_at_nodes(out_nodes, v0)[:, 0],
+        )
+    v, e = probe(src, np.zeros((3, m)), None)
+    vt, _ = probe(np.zeros((n, 3, 3), complex), np.eye(3, dtype=complex), None)
+    return RegionMatrices(
+        state_sources=_combine(terms, v).T,
+        state_top=_combine(terms, vt).T,
+        draw_sources=e.T,
+        state_no_load=np.zeros(m, complex),
+        nodes_sources=_at_nodes(out_nodes, v).T,
+        nodes_top=_at_nodes(out_nodes, vt).T,
+        nodes_no_load=np.zeros(len(out_nodes), complex),
+    )
+
+
+def _edge_table(tree, slots, regions: _Regions, layout: _StateLayout, ideal_edges):
+    """Per regulator edge ``(start of the parent region's block, offset of its primary
+    nodes there, group[3], inverse[3], valid[3])``."""
+    edges = []
+    for k, (c, g, inv) in enumerate(ideal_edges):
+        valid = np.asarray([s in slots[c] for s in range(3)])
+        edges.append(
+            (
+                layout.start[regions.of_bus[tree.parent[c]]],
+                layout.edge_offset[k],
+                np.where(valid, g, 0),
+                np.full(3, bool(inv)),
+                valid,
+            )
+        )
+    return tuple(edges)
 
 
 def build_dense(
@@ -120,175 +346,50 @@ def build_dense(
       lag_buses: per lagged-shunt entry its bus (3 actual-slot voltages each).
       ideal_edges: per regulator edge ``(child bus, group[3], inverse)``.
       bus_base: [nb] line-to-neutral base voltage (V) per bus.
+      dtype: the network's float dtype (the matrices are its complex dtype).
       rows_of: per bus with nodes, its network rows (one per present slot, in slot order).
       n_rows: the network's row count (ground last).
 
-    Returns (DensePlan, params per region ``(Zt, Ht, Kt, W, Zrt, Hrt, Wr)`` transposed for
-    ``y @ M``; ``Kt`` is, at the root, the current the sources draw from the source, in the
-    root's compact slots; ``(Zrt, Hrt, Wr)`` read the region's node voltages).
+    Returns ``(DensePlan, RegionMatrices per region)``, bottom-up.
     """
-    n = tree.parent.size
-    depth = np.zeros(n, dtype=np.int64)
-    order = [tree.root]
-    children = [[] for _ in range(n)]
-    for b in range(n):
-        if tree.parent[b] >= 0:
-            children[tree.parent[b]].append(b)
-    for b in order:
-        for c in children[b]:
-            depth[c] = depth[b] + 1
-            order.append(c)
-    tops = [tree.root] + [c for c, _, _ in ideal_edges]
-    region = np.full(n, -1, dtype=np.int64)
-    for r, t in enumerate(tops):
-        region[t] = r
-    for b in order:
-        if region[b] < 0:
-            region[b] = region[tree.parent[b]]
-    edge_of_top = {c: k for k, (c, _, _) in enumerate(ideal_edges)}
+    regions = _regions(tree, row_nodes, lag_buses, ideal_edges)
+    layout = _state_layout(tree, regions, row_nodes, lag_buses, ideal_edges, bus_base)
     rs = slots[tree.root]
-    zr = np.zeros((3, 3), complex)
-    zr[np.ix_(rs, rs)] = np.linalg.inv(root_y3[np.ix_(rs, rs)])
-    er = zr @ e_full3
-
-    def reg_of_row(k):
-        a, b = row_nodes[k]
-        return region[(a or b)[0]]
-
-    rows_in = [[k for k in range(len(row_nodes)) if reg_of_row(k) == r] for r in range(len(tops))]
-    lags_in = [[k for k, b in enumerate(lag_buses) if region[b] == r] for r in range(len(tops))]
-    edges_in = [
-        [k for k, (c, _, _) in enumerate(ideal_edges) if region[tree.parent[c]] == r]
-        for r in range(len(tops))
-    ]
-    down = sorted(range(len(tops)), key=lambda r: depth[tops[r]])  # top-down
-    starts, y_pos = {}, 0
-    for r in down:
-        starts[r] = y_pos
-        y_pos += len(rows_in[r]) + 3 * len(lags_in[r]) + 3 * len(edges_in[r])
-    y_base = np.ones(y_pos)
-    edge_off = {}
-    for r in down:
-        p = starts[r]
-        for k in rows_in[r]:
-            y_base[p] = bus_base[(row_nodes[k][0] or row_nodes[k][1])[0]]
-            p += 1
-        for k in lags_in[r]:
-            y_base[p : p + 3] = bus_base[lag_buses[k]]
-            p += 3
-        for k in edges_in[r]:
-            edge_off[k] = p - starts[r]
-            y_base[p : p + 3] = bus_base[tree.parent[ideal_edges[k][0]]]
-            p += 3
-
-    cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
+    root_z = np.zeros((3, 3), complex)
+    root_z[np.ix_(rs, rs)] = np.linalg.inv(root_y3[np.ix_(rs, rs)])
+    root_e = root_z @ e_full3
+    edge_of_top = {c: k for k, (c, _, _) in enumerate(ideal_edges)}
+    cdt = complex_dtype(dtype)
     infos, params = [], []
-    for r in reversed(down):  # bottom-up
-        top, root = tops[r], r == 0
-        buses = [b for b in range(n) if region[b] == r]
-        # sources, as drawn node currents: rows (+a, -b), lag entries (3), edge primaries (3)
-        srcs = []
-        for k in rows_in[r]:
-            srcs.append(
-                [
-                    (nd, sign)
-                    for nd, sign in zip(row_nodes[k], (1.0, -1.0), strict=True)
-                    if nd is not None
-                ]
-            )
-        for k in lags_in[r]:  # compact slots of the bus, as the network's lag_y
-            bs = slots[lag_buses[k]]
-            srcs.extend([[((lag_buses[k], bs[c]), 1.0)] if c < len(bs) else [] for c in range(3)])
-        for k in edges_in[r]:
-            p = tree.parent[ideal_edges[k][0]]
-            srcs.extend([[((p, s), 1.0)] for s in range(3)])
-        outs = srcs  # outputs read the same combinations (row voltage = V_a - V_b)
-        m = len(srcs)
-        src = np.zeros((n, 3, m), complex)
-        for i, terms in enumerate(srcs):
-            for (b, s), sign in terms:
-                if s in slots[b]:
-                    src[b, s, i] += sign
-
-        def read(v, outs=outs):
-            out = np.zeros((len(outs), v.shape[-1]), complex)
-            for i, terms in enumerate(outs):
-                for (b, s), sign in terms:
-                    out[i] += sign * v[b, s]
-            return out
-
-        out_rows = [(b, s_) for b in buses if b in rows_of for s_ in slots[b]]
-
-        def read_rows(v, out_rows=out_rows):
-            return (
-                np.stack([v[b, s_] for b, s_ in out_rows])
-                if out_rows
-                else np.zeros((0, *v.shape[2:]), complex)
-            )
-
-        if root:
-            v, e = _probe(tree, ports, buses, top, True, src, None, zr, np.zeros(3), depth)
-            v0, _ = _probe(
-                tree, ports, buses, top, True, np.zeros((n, 3, 1), complex), None, zr, er, depth
-            )
-            z, w = read(v), read(v0)[:, 0]
-            h = np.zeros((m, 3), complex)
-            kmat = np.zeros((3, m), complex)
-            kmat[: len(rs)] = e[rs]  # compact slots of the root, as the network's root rows
-            zrd, hrd, wrd = read_rows(v), np.zeros((len(out_rows), 3), complex), read_rows(v0)[:, 0]
-        else:
-            v, e = _probe(tree, ports, buses, top, False, src, np.zeros((3, m)), None, None, depth)
-            vt, _ = _probe(
-                tree,
-                ports,
-                buses,
-                top,
-                False,
-                np.zeros((n, 3, 3), complex),
-                np.eye(3, dtype=complex),
-                None,
-                None,
-                depth,
-            )
-            z, h, w, kmat = read(v), read(vt), np.zeros(m, complex), e
-            zrd, hrd, wrd = read_rows(v), read_rows(vt), np.zeros(len(out_rows), complex)
-        edge = edge_of_top.get(top, -1)
+    for r in reversed(regions.top_down):  # bottom-up
+        terms = _region_terms(tree, slots, regions, r, row_nodes, lag_buses, ideal_edges)
+        buses = [b for b in range(tree.parent.size) if regions.of_bus[b] == r]
+        out_nodes = [(b, s) for b in buses if b in rows_of for s in slots[b]]
+        matrices = _region_matrices(
+            tree, ports, slots, regions, r, terms, out_nodes, root_z, root_e
+        )
         infos.append(
             DenseRegion(
-                rows=np.asarray(rows_in[r], dtype=np.int64),
-                lags=np.asarray(lags_in[r], dtype=np.int64),
-                edges=np.asarray(edges_in[r], dtype=np.int64),
-                y_start=starts[r],
-                y_size=m,
-                edge=edge,
+                rows=np.asarray(regions.rows[r], dtype=np.int64),
+                lags=np.asarray(regions.lags[r], dtype=np.int64),
+                edges=np.asarray(regions.edges[r], dtype=np.int64),
+                y_start=layout.start[r],
+                y_size=len(terms),
+                edge=edge_of_top.get(regions.tops[r], -1),
                 out_rows=np.asarray(
-                    [rows_of[b][slots[b].index(s_)] for b, s_ in out_rows], dtype=np.int64
+                    [rows_of[b][slots[b].index(s)] for b, s in out_nodes], dtype=np.int64
                 ),
             )
         )
-        params.append(
-            tuple(jnp.asarray(x, dtype=cdt) for x in (z.T, h.T, kmat.T, w, zrd.T, hrd.T, wrd))
-        )
-    edges = []
-    for k, (c, g, inv) in enumerate(ideal_edges):
-        valid = np.asarray([s in slots[c] for s in range(3)])
-        edges.append(
-            (
-                starts[region[tree.parent[c]]],
-                edge_off[k],
-                np.where(valid, g, 0),
-                np.full(3, bool(inv)),
-                valid,
-            )
-        )
+        params.append(RegionMatrices(*(jnp.asarray(x, dtype=cdt) for x in matrices)))
     present = np.sort([rows_of[b][c] for b in rows_of for c in range(len(slots[b]))])
     covered = np.sort(np.concatenate([r.out_rows for r in infos]))
     if not np.array_equal(covered, present) or present[-1] >= n_rows - 1:
         raise AssertionError("dense regions must read every node row once")
     plan = DensePlan(
         regions=tuple(infos),
-        edges=tuple(edges),
-        n_y=y_pos,
-        y_base=np.where(y_base > 0, y_base, 1.0),
+        edges=_edge_table(tree, slots, regions, layout, ideal_edges),
+        n_y=layout.y_base.size,
+        y_base=np.where(layout.y_base > 0, layout.y_base, 1.0),
     )
     return plan, tuple(params)

@@ -22,26 +22,25 @@ extra index ``3 * nbus``. Units: admittances in siemens, voltages in volts, powe
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-__all__ = [
-    "FeederArrays",
-    "TapTerm",
-    "UnsupportedElementError",
-    "extract",
-]
+from powerflow.elements import (
+    UnsupportedElementError,
+    capacitor_admittances,
+    conductor_nodes,
+    element_names,
+    eliminate,
+    fit_taps,
+    raw_nodes,
+    scatter,
+    yprim,
+)
+from powerflow.injections import LoadTable, read_injections
 
-#: Tap ratios the regulator admittances are sampled at (fit, then check).
-_FIT_TAPS = (0.9, 1.0, 1.1)
-_CHECK_TAPS = (0.95, 1.0625)
-_FIT_RTOL = 1e-9
-
-
-class UnsupportedElementError(ValueError):
-    """A circuit element the surrogate cannot represent; the message names it."""
+__all__ = ["FeederArrays", "TapTerm", "extract"]
 
 
 @dataclass(frozen=True)
@@ -79,7 +78,7 @@ class FeederArrays:
       cap_delta: [C, nbus, 3, 3] complex, admittance a switched unit adds when on.
       source_bus: the voltage source's bus; ``source_y`` [3, 3] its Thevenin admittance,
         ``source_e`` [3] its internal EMF (V).
-      loads: :class:`powerflow.injections.LoadTable` of the load elements (``engine.loads``
+      loads: :class:`~powerflow.injections.LoadTable` of the load elements (``engine.loads``
         order).
       gens: the same for the generators; the first ``G`` elements are the PV units.
       gen_fixed_kw, gen_fixed_kvar: [F] the other generators' compiled output.
@@ -98,147 +97,260 @@ class FeederArrays:
     source_bus: int
     source_y: np.ndarray
     source_e: np.ndarray
-    loads: object  # powerflow.injections.LoadTable
-    gens: object
+    loads: LoadTable
+    gens: LoadTable
     gen_fixed_kw: np.ndarray
     gen_fixed_kvar: np.ndarray
     load_names: tuple[str, ...]
     gen_names: tuple[str, ...]
 
 
-# --------------------------------------------------------------------------- helpers
-def _yprim(dss) -> np.ndarray:
-    y = np.asarray(dss.CktElement.YPrim(), dtype=float)
-    n = round(math.sqrt(y.size // 2))
-    return (y[0::2] + 1j * y[1::2]).reshape(n, n)
+# --------------------------------------------------------------------------- extraction steps
+class _Buses(NamedTuple):
+    """The circuit's buses: ``names`` [nbus] (lower case), ``index`` name -> position,
+    ``kv`` [nbus] line-to-neutral base (kV), ``slots`` [nbus, 3] which of nodes 1..3 exist."""
+
+    names: tuple[str, ...]
+    index: dict[str, int]
+    kv: np.ndarray
+    slots: np.ndarray
+
+    @property
+    def ground(self) -> int:
+        """The padded index of ground."""
+        return 3 * len(self.names)
 
 
-def _raw_nodes(dss) -> list[tuple[str, int]]:
-    """(bus, node) of each conductor of the active element."""
-    buses = [b.split(".")[0].lower() for b in dss.CktElement.BusNames()]
-    order = list(dss.CktElement.NodeOrder())
-    ncond = int(dss.CktElement.NumConductors())
-    return [(buses[k // ncond], int(node)) for k, node in enumerate(order)]
+class _NodeOrder(NamedTuple):
+    """``Circuit.AllNodeNames()`` as padded nodes: ``index`` [N] (ground for eliminated
+    floating neutrals), ``kv`` [N] their buses' base (kV), ``internal_position`` per
+    eliminated node (its code in ``internal``) its position in that order."""
+
+    index: np.ndarray
+    kv: np.ndarray
+    internal_position: dict[int, int]
 
 
-def _conductor_nodes(dss, bus_index: dict[str, int], name: str, internal=None) -> list[int]:
-    """Padded node index of each conductor of the active element (ground: -1).
+class _Controlled(NamedTuple):
+    """The elements a scenario sets: ``regulator`` ``"transformer.name"`` -> (group, tapped
+    winding), ``capacitor`` ``"capacitor.name"`` -> unit, of ``n_units`` switched units."""
 
-    Nodes above 3 that only this element touches (``internal``: (bus, node) -> k) come back
-    as ``-2 - k`` so the caller can eliminate them; any other node above 3 is an error.
+    regulator: dict[str, tuple[int, int]]
+    capacitor: dict[str, int]
+    n_units: int
+
+
+@dataclass
+class _Delivery:
+    """The power-delivery network, accumulated element by element.
+
+    Attributes:
+      branches: ``(bus_a, bus_b) -> [y [6, 6], tap terms, element names]``.
+      shunt: [nbus, 3, 3] fixed shunt admittance per bus.
+      cap_delta: [C, nbus, 3, 3] what each switched unit adds when on.
+      recovery: per eliminated node ``(position in node order, src padded indices, coef)``.
     """
-    out = []
-    for bus, node in _raw_nodes(dss):
-        if node == 0:
-            out.append(-1)
-        elif 1 <= node <= 3:
-            out.append(3 * bus_index[bus] + node - 1)
-        elif internal is not None and (bus, node) in internal:
-            out.append(-2 - internal[(bus, node)])
+
+    branches: dict
+    shunt: np.ndarray
+    cap_delta: np.ndarray
+    recovery: list
+
+
+class _Source(NamedTuple):
+    """The voltage source: its ``bus``, ``y`` [3, 3] Thevenin admittance (S) and ``e`` [3]
+    internal EMF (V), in the bus's slots."""
+
+    bus: int
+    y: np.ndarray
+    e: np.ndarray
+
+
+def _check_snapshot(dss, label: str) -> None:
+    if int(dss.Solution.Mode()) != 0:
+        raise UnsupportedElementError(f"{label}: solution mode must be snapshot (Set Mode=snap)")
+    if int(dss.Solution.Year()) != 0:
+        raise UnsupportedElementError(f"{label}: load growth (Solution.Year != 0) unsupported")
+
+
+def _read_buses(dss) -> _Buses:
+    names = tuple(b.lower() for b in dss.Circuit.AllBusNames())
+    kv = np.zeros(len(names))
+    slots = np.zeros((len(names), 3), dtype=bool)
+    for i, b in enumerate(names):
+        dss.Circuit.SetActiveBus(b)
+        kv[i] = dss.Bus.kVBase()
+        for node in dss.Bus.Nodes():
+            if 1 <= node <= 3:
+                slots[i, node - 1] = True
+    return _Buses(names=names, index={b: i for i, b in enumerate(names)}, kv=kv, slots=slots)
+
+
+def _internal_nodes(dss, pd_names, pc_names, label: str) -> dict[tuple[str, int], int]:
+    """Nodes above 3 (floating neutrals), each eliminated inside the one power-delivery
+    element touching it: (bus, node) -> code."""
+    users: dict[tuple[str, int], list[str]] = {}
+    for name in pd_names + pc_names:
+        dss.Circuit.SetActiveElement(name)
+        for bus, node in set(raw_nodes(dss)):
+            if node > 3:
+                users.setdefault((bus, node), []).append(name)
+    internal = {}
+    for (bus, node), names in users.items():
+        if len(names) != 1 or names[0] not in pd_names:
+            raise UnsupportedElementError(
+                f"{label}: node {node} of bus {bus!r} is shared by {', '.join(names)}; the "
+                "surrogate supports phase nodes 1-3 and floating neutrals inside one "
+                "power-delivery element"
+            )
+        internal[(bus, node)] = len(internal)
+    return internal
+
+
+def _node_order(dss, buses: _Buses, internal) -> _NodeOrder:
+    index, kv, internal_position = [], [], {}
+    for pos, full in enumerate(dss.Circuit.AllNodeNames()):
+        bus, node = full.lower().rsplit(".", 1)
+        kv.append(buses.kv[buses.index[bus]])
+        if 1 <= int(node) <= 3:
+            index.append(3 * buses.index[bus] + int(node) - 1)
         else:
+            index.append(buses.ground)
+            internal_position[internal[(bus, int(node))]] = pos
+    return _NodeOrder(
+        index=np.asarray(index, dtype=np.int64),
+        kv=np.asarray(kv, dtype=float),
+        internal_position=internal_position,
+    )
+
+
+def _controlled(regulators, capacitor_units) -> _Controlled:
+    regulator = {}
+    for g, (names, winding) in enumerate(regulators):
+        for t in names:
+            regulator[f"transformer.{t.lower()}"] = (g, winding)
+    capacitor = {}
+    for u, names in enumerate(capacitor_units):
+        for c in names:
+            capacitor[f"capacitor.{c.lower()}"] = u
+    return _Controlled(regulator=regulator, capacitor=capacitor, n_units=len(capacitor_units))
+
+
+def _admittance_reader(dss, nodes, element_buses, nodes_order: _NodeOrder, delivery, ground):
+    """A function giving the active element's admittance over the slots of its buses
+    (``[3 b, 3 b]``, ``b`` of them), as OpenDSS holds it at the call. An element with
+    floating neutrals is Kron-reduced now (it is neither switched nor tapped, so it is read
+    once) and its neutrals' recovery recorded in ``delivery``."""
+    keep = {3 * b + s: 3 * k + s for k, b in enumerate(element_buses) for s in range(3)}
+    size = 3 * len(element_buses)
+    if not any(n < -1 for n in nodes):
+        return lambda: scatter(yprim(dss), nodes, keep, size)
+    reduced, ext_nodes, recover = eliminate(yprim(dss), nodes)
+    for code, src, coef in recover:
+        src = np.asarray(src)
+        delivery.recovery.append(
+            (nodes_order.internal_position[-2 - code], np.where(src < 0, ground, src), coef)
+        )
+    return lambda: scatter(reduced, ext_nodes, keep, size)
+
+
+def _read_delivery(dss, pd_names, buses: _Buses, internal, nodes_order, controlled, label):
+    """Every power-delivery element into branches, shunts and switched units."""
+    nbus = len(buses.names)
+    delivery = _Delivery(
+        branches={},
+        shunt=np.zeros((nbus, 3, 3), dtype=complex),
+        cap_delta=np.zeros((controlled.n_units, nbus, 3, 3), dtype=complex),
+        recovery=[],
+    )
+    seen = set()
+    for name in pd_names:
+        key = name.lower()
+        dss.Circuit.SetActiveElement(name)
+        nodes = conductor_nodes(dss, buses.index, name, internal)
+        switched = key in controlled.capacitor or key in controlled.regulator
+        if switched and any(n < -1 for n in nodes):
             raise UnsupportedElementError(
-                f"{name}: connects node {node} of bus {bus!r}, which other elements share; the "
-                "surrogate supports phase nodes 1-3 and floating neutrals inside one element"
+                f"{name}: a switched or tap-controlled element with a floating neutral"
             )
-    return out
-
-
-def _eliminate(y: np.ndarray, nodes: list[int]):
-    """Kron-reduce the internal (``< -1``) conductors out of a primitive matrix.
-
-    Returns the reduced matrix over the remaining conductors, their node list, and per
-    internal node (its code, the remaining conductors' indices, recovery coefficients) with
-    ``V_internal = coef @ V_remaining``.
-    """
-    codes = sorted({n for n in nodes if n < -1})
-    if not codes:
-        return y, nodes, []
-    ext = [i for i, n in enumerate(nodes) if n >= -1]
-    merged = {c: [i for i, n in enumerate(nodes) if n == c] for c in codes}
-    # conductors on the same internal node are one node: sum their rows and columns
-    m = np.zeros((len(codes), y.shape[0]), dtype=complex)
-    for k, c in enumerate(codes):
-        m[k, merged[c]] = 1.0
-    y_ii = m @ y @ m.T
-    y_ie = (m @ y)[:, ext]
-    y_ei = (y @ m.T)[ext, :]
-    y_ee = y[np.ix_(ext, ext)]
-    solve = np.linalg.solve(y_ii, y_ie)
-    reduced = y_ee - y_ei @ solve
-    ext_nodes = [nodes[i] for i in ext]
-    recover = [(c, ext_nodes, -solve[k]) for k, c in enumerate(codes)]
-    return reduced, ext_nodes, recover
-
-
-def _scatter(y: np.ndarray, nodes: list[int], keep: dict[int, int], size: int) -> np.ndarray:
-    """Sum a primitive matrix into a small dense matrix over ``keep``'s nodes (ground dropped)."""
-    out = np.zeros((size, size), dtype=complex)
-    idx = [keep.get(n, -1) for n in nodes]
-    for i, a in enumerate(idx):
-        if a < 0:
+        element_buses = sorted({n // 3 for n in nodes if n >= 0})
+        if not element_buses:
             continue
-        for j, b in enumerate(idx):
-            if b >= 0:
-                out[a, b] += y[i, j]
-    return out
-
-
-def _iter_pd(dss):
-    names = []
-    i = dss.Circuit.FirstPDElement()
-    while i > 0:
-        names.append(dss.CktElement.Name())
-        i = dss.Circuit.NextPDElement()
-    return names
-
-
-def _iter_pc(dss):
-    names = []
-    i = dss.Circuit.FirstPCElement()
-    while i > 0:
-        names.append(dss.CktElement.Name())
-        i = dss.Circuit.NextPCElement()
-    return names
-
-
-def _rebuild(dss) -> None:
-    # YPrim of an edited element refreshes only when the system Y is rebuilt.
-    dss.Solution.BuildYMatrix(0, 0)
-
-
-def _fit_taps(dss, name: str, winding: int, element_y) -> tuple[np.ndarray, ...]:
-    """Y(t) = Y0 + Y1/t + Y2/t^2 of one transformer, sampled through OpenDSS."""
-    tr = dss.Transformers
-    tr.Name(name.split(".", 1)[1])
-    tr.Wdg(winding)
-    original = tr.Tap()
-    samples = {}
-    try:
-        for t in (*_FIT_TAPS, *_CHECK_TAPS):
-            tr.Name(name.split(".", 1)[1])
-            tr.Wdg(winding)
-            tr.Tap(t)
-            _rebuild(dss)
-            dss.Circuit.SetActiveElement(name)
-            samples[t] = element_y()
-    finally:
-        tr.Name(name.split(".", 1)[1])
-        tr.Wdg(winding)
-        tr.Tap(original)
-        _rebuild(dss)
-    u = np.array([1.0 / t for t in _FIT_TAPS])
-    vander = np.stack([np.ones(3), u, u * u], axis=1)
-    stacked = np.stack([samples[t] for t in _FIT_TAPS])
-    coef = np.linalg.solve(vander, stacked.reshape(3, -1)).reshape(stacked.shape)
-    scale = max(np.abs(stacked).max(), 1e-300)
-    for t in _CHECK_TAPS:
-        model = coef[0] + coef[1] / t + coef[2] / t**2
-        if np.abs(model - samples[t]).max() > _FIT_RTOL * scale:
+        if len(element_buses) > 2:
             raise UnsupportedElementError(
-                f"{name}: its admittance is not of the form Y0 + Y1/t + Y2/t^2 in the tap of "
-                f"winding {winding}; cannot make it a tap-controlled regulator"
+                f"{name}: connects {len(element_buses)} buses "
+                f"({', '.join(buses.names[b] for b in element_buses)});"
+                " the surrogate supports elements between at most two buses"
             )
-    return coef[0], coef[1], coef[2]
+        element_y = _admittance_reader(
+            dss, nodes, element_buses, nodes_order, delivery, buses.ground
+        )
+        if key in controlled.capacitor:
+            if len(element_buses) != 1:
+                raise UnsupportedElementError(f"{name}: a switched series capacitor is unsupported")
+            seen.add(key)
+            y_on, y_off = capacitor_admittances(dss, name, element_y)
+            delivery.shunt[element_buses[0]] += y_off
+            delivery.cap_delta[controlled.capacitor[key], element_buses[0]] += y_on - y_off
+            continue
+        terms = ()
+        if key in controlled.regulator:
+            group, winding = controlled.regulator[key]
+            seen.add(key)
+            y, y1, y2 = fit_taps(dss, name, winding, element_y)
+            if len(element_buses) != 2:
+                raise UnsupportedElementError(f"{name}: a regulator must connect two buses")
+            terms = (TapTerm(group=group, y1=y1, y2=y2, element=name),)
+        else:
+            y = element_y()
+        if len(element_buses) == 1:
+            delivery.shunt[element_buses[0]] += y
+            continue
+        entry = delivery.branches.setdefault(
+            tuple(element_buses), [np.zeros((6, 6), complex), [], []]
+        )
+        entry[0] += y
+        entry[1].extend(terms)
+        entry[2].append(name)
+    for key in set(controlled.regulator) - seen:
+        raise UnsupportedElementError(f"{label}: regulator {key} is not an enabled element")
+    for key in set(controlled.capacitor) - seen:
+        raise UnsupportedElementError(f"{label}: capacitor {key} is not an enabled element")
+    return delivery
+
+
+def _read_source(dss, bus_index, label: str) -> _Source:
+    """The one enabled voltage source, grounded, on one bus."""
+    sources = []
+    i = dss.Vsources.First()
+    while i:
+        sources.append(f"vsource.{dss.Vsources.Name().lower()}")
+        i = dss.Vsources.Next()
+    if len(sources) != 1:
+        raise UnsupportedElementError(
+            f"{label}: needs exactly one enabled Vsource, found {len(sources)} ({sources})"
+        )
+    dss.Circuit.SetActiveElement(sources[0])
+    nodes = conductor_nodes(dss, bus_index, sources[0])
+    nph = int(dss.CktElement.NumConductors())
+    if any(n >= 0 for n in nodes[nph:]):
+        raise UnsupportedElementError(f"{sources[0]}: bus2 must be ground")
+    src_buses = {n // 3 for n in nodes[:nph] if n >= 0}
+    if len(src_buses) != 1:
+        raise UnsupportedElementError(f"{sources[0]}: must connect to one bus")
+    bus = src_buses.pop()
+    y = yprim(dss)
+    source_y = scatter(y[:nph, :nph], nodes[:nph], {3 * bus + s: s for s in range(3)}, 3)
+    # I_terminal = Y11 (V - E): read E back from the solved state (exact for any sequence/angle).
+    cur = np.asarray(dss.CktElement.Currents(), dtype=float)
+    volt = np.asarray(dss.CktElement.Voltages(), dtype=float)
+    i1 = (cur[0::2] + 1j * cur[1::2])[:nph]
+    v1 = (volt[0::2] + 1j * volt[1::2])[:nph]
+    e = v1 - np.linalg.solve(y[:nph, :nph], i1)
+    source_e = np.zeros(3, dtype=complex)
+    for k, n in enumerate(nodes[:nph]):
+        source_e[n - 3 * bus] = e[k]
+    return _Source(bus=bus, y=source_y, e=source_e)
 
 
 # --------------------------------------------------------------------------- extraction
@@ -265,208 +377,42 @@ def extract(
     Raises:
       UnsupportedElementError: naming the element that cannot be represented.
     """
-    from powerflow.injections import read_injections
-
-    if int(dss.Solution.Mode()) != 0:
-        raise UnsupportedElementError(f"{label}: solution mode must be snapshot (Set Mode=snap)")
-    if int(dss.Solution.Year()) != 0:
-        raise UnsupportedElementError(f"{label}: load growth (Solution.Year != 0) unsupported")
+    _check_snapshot(dss, label)
     dss.Solution.Solve()  # initialises nodes; the source EMF is read back from this state
-
-    bus_names = tuple(b.lower() for b in dss.Circuit.AllBusNames())
-    bus_index = {b: i for i, b in enumerate(bus_names)}
-    nbus = len(bus_names)
-    ground = 3 * nbus
-    bus_kv = np.zeros(nbus)
-    bus_slots = np.zeros((nbus, 3), dtype=bool)
-    for i, b in enumerate(bus_names):
-        dss.Circuit.SetActiveBus(b)
-        bus_kv[i] = dss.Bus.kVBase()
-        for node in dss.Bus.Nodes():
-            if 1 <= node <= 3:
-                bus_slots[i, node - 1] = True
-
-    # Nodes above 3 (floating neutrals) are eliminated inside the one element touching them.
-    users: dict[tuple[str, int], list[str]] = {}
-    pd_names, pc_names = _iter_pd(dss), _iter_pc(dss)
-    for name in pd_names + pc_names:
-        dss.Circuit.SetActiveElement(name)
-        for bus, node in set(_raw_nodes(dss)):
-            if node > 3:
-                users.setdefault((bus, node), []).append(name)
-    internal = {}
-    for (bus, node), names in users.items():
-        if len(names) != 1 or names[0] not in pd_names:
-            raise UnsupportedElementError(
-                f"{label}: node {node} of bus {bus!r} is shared by {', '.join(names)}; the "
-                "surrogate supports phase nodes 1-3 and floating neutrals inside one "
-                "power-delivery element"
-            )
-        internal[(bus, node)] = len(internal)
-
-    node_index, node_kv, internal_pos = [], [], {}
-    for pos, full in enumerate(dss.Circuit.AllNodeNames()):
-        bus, node = full.lower().rsplit(".", 1)
-        node_kv.append(bus_kv[bus_index[bus]])
-        if 1 <= int(node) <= 3:
-            node_index.append(3 * bus_index[bus] + int(node) - 1)
-        else:
-            node_index.append(ground)
-            internal_pos[internal[(bus, int(node))]] = pos
-    node_index = np.asarray(node_index, dtype=np.int64)
-    node_kv = np.asarray(node_kv, dtype=float)
-    recovery = []
-
-    reg_of = {}
-    for g, (names, winding) in enumerate(regulators):
-        for t in names:
-            reg_of[f"transformer.{t.lower()}"] = (g, winding)
-    cap_of = {}
-    for u, names in enumerate(capacitor_units):
-        for c in names:
-            cap_of[f"capacitor.{c.lower()}"] = u
-
-    branches: dict[tuple[int, int], list] = {}
-    shunt = np.zeros((nbus, 3, 3), dtype=complex)
-    cap_delta = np.zeros((len(capacitor_units), nbus, 3, 3), dtype=complex)
-    seen_regs, seen_caps = set(), set()
-
-    for name in pd_names:
-        key = name.lower()
-        dss.Circuit.SetActiveElement(name)
-        nodes = _conductor_nodes(dss, bus_index, name, internal)
-        has_internal = any(n < -1 for n in nodes)
-        if has_internal and (key in cap_of or key in reg_of):
-            raise UnsupportedElementError(
-                f"{name}: a switched or tap-controlled element with a floating neutral"
-            )
-        buses = sorted({n // 3 for n in nodes if n >= 0})
-        if not buses:
-            continue
-        if len(buses) > 2:
-            raise UnsupportedElementError(
-                f"{name}: connects {len(buses)} buses ({', '.join(bus_names[b] for b in buses)});"
-                " the surrogate supports elements between at most two buses"
-            )
-        keep = {3 * b + s: 3 * k + s for k, b in enumerate(buses) for s in range(3)}
-        size = 3 * len(buses)
-
-        def element_y(nodes=nodes, keep=keep, size=size):
-            return _scatter(_yprim(dss), nodes, keep, size)
-
-        if has_internal:
-            reduced, ext_nodes, recover = _eliminate(_yprim(dss), nodes)
-            for code, src, coef in recover:
-                src = np.asarray(src)
-                recovery.append((internal_pos[-2 - code], np.where(src < 0, ground, src), coef))
-
-            def element_y(ext_nodes=ext_nodes, keep=keep, size=size, reduced=reduced):
-                return _scatter(reduced, ext_nodes, keep, size)
-
-        if key in cap_of:
-            if len(buses) != 1:
-                raise UnsupportedElementError(f"{name}: a switched series capacitor is unsupported")
-            seen_caps.add(key)
-            cp = dss.Capacitors
-            cp.Name(key.split(".", 1)[1])
-            states = list(cp.States())
-            try:
-                cp.States([1] * len(states))
-                _rebuild(dss)
-                dss.Circuit.SetActiveElement(name)
-                y_on = element_y()
-                cp.Name(key.split(".", 1)[1])
-                cp.States([0] * len(states))
-                _rebuild(dss)
-                dss.Circuit.SetActiveElement(name)
-                y_off = element_y()
-            finally:
-                cp.Name(key.split(".", 1)[1])
-                cp.States(states)
-                _rebuild(dss)
-            shunt[buses[0]] += y_off
-            cap_delta[cap_of[key], buses[0]] += y_on - y_off
-            continue
-
-        terms = ()
-        if key in reg_of:
-            g, winding = reg_of[key]
-            seen_regs.add(key)
-            y0, y1, y2 = _fit_taps(dss, name, winding, element_y)
-            y = y0
-            if len(buses) == 2:
-                terms = (TapTerm(group=g, y1=y1, y2=y2, element=name),)
-            else:
-                raise UnsupportedElementError(f"{name}: a regulator must connect two buses")
-        else:
-            y = element_y()
-
-        if len(buses) == 1:
-            shunt[buses[0]] += y
-            continue
-        entry = branches.setdefault((buses[0], buses[1]), [np.zeros((6, 6), complex), [], []])
-        entry[0] += y
-        entry[1].extend(terms)
-        entry[2].append(name)
-
-    for key in set(reg_of) - seen_regs:
-        raise UnsupportedElementError(f"{label}: regulator {key} is not an enabled element")
-    for key in set(cap_of) - seen_caps:
-        raise UnsupportedElementError(f"{label}: capacitor {key} is not an enabled element")
-
-    # --- voltage source
-    sources = []
-    i = dss.Vsources.First()
-    while i:
-        sources.append(f"vsource.{dss.Vsources.Name().lower()}")
-        i = dss.Vsources.Next()
-    if len(sources) != 1:
-        raise UnsupportedElementError(
-            f"{label}: needs exactly one enabled Vsource, found {len(sources)} ({sources})"
-        )
-    dss.Circuit.SetActiveElement(sources[0])
-    nodes = _conductor_nodes(dss, bus_index, sources[0])
-    nph = int(dss.CktElement.NumConductors())
-    if any(n >= 0 for n in nodes[nph:]):
-        raise UnsupportedElementError(f"{sources[0]}: bus2 must be ground")
-    src_buses = {n // 3 for n in nodes[:nph] if n >= 0}
-    if len(src_buses) != 1:
-        raise UnsupportedElementError(f"{sources[0]}: must connect to one bus")
-    source_bus = src_buses.pop()
-    keep = {3 * source_bus + s: s for s in range(3)}
-    yprim = _yprim(dss)
-    source_y = _scatter(yprim[:nph, :nph], nodes[:nph], keep, 3)
-    # I_terminal = Y11 (V - E): read E back from the solved state (exact for any sequence/angle).
-    cur = np.asarray(dss.CktElement.Currents(), dtype=float)
-    volt = np.asarray(dss.CktElement.Voltages(), dtype=float)
-    i1 = (cur[0::2] + 1j * cur[1::2])[:nph]
-    v1 = (volt[0::2] + 1j * volt[1::2])[:nph]
-    e = v1 - np.linalg.solve(yprim[:nph, :nph], i1)
-    source_e = np.zeros(3, dtype=complex)
-    for k, n in enumerate(nodes[:nph]):
-        source_e[n - 3 * source_bus] = e[k]
-
-    # --- loads and generators
-    pc = [n.lower() for n in pc_names]
+    buses = _read_buses(dss)
+    ckt = dss.Circuit
+    pd_names = element_names(dss, ckt.FirstPDElement, ckt.NextPDElement)
+    pc_names = element_names(dss, ckt.FirstPCElement, ckt.NextPCElement)
+    internal = _internal_nodes(dss, pd_names, pc_names, label)
+    nodes_order = _node_order(dss, buses, internal)
+    controlled = _controlled(regulators, capacitor_units)
+    delivery = _read_delivery(dss, pd_names, buses, internal, nodes_order, controlled, label)
+    source = _read_source(dss, buses.index, label)
     load_table, gen_table, fixed_kw, fixed_kvar, gen_names = read_injections(
-        dss, bus_index, ground, loads=loads, pvs=pvs, pc=pc, label=label
+        dss,
+        buses.index,
+        buses.ground,
+        loads=loads,
+        pvs=pvs,
+        pc=[n.lower() for n in pc_names],
+        label=label,
     )
-
     return FeederArrays(
-        bus_names=bus_names,
-        bus_kv=bus_kv,
-        bus_slots=bus_slots,
-        node_index=node_index,
-        node_kv=node_kv,
-        recovery=tuple(recovery),
+        bus_names=buses.names,
+        bus_kv=buses.kv,
+        bus_slots=buses.slots,
+        node_index=nodes_order.index,
+        node_kv=nodes_order.kv,
+        recovery=tuple(delivery.recovery),
         branches=tuple(
-            (a, b, v[0], tuple(v[1]), tuple(v[2])) for (a, b), v in sorted(branches.items())
+            (a, b, v[0], tuple(v[1]), tuple(v[2]))
+            for (a, b), v in sorted(delivery.branches.items())
         ),
-        shunt=shunt,
-        cap_delta=cap_delta,
-        source_bus=source_bus,
-        source_y=source_y,
-        source_e=source_e,
+        shunt=delivery.shunt,
+        cap_delta=delivery.cap_delta,
+        source_bus=source.bus,
+        source_y=source.y,
+        source_e=source.e,
         loads=load_table,
         gens=gen_table,
         gen_fixed_kw=fixed_kw,

@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.sparse.linalg import gmres
 
+from powerflow.kernels import iteration_map
+
 __all__ = ["attach_vjp"]
 
 
@@ -32,7 +34,6 @@ def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxit
     """Wrap ``core(net, inj, ctrl, tol) -> (V*, aux, stats)`` with the implicit-function VJP
     of ``V*`` (``aux``, the outputs the kernel computed, gets no cotangent: the solver takes
     their derivative from ``V*``)."""
-    from powerflow.kernels import iteration_map
 
     @jax.custom_vjp
     def fixed_point(net, inj, ctrl, tol):

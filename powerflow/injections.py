@@ -8,7 +8,7 @@ generators) and its regime limits. Wye rows return through the element's last co
 (ground, or the node a 1-phase wye load is connected across); delta rows go from phase ``i``
 to ``i + 1`` (wrapping for 3-phase, through the extra conductor for 1- and 2-phase delta).
 Loads of models 1, 2, 5 and constant-PQ (model 1) wye generators are supported; anything else
-raises :class:`powerflow.extract.UnsupportedElementError` naming the element.
+raises :class:`powerflow.elements.UnsupportedElementError` naming the element.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from powerflow.extract import UnsupportedElementError, _conductor_nodes
+from powerflow.elements import UnsupportedElementError, conductor_nodes
 
 __all__ = ["LoadTable", "read_injections"]
 
@@ -127,7 +127,7 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         mult = 1.0 if status in (1, 2) else load_mult
         dss.Text.Command(f"? {full}.vlowpu")
         vlow = float(dss.Text.Result())
-        cond = _conductor_nodes(dss, bus_index, full)
+        cond = conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
             dss,
             cond,
@@ -167,7 +167,7 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
             fixed_kvar.append(float(dss.Generators.kvar()))
         dss.Circuit.SetActiveElement(full)
         phases = int(dss.CktElement.NumPhases())
-        cond = _conductor_nodes(dss, bus_index, full)
+        cond = conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
             dss,
             cond,

@@ -16,17 +16,31 @@ the host, then stored in the network's dtype.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
 from powerflow.dense import build_dense
-from powerflow.extract import FeederArrays, UnsupportedElementError
-from powerflow.plan import Block, IdealStage, Plan, Run, plan_stages, run_layout
-from powerflow.topology import build_tree, fold
+from powerflow.elements import UnsupportedElementError
+from powerflow.extract import FeederArrays
+from powerflow.loads import MODEL_GENERATOR
+from powerflow.plan import (
+    Block,
+    IdealStage,
+    Plan,
+    RowLayout,
+    Run,
+    build_stages,
+    lay_out_rows,
+    plan_stages,
+)
+from powerflow.topology import Tree, build_tree, fold
+from powerflow.types import complex_dtype, default_float
 
-__all__ = ["Block", "IdealStage", "Network", "Plan", "Run", "default_float", "from_arrays"]
+__all__ = ["Block", "IdealStage", "Network", "Plan", "Run", "from_arrays"]
 
 
 @struct.dataclass
@@ -37,7 +51,7 @@ class Network:
       stage_params: per stage, its two-port blocks ``(A, B, C)`` (blocks: A [pd, pu, W],
         B [pd, pd, W], C [pu, pd, W]; runs: ``(A1, B1, C1)`` [K, w1] and ``(A3, B3, C3)``
         [K, 3, 3, w3]); ``()`` for ideal stages.
-      dense_params: per dense region ``(Z, H, K, W, Zr, Hr, Wr)`` (see :mod:`powerflow.dense`).
+      dense_params: per dense region its :class:`powerflow.dense.RegionMatrices`.
       root_e, root_z: [3] Thevenin EMF (V) and [3, 3] impedance (ohm) at the root (source and
         the root's fixed shunts together).
       src_e, src_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone.
@@ -91,10 +105,12 @@ class Network:
     def scale_source(self, factor) -> Network:
         """The same feeder with the source EMF scaled by ``factor`` (e.g. its per-unit
         setting); jittable and vmappable, and it keeps the compiled plan."""
-        # only the root region has no-load voltages W
+        # only the root region has no-load voltages
         dense = tuple(
-            (z, h, k, w * factor, zr, hr, wr * factor)
-            for z, h, k, w, zr, hr, wr in self.dense_params
+            m._replace(
+                state_no_load=m.state_no_load * factor, nodes_no_load=m.nodes_no_load * factor
+            )
+            for m in self.dense_params
         )
         return self.replace(
             root_e=self.root_e * factor, src_e=self.src_e * factor, dense_params=dense
@@ -102,12 +118,191 @@ class Network:
 
 
 # --------------------------------------------------------------------------- building
-def default_float(dtype=None):
-    """``dtype``, or float64 when x64 is enabled and float32 otherwise."""
-    return (
-        jnp.dtype(dtype)
-        if dtype is not None
-        else jnp.dtype(jax.dtypes.canonicalize_dtype(jnp.float64))
+class _Root(NamedTuple):
+    """The source at the root, in the root's compact slots (zero-padded to 3).
+
+    Attributes:
+      rows: [3] the root's rows (ground-padded).
+      thevenin_e, thevenin_z: [3] EMF (V) and [3, 3] impedance (ohm) of everything at the
+        root but its subtrees' current sources (source, fixed shunts, folded subtrees).
+      source_e, source_y: [3] the source's EMF (V) and [3, 3] admittance (S) alone.
+      presented_y: [3, 3] what the network presents at the root besides the source.
+      source_current: [3] ``Y E``, the source's Norton current in the bus's padded slots.
+    """
+
+    rows: np.ndarray
+    thevenin_e: np.ndarray
+    thevenin_z: np.ndarray
+    source_e: np.ndarray
+    source_y: np.ndarray
+    presented_y: np.ndarray
+    source_current: np.ndarray
+
+
+class _InjectionRows(NamedTuple):
+    """Loads' then generators' rows (see :class:`Plan`): ``state_a``, ``state_b`` [R] their
+    nodes' state rows, ``k_rows`` [K] the rows any of them touch, ``row_a``, ``row_b`` [R]
+    indices into ``k_rows`` (``K``: ground), ``model``, ``element``, ``sign`` [R]."""
+
+    state_a: list
+    state_b: list
+    k_rows: np.ndarray
+    row_a: np.ndarray
+    row_b: np.ndarray
+    model: np.ndarray
+    element: np.ndarray
+    sign: np.ndarray
+
+
+class _ShuntTable(NamedTuple):
+    """Shunt entries, one per bus and unit: ``rows`` [3] each (ground-padded), ``y`` [3, 3]
+    over the bus's compact slots, ``unit`` the capacitor unit (``-1``: fixed), ``bus``."""
+
+    rows: list
+    y: list
+    unit: list
+    bus: list
+
+
+def _feeder_row(fa: FeederArrays, slots, layout: RowLayout, padded: int) -> int:
+    """The state row of a feeder's padded node ``3 * bus + slot`` (ground past the buses)."""
+    if padded >= 3 * len(fa.bus_names):
+        return layout.ground
+    b, s = divmod(int(padded), 3)
+    if s not in slots[b]:
+        raise UnsupportedElementError(f"bus {fa.bus_names[b]!r} has no node {s + 1}")
+    return layout.row(b, slots[b].index(s))
+
+
+def _root_equivalent(fa: FeederArrays, tree: Tree, slots, layout: RowLayout, root_y) -> _Root:
+    rs = slots[tree.root]
+    n = len(rs)
+    rows = np.full(3, layout.ground, dtype=np.int64)
+    rows[:n] = [layout.row(tree.root, c) for c in range(n)]
+    z = np.zeros((3, 3), complex)
+    z[:n, :n] = np.linalg.inv(root_y[np.ix_(rs, rs)])
+    source_current = fa.source_y @ fa.source_e
+    e = np.zeros(3, complex)
+    e[:n] = z[:n, :n] @ source_current[rs]
+    source_e = np.zeros(3, complex)
+    source_e[:n] = fa.source_e[rs]
+    source_y = np.zeros((3, 3), complex)
+    source_y[:n, :n] = fa.source_y[np.ix_(rs, rs)]
+    presented = np.zeros((3, 3), complex)
+    presented[:n, :n] = (root_y - fa.source_y)[np.ix_(rs, rs)]
+    return _Root(rows, e, z, source_e, source_y, presented, source_current)
+
+
+def _injection_rows(fa: FeederArrays, feeder_row, ground: int) -> _InjectionRows:
+    loads, gens = fa.loads, fa.gens
+    state_a = [feeder_row(x) for x in np.r_[loads.node_a, gens.node_a]]
+    state_b = [feeder_row(x) for x in np.r_[loads.node_b, gens.node_b]]
+    k_rows = np.asarray(sorted({r for r in state_a + state_b if r != ground}), dtype=np.int64)
+    k_index = {r: i for i, r in enumerate(k_rows)}
+    return _InjectionRows(
+        state_a=state_a,
+        state_b=state_b,
+        k_rows=k_rows,
+        row_a=np.asarray([k_index.get(r, len(k_rows)) for r in state_a], dtype=np.int64),
+        row_b=np.asarray([k_index.get(r, len(k_rows)) for r in state_b], dtype=np.int64),
+        model=np.r_[loads.model, np.full(gens.model.size, MODEL_GENERATOR)],
+        element=np.r_[loads.element, gens.element + len(fa.load_names)],
+        sign=np.r_[np.ones(loads.model.size), -np.ones(gens.model.size)],
+    )
+
+
+def _add_shunt(table: _ShuntTable, b: int, y, unit: int, slots, layout: RowLayout) -> None:
+    s = slots[b]
+    if not s or np.abs(y).max() == 0:
+        return
+    rows = np.full(3, layout.ground, dtype=np.int64)
+    rows[: len(s)] = [layout.row(b, c) for c in range(len(s))]
+    compact = np.zeros((3, 3), complex)
+    compact[: len(s), : len(s)] = y[np.ix_(s, s)]
+    for column, item in zip(table, (rows, compact, unit, b), strict=True):
+        column.append(item)
+
+
+def _shunt_tables(fa: FeederArrays, tree: Tree, slots, layout: RowLayout, lag_norton):
+    """``(lagged, shunts)``: the shunts the iteration lags (regulators' Norton admittances,
+    switched capacitors) and the shunt elements the losses leave out (fixed shunts,
+    capacitors)."""
+    nbus = len(fa.bus_names)
+    lagged, shunts = _ShuntTable([], [], [], []), _ShuntTable([], [], [], [])
+    for b in range(tree.parent.size):
+        _add_shunt(lagged, b, lag_norton[b], -1, slots, layout)
+    for b in range(nbus):
+        _add_shunt(shunts, b, fa.shunt[b], -1, slots, layout)
+    for u in range(fa.cap_delta.shape[0]):
+        for b in np.flatnonzero(np.abs(fa.cap_delta[u]).reshape(nbus, -1).max(axis=1) > 0):
+            _add_shunt(lagged, int(b), fa.cap_delta[u, b], u, slots, layout)
+            _add_shunt(shunts, int(b), fa.cap_delta[u, b], u, slots, layout)
+    for table in (lagged, shunts):
+        if not table.rows:  # one inert entry keeps the arrays non-empty
+            for column, item in zip(
+                table, (np.full(3, layout.ground), np.zeros((3, 3)), -1, tree.root), strict=True
+            ):
+                column.append(item)
+    return lagged, shunts
+
+
+def _row_bases(fa: FeederArrays, tree: Tree, slots, layout: RowLayout):
+    """``(base [NR], real_rows)``: line-to-neutral base (V) per row (1 where none; a virtual
+    bus that of its feeder bus) and the rows of the feeder's own nodes."""
+    nbus, n = len(fa.bus_names), tree.parent.size
+    base = np.ones(layout.n_rows)
+    real_rows = []
+    kv_bus = np.r_[fa.bus_kv, np.zeros(n - nbus)]
+    for b in range(n):
+        if b not in layout.rows_of:
+            continue
+        for c in range(len(slots[b])):
+            base[layout.row(b, c)] = kv_bus[b] * 1e3 if kv_bus[b] > 0 else 1.0
+            if b < nbus:
+                real_rows.append(layout.row(b, c))
+    for b in range(nbus, n):
+        parent = tree.parent[b]
+        for c in range(len(slots[b])):
+            base[layout.row(b, c)] = base[layout.row(parent, 0)] if parent >= 0 else 1.0
+    return base, real_rows
+
+
+def _dense_kernel_plan(
+    fa, tree, ports, slots, layout, root_y, root, lag_buses, base, dtype, dense_max
+):
+    """The dense kernel's plan and matrices (:mod:`powerflow.dense`), or ``(None, ())`` where
+    its state would have more than ``dense_max`` entries."""
+    n = tree.parent.size
+    ideal_edges = [
+        (b, tree.ideal[b], bool(tree.ideal_inverse[b])) for b in range(n) if tree.ideal[b][0] != -2
+    ]
+    node_a = np.r_[fa.loads.node_a, fa.gens.node_a]
+    node_b = np.r_[fa.loads.node_b, fa.gens.node_b]
+    n_state = len(node_a) + 3 * len(lag_buses) + 3 * len(ideal_edges)
+    if not dense_max or n_state > dense_max:
+        return None, ()
+    nbus = len(fa.bus_names)
+
+    def bus_slot(padded):
+        return None if padded >= 3 * nbus else divmod(int(padded), 3)
+
+    row_nodes = [(bus_slot(a), bus_slot(b)) for a, b in zip(node_a, node_b, strict=True)]
+    bus_base = np.zeros(n)
+    for b in range(n):
+        bus_base[b] = base[layout.row(b, 0)] if slots[b] and b in layout.rows_of else 1.0
+    return build_dense(
+        tree,
+        ports,
+        slots,
+        root_y,
+        root.source_current,
+        row_nodes,
+        lag_buses,
+        ideal_edges,
+        bus_base,
+        dtype,
+        dict(layout.rows_of),
+        layout.n_rows,
     )
 
 
@@ -125,263 +320,54 @@ def from_arrays(
     block_min: int = 48,
     dense_max: int = 64,
 ) -> Network:
-    """Build a :class:`Network` from extracted arrays (see :func:`from_opendss`)."""
+    """Build a :class:`Network` from extracted arrays (:func:`powerflow.extract`).
+
+    Steps: the radial tree (:func:`powerflow.topology.build_tree`) and its Norton-folded
+    two-ports (:func:`powerflow.topology.fold`); the sweep stages and their rows
+    (:mod:`powerflow.plan`); the root's source, the injection rows, the lagged and loss-free
+    shunts, the per-row bases; the dense kernel where the feeder is small.
+    """
     dtype = default_float(dtype)
+    cdt = complex_dtype(dtype)
     tree = build_tree(fa, label=name)
-    n = tree.parent.size
-    shunt = np.zeros((n, 3, 3), complex)
+    shunt = np.zeros((tree.parent.size, 3, 3), complex)
     shunt[: len(fa.bus_names)] = fa.shunt
     ports, lag_norton, root_y = fold(tree, shunt)
-    stages, slots, _h = plan_stages(tree, ports, width=width, block_min=block_min)
-
-    # rows: root first, then stage by stage (backward order); every sweep step owns one
-    # contiguous range of rows so that it reads and writes its state with single slices
-    rows_of: dict[int, list[int]] = {tree.root: [0, 1, 2]}
-    nxt = 3
-    laid = []
-    for kind, content in stages:
-        if kind == "block":
-            w, pd = len(content), content[0].pd
-            for i, bus in enumerate(content):
-                rows_of[bus.index] = [nxt + c * w + i for c in range(pd)]
-            laid.append((kind, content, nxt))
-            nxt += pd * w
-        elif kind == "ideal":
-            for b in content:
-                rows_of[b] = [nxt + c for c in range(len(slots[b]))]
-                nxt += len(slots[b])
-            laid.append((kind, content, None))
-        else:
-            steps, w1, w3 = run_layout(content, width)
-            unit = w1 + 3 * w3
-            for k, (ones, many) in enumerate(steps):
-                base = nxt + k * unit
-                for i, bus in enumerate(ones):
-                    rows_of[bus.index] = [base + i]
-                for i, bus in enumerate(many):
-                    rows_of[bus.index] = [base + w1 + c * w3 + i for c in range(bus.pd)]
-            laid.append((kind, (steps, w1, w3), nxt))
-            nxt += len(steps) * unit
-    ground = nxt
-    n_rows = nxt + 1
-
-    def row(b: int, c: int) -> int:
-        return rows_of[b][c]
-
-    cdt = jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
-
-    def cz(x):
-        return np.asarray(x, dtype=np.complex128)
-
-    stage_list, params = [], []
-    for kind, content, start in laid:
-        if kind == "block":
-            w = len(content)
-            pu, pd = content[0].pu, content[0].pd
-            up = np.array(
-                [
-                    [row(tree.parent[bus.index], int(bus.up_slots[j])) for bus in content]
-                    for j in range(pu)
-                ],
-                dtype=np.int64,
-            )
-            mats = [np.stack([bus.ports[m] for bus in content], axis=-1) for m in range(4)]
-            stage_list.append(Block(pu=pu, pd=pd, width=w, start=start, up_rows=up))
-            params.append(tuple(jnp.asarray(cz(m), dtype=cdt) for m in mats[:3]))
-        elif kind == "ideal":
-            child, parent, group, inverse = [], [], [], []
-            for b in content:
-                p = tree.parent[b]
-                for c, s in enumerate(slots[b]):
-                    if tree.ideal[b][s] < 0:
-                        raise UnsupportedElementError(f"bus {tree.names[b]!r}: unregulated node")
-                    child.append(row(b, c))
-                    parent.append(row(p, slots[p].index(s)))
-                    group.append(tree.ideal[b][s])
-                    inverse.append(bool(tree.ideal_inverse[b]))
-            stage_list.append(
-                IdealStage(
-                    child=np.asarray(child),
-                    parent=np.asarray(parent),
-                    group=np.asarray(group),
-                    inverse=np.asarray(inverse),
-                )
-            )
-            params.append(())
-        else:
-            steps, w1, w3 = content
-            k = len(steps)
-            up1 = np.full((k, max(w1, 1)), ground, dtype=np.int64)
-            up3 = np.full((k, 3, max(w3, 1)), ground, dtype=np.int64)
-            m1 = [np.zeros((k, max(w1, 1)), complex) for _ in range(4)]
-            m3 = [np.zeros((k, 3, 3, max(w3, 1)), complex) for _ in range(4)]
-            for i, (ones, many) in enumerate(steps):
-                for j, bus in enumerate(ones):
-                    up1[i, j] = row(tree.parent[bus.index], int(bus.up_slots[0]))
-                    for m in range(4):
-                        m1[m][i, j] = bus.ports[m][0, 0]
-                for j, bus in enumerate(many):
-                    p = tree.parent[bus.index]
-                    for c in range(bus.pu):
-                        up3[i, c, j] = row(p, int(bus.up_slots[c]))
-                    pa, pb, pc, pdm = bus.ports
-                    m3[0][i, : bus.pd, : bus.pu, j] = pa
-                    m3[1][i, : bus.pd, : bus.pd, j] = pb
-                    m3[2][i, : bus.pu, : bus.pd, j] = pc
-                    m3[3][i, : bus.pu, : bus.pu, j] = pdm
-            up_all = np.concatenate([up1[:, :w1], up3[:, :, :w3].reshape(k, 3 * w3)], axis=1)
-            stage_list.append(Run(steps=k, w1=w1, w3=w3, start=start, up=up_all))
-            params.append(
-                (
-                    tuple(jnp.asarray(m, dtype=cdt) for m in m1[:3]),
-                    tuple(jnp.asarray(m, dtype=cdt) for m in m3[:3]),
-                )
-            )
-
-    # root
-    rs = slots[tree.root]
-    root_rows = np.full(3, ground, dtype=np.int64)
-    root_rows[: len(rs)] = [row(tree.root, c) for c in range(len(rs))]
-    yr = root_y[np.ix_(rs, rs)]
-    zr = np.zeros((3, 3), complex)
-    zr[: len(rs), : len(rs)] = np.linalg.inv(yr)
-    e_full = fa.source_y @ fa.source_e
-    er = np.zeros(3, complex)
-    er[: len(rs)] = zr[: len(rs), : len(rs)] @ e_full[rs]
-    src_e = np.zeros(3, complex)
-    src_e[: len(rs)] = fa.source_e[rs]
-    src_y = np.zeros((3, 3), complex)
-    src_y[: len(rs), : len(rs)] = fa.source_y[np.ix_(rs, rs)]
-    yf = np.zeros((3, 3), complex)
-    yf[: len(rs), : len(rs)] = (root_y - fa.source_y)[np.ix_(rs, rs)]
-
-    # map feeder padded nodes (3*bus + slot) to rows
-    nbus_f = len(fa.bus_names)
-
-    def frow(padded: int) -> int:
-        if padded >= 3 * nbus_f:
-            return ground
-        b, s = divmod(int(padded), 3)
-        if s not in slots[b]:
-            raise UnsupportedElementError(f"bus {fa.bus_names[b]!r} has no node {s + 1}")
-        return row(b, slots[b].index(s))
-
-    # injection rows (loads then generators)
-    L, G = fa.loads, fa.gens
-    n_loads = len(fa.load_names)
-    ra = [frow(x) for x in np.r_[L.node_a, G.node_a]]
-    rb = [frow(x) for x in np.r_[L.node_b, G.node_b]]
-    k_rows = np.asarray(sorted({r for r in ra + rb if r != ground}), dtype=np.int64)
-    kidx = {r: i for i, r in enumerate(k_rows)}
-    kg = len(k_rows)
-    row_a = np.asarray([kidx.get(r, kg) for r in ra], dtype=np.int64)
-    row_b = np.asarray([kidx.get(r, kg) for r in rb], dtype=np.int64)
-    model = np.r_[L.model, np.full(G.model.size, 11)]
-    element = np.r_[L.element, G.element + n_loads]
-    sign = np.r_[np.ones(L.model.size), -np.ones(G.model.size)]
-
-    # lagged shunts: switched capacitors and regulator ppm/magnetising terms
-    lag_rows, lag_y, lag_unit, lag_bus = [], [], [], []
-    sh_rows, sh_y, sh_unit, sh_bus = [], [], [], []
-
-    def add(lists, b, y, unit):
-        s = slots[b]
-        if not s or np.abs(y).max() == 0:
-            return
-        r = np.full(3, ground, dtype=np.int64)
-        r[: len(s)] = [row(b, c) for c in range(len(s))]
-        m = np.zeros((3, 3), complex)
-        m[: len(s), : len(s)] = y[np.ix_(s, s)]
-        for lst, item in zip(lists, (r, m, unit, b), strict=True):
-            lst.append(item)
-
-    for b in range(n):
-        add((lag_rows, lag_y, lag_unit, lag_bus), b, lag_norton[b], -1)
-    for b in range(nbus_f):
-        add((sh_rows, sh_y, sh_unit, sh_bus), b, fa.shunt[b], -1)
-    for u in range(fa.cap_delta.shape[0]):
-        for b in np.flatnonzero(np.abs(fa.cap_delta[u]).reshape(nbus_f, -1).max(axis=1) > 0):
-            add((lag_rows, lag_y, lag_unit, lag_bus), int(b), fa.cap_delta[u, b], u)
-            add((sh_rows, sh_y, sh_unit, sh_bus), int(b), fa.cap_delta[u, b], u)
-    for lists in ((lag_rows, lag_y, lag_unit, lag_bus), (sh_rows, sh_y, sh_unit, sh_bus)):
-        if not lists[0]:  # one inert entry keeps the arrays non-empty
-            lists[0].append(np.full(3, ground))
-            lists[1].append(np.zeros((3, 3)))
-            lists[2].append(-1)
-            lists[3].append(tree.root)
-
-    base = np.ones(n_rows)
-    real_rows = []
-    kv_bus = np.r_[fa.bus_kv, np.zeros(n - nbus_f)]
-    for b in range(n):
-        if b not in rows_of:
-            continue
-        for c in range(len(slots[b])):
-            base[row(b, c)] = kv_bus[b] * 1e3 if kv_bus[b] > 0 else 1.0
-            if b < nbus_f:
-                real_rows.append(row(b, c))
-    for b in range(nbus_f, n):  # virtual buses: the base of their feeder bus
-        for c in range(len(slots[b])):
-            base[row(b, c)] = base[row(tree.parent[b], 0)] if tree.parent[b] >= 0 else 1.0
-    out_rows = np.asarray([frow(x) for x in fa.node_index], dtype=np.int64)
-    recovery = tuple(
-        (pos_, np.asarray([frow(x) for x in src]), coef) for pos_, src, coef in fa.recovery
+    stage_groups, slots, _h = plan_stages(tree, ports, width=width, block_min=block_min)
+    layout = lay_out_rows(tree, stage_groups, slots, width=width)
+    stages, stage_blocks = build_stages(tree, layout, slots)
+    root = _root_equivalent(fa, tree, slots, layout, root_y)
+    injection = _injection_rows(
+        fa, lambda padded: _feeder_row(fa, slots, layout, padded), layout.ground
     )
-
-    # dense kernel for small feeders (see powerflow.dense)
-    dense_plan, dense_params = None, ()
-    ideal_edges = [
-        (b, tree.ideal[b], bool(tree.ideal_inverse[b])) for b in range(n) if tree.ideal[b][0] != -2
-    ]
-    lag_buses = lag_bus
-    n_o = len(ra) + 3 * len(lag_buses) + 3 * len(ideal_edges)
-    if dense_max and n_o <= dense_max:
-
-        def node(x):
-            if x >= 3 * nbus_f:
-                return None
-            return divmod(int(x), 3)
-
-        row_nodes = [
-            (node(x), node(y))
-            for x, y in zip(np.r_[L.node_a, G.node_a], np.r_[L.node_b, G.node_b], strict=True)
-        ]
-        bus_base = np.zeros(n)
-        for b in range(n):
-            bus_base[b] = base[row(b, 0)] if slots[b] and b in rows_of else 1.0
-        dense_plan, dense_params = build_dense(
-            tree,
-            ports,
-            slots,
-            root_y,
-            e_full,
-            row_nodes,
-            lag_buses,
-            ideal_edges,
-            bus_base,
-            dtype,
-            {b: rows_of[b] for b in rows_of},
-            n_rows,
-        )
-
+    lagged, shunts = _shunt_tables(fa, tree, slots, layout, lag_norton)
+    base, real_rows = _row_bases(fa, tree, slots, layout)
+    out_rows = np.asarray([_feeder_row(fa, slots, layout, x) for x in fa.node_index])
+    recovery = tuple(
+        (pos, np.asarray([_feeder_row(fa, slots, layout, x) for x in src]), coef)
+        for pos, src, coef in fa.recovery
+    )
+    dense_plan, dense_params = _dense_kernel_plan(
+        fa, tree, ports, slots, layout, root_y, root, lagged.bus, base, dtype, dense_max
+    )
     plan = Plan(
         name=name,
-        n_rows=n_rows,
-        stages=tuple(stage_list),
-        root_rows=root_rows,
-        k_rows=k_rows,
-        row_a=row_a,
-        row_b=row_b,
-        inj_a=np.asarray(ra, dtype=np.int64),
-        inj_b=np.asarray(rb, dtype=np.int64),
-        lag_rows=np.asarray(lag_rows, dtype=np.int64),
-        lag_unit=np.asarray(lag_unit, dtype=np.int64),
-        shunt_rows=np.asarray(sh_rows, dtype=np.int64),
-        shunt_unit=np.asarray(sh_unit, dtype=np.int64),
+        n_rows=layout.n_rows,
+        stages=stages,
+        root_rows=root.rows,
+        k_rows=injection.k_rows,
+        row_a=injection.row_a,
+        row_b=injection.row_b,
+        inj_a=np.asarray(injection.state_a, dtype=np.int64),
+        inj_b=np.asarray(injection.state_b, dtype=np.int64),
+        lag_rows=np.asarray(lagged.rows, dtype=np.int64),
+        lag_unit=np.asarray(lagged.unit, dtype=np.int64),
+        shunt_rows=np.asarray(shunts.rows, dtype=np.int64),
+        shunt_unit=np.asarray(shunts.unit, dtype=np.int64),
         real_rows=np.asarray(real_rows, dtype=np.int64),
-        out_rows=out_rows,
+        out_rows=out_rows.astype(np.int64),
         recovery=recovery,
-        n_loads=n_loads,
+        n_loads=len(fa.load_names),
         n_pvs=n_pvs,
         n_groups=n_groups,
         n_caps=int(fa.cap_delta.shape[0]),
@@ -389,27 +375,28 @@ def from_arrays(
         dense=dense_plan,
     )
     f = jnp.dtype(dtype)
+    loads, gens = fa.loads, fa.gens
     return Network(
         plan=plan,
-        stage_params=tuple(params),
+        stage_params=jax.tree_util.tree_map(lambda m: jnp.asarray(m, dtype=cdt), stage_blocks),
         dense_params=dense_params,
-        root_e=jnp.asarray(er, dtype=cdt),
-        root_z=jnp.asarray(zr, dtype=cdt),
-        src_e=jnp.asarray(src_e, dtype=cdt),
-        src_y=jnp.asarray(src_y, dtype=cdt),
-        root_yf=jnp.asarray(yf, dtype=cdt),
+        root_e=jnp.asarray(root.thevenin_e, dtype=cdt),
+        root_z=jnp.asarray(root.thevenin_z, dtype=cdt),
+        src_e=jnp.asarray(root.source_e, dtype=cdt),
+        src_y=jnp.asarray(root.source_y, dtype=cdt),
+        root_yf=jnp.asarray(root.presented_y, dtype=cdt),
         out_base=jnp.asarray(fa.node_kv * 1e3, dtype=f),
-        lag_y=jnp.asarray(np.asarray(lag_y, dtype=complex), dtype=cdt),
-        shunt_y=jnp.asarray(np.asarray(sh_y, dtype=complex), dtype=cdt),
+        lag_y=jnp.asarray(np.asarray(lagged.y, dtype=complex), dtype=cdt),
+        shunt_y=jnp.asarray(np.asarray(shunts.y, dtype=complex), dtype=cdt),
         base=jnp.asarray(base, dtype=f),
-        row_share=jnp.asarray(np.r_[L.share, G.share], dtype=f),
-        row_vbase=jnp.asarray(np.r_[L.vbase, G.vbase], dtype=f),
-        row_vmin=jnp.asarray(np.r_[L.vminpu, G.vminpu], dtype=f),
-        row_vmax=jnp.asarray(np.r_[L.vmaxpu, G.vmaxpu], dtype=f),
-        row_vlow=jnp.asarray(np.r_[L.vlowpu, G.vlowpu], dtype=f),
-        row_model=jnp.asarray(model, dtype=jnp.int32),
-        row_element=jnp.asarray(element, dtype=jnp.int32),
-        row_sign=jnp.asarray(sign, dtype=f),
+        row_share=jnp.asarray(np.r_[loads.share, gens.share], dtype=f),
+        row_vbase=jnp.asarray(np.r_[loads.vbase, gens.vbase], dtype=f),
+        row_vmin=jnp.asarray(np.r_[loads.vminpu, gens.vminpu], dtype=f),
+        row_vmax=jnp.asarray(np.r_[loads.vmaxpu, gens.vmaxpu], dtype=f),
+        row_vlow=jnp.asarray(np.r_[loads.vlowpu, gens.vlowpu], dtype=f),
+        row_model=jnp.asarray(injection.model, dtype=jnp.int32),
+        row_element=jnp.asarray(injection.element, dtype=jnp.int32),
+        row_sign=jnp.asarray(injection.sign, dtype=f),
         gen_fixed_kw=jnp.asarray(fa.gen_fixed_kw, dtype=f),
         gen_fixed_kvar=jnp.asarray(fa.gen_fixed_kvar, dtype=f),
         tap_ratio0=jnp.asarray(tap_ratio0, dtype=f),

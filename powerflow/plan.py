@@ -6,24 +6,37 @@ however deep they sit. Wide heights become single :class:`Block` steps with exac
 per class ``(p_u, p_d)`` (nodes touched at the parent, nodes of the bus); runs of narrow heights
 become :class:`Run` stages scanned step by step at a fixed width, with a one-node and a
 three-node class; regulators are :class:`IdealStage` stages in between. Every step owns one
-contiguous range of state rows. A :class:`Plan` is hashed by identity, so a jitted solve
-compiles once per network.
+contiguous range of state rows (:func:`lay_out_rows`: the root first, then stage by stage in
+backward order), so that it reads and writes its state with single slices; :func:`build_stages`
+gives each stage its index tables and two-port blocks. A :class:`Plan` is hashed by identity,
+so a jitted solve compiles once per network.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import NamedTuple
 
 import numpy as np
 
+from powerflow.dense import DensePlan
+from powerflow.elements import UnsupportedElementError
 from powerflow.topology import Tree, compact_ports, heights
 
-if TYPE_CHECKING:
-    from powerflow.dense import DensePlan
-
-__all__ = ["Block", "IdealStage", "Plan", "Run", "heights", "plan_stages", "run_layout"]
+__all__ = [
+    "Block",
+    "IdealStage",
+    "LaidStage",
+    "Plan",
+    "RowLayout",
+    "Run",
+    "build_stages",
+    "heights",
+    "lay_out_rows",
+    "plan_stages",
+    "run_layout",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,3 +198,151 @@ def run_layout(levels, width):
     w1 = max(len(s[0]) for s in steps)
     w3 = max(len(s[1]) for s in steps)
     return steps, w1, w3
+
+
+# --------------------------------------------------------------------------- row layout
+class LaidStage(NamedTuple):
+    """One stage of :func:`plan_stages` placed on the rows: ``kind`` ``"block"`` (``content``
+    its buses), ``"ideal"`` (its bus indices) or ``"run"`` (``(steps, w1, w3)`` of
+    :func:`run_layout`); ``start`` its first row (``None`` for ideal stages, whose buses own
+    scattered rows)."""
+
+    kind: str
+    content: object
+    start: int | None
+
+
+@dataclass(frozen=True, eq=False)
+class RowLayout:
+    """Which state rows each bus owns.
+
+    Attributes:
+      rows_of: bus -> its rows, one per present slot in slot order (the root: 0, 1, 2).
+      stages: the stages placed, backward order.
+      n_rows: rows of every state array ``NR``, ground (the last) included.
+    """
+
+    rows_of: dict[int, list[int]]
+    stages: tuple[LaidStage, ...]
+    n_rows: int
+
+    @property
+    def ground(self) -> int:
+        return self.n_rows - 1
+
+    def row(self, bus: int, slot: int) -> int:
+        """The row of compact slot ``slot`` of ``bus``."""
+        return self.rows_of[bus][slot]
+
+
+def lay_out_rows(tree: Tree, stages, slots, *, width: int) -> RowLayout:
+    """Rows of every bus: the root first, then stage by stage in backward order, each sweep
+    step one contiguous range (a block's slot ``c`` of bus ``i`` at ``start + c * width + i``,
+    a run as :class:`Run` describes)."""
+    rows_of: dict[int, list[int]] = {tree.root: [0, 1, 2]}
+    nxt = 3
+    laid = []
+    for kind, content in stages:
+        if kind == "block":
+            w, pd = len(content), content[0].pd
+            for i, bus in enumerate(content):
+                rows_of[bus.index] = [nxt + c * w + i for c in range(pd)]
+            laid.append(LaidStage(kind, content, nxt))
+            nxt += pd * w
+        elif kind == "ideal":
+            for b in content:
+                rows_of[b] = [nxt + c for c in range(len(slots[b]))]
+                nxt += len(slots[b])
+            laid.append(LaidStage(kind, content, None))
+        else:
+            steps, w1, w3 = run_layout(content, width)
+            unit = w1 + 3 * w3
+            for k, (ones, many) in enumerate(steps):
+                base = nxt + k * unit
+                for i, bus in enumerate(ones):
+                    rows_of[bus.index] = [base + i]
+                for i, bus in enumerate(many):
+                    rows_of[bus.index] = [base + w1 + c * w3 + i for c in range(bus.pd)]
+            laid.append(LaidStage(kind, (steps, w1, w3), nxt))
+            nxt += len(steps) * unit
+    return RowLayout(rows_of=rows_of, stages=tuple(laid), n_rows=nxt + 1)
+
+
+# --------------------------------------------------------------------------- stages
+def _block_stage(tree: Tree, layout: RowLayout, buses, start: int):
+    pu, pd = buses[0].pu, buses[0].pd
+    up = np.array(
+        [
+            [layout.row(tree.parent[bus.index], int(bus.up_slots[j])) for bus in buses]
+            for j in range(pu)
+        ],
+        dtype=np.int64,
+    )
+    blocks = tuple(
+        np.asarray(np.stack([bus.ports[m] for bus in buses], axis=-1), dtype=np.complex128)
+        for m in range(3)
+    )
+    return Block(pu=pu, pd=pd, width=len(buses), start=start, up_rows=up), blocks
+
+
+def _ideal_stage(tree: Tree, layout: RowLayout, slots, buses) -> IdealStage:
+    child, parent, group, inverse = [], [], [], []
+    for b in buses:
+        p = tree.parent[b]
+        for c, s in enumerate(slots[b]):
+            if tree.ideal[b][s] < 0:
+                raise UnsupportedElementError(f"bus {tree.names[b]!r}: unregulated node")
+            child.append(layout.row(b, c))
+            parent.append(layout.row(p, slots[p].index(s)))
+            group.append(tree.ideal[b][s])
+            inverse.append(bool(tree.ideal_inverse[b]))
+    return IdealStage(
+        child=np.asarray(child),
+        parent=np.asarray(parent),
+        group=np.asarray(group),
+        inverse=np.asarray(inverse),
+    )
+
+
+def _run_stage(tree: Tree, layout: RowLayout, steps, w1: int, w3: int, start: int):
+    k = len(steps)
+    up1 = np.full((k, max(w1, 1)), layout.ground, dtype=np.int64)
+    up3 = np.full((k, 3, max(w3, 1)), layout.ground, dtype=np.int64)
+    one_node = [np.zeros((k, max(w1, 1)), complex) for _ in range(3)]  # A1, B1, C1
+    three_node = [np.zeros((k, 3, 3, max(w3, 1)), complex) for _ in range(3)]  # A3, B3, C3
+    for i, (ones, many) in enumerate(steps):
+        for j, bus in enumerate(ones):
+            up1[i, j] = layout.row(tree.parent[bus.index], int(bus.up_slots[0]))
+            for m in range(3):
+                one_node[m][i, j] = bus.ports[m][0, 0]
+        for j, bus in enumerate(many):
+            p = tree.parent[bus.index]
+            for c in range(bus.pu):
+                up3[i, c, j] = layout.row(p, int(bus.up_slots[c]))
+            a, b, c_, _d = bus.ports
+            three_node[0][i, : bus.pd, : bus.pu, j] = a
+            three_node[1][i, : bus.pd, : bus.pd, j] = b
+            three_node[2][i, : bus.pu, : bus.pd, j] = c_
+    up = np.concatenate([up1[:, :w1], up3[:, :, :w3].reshape(k, 3 * w3)], axis=1)
+    return Run(steps=k, w1=w1, w3=w3, start=start, up=up), (tuple(one_node), tuple(three_node))
+
+
+def build_stages(tree: Tree, layout: RowLayout, slots):
+    """The sweep's stages and, per stage, its two-port blocks (complex128, host side): a
+    block's ``(A, B, C)`` [p, q, W], a run's ``((A1, B1, C1) [K, w1], (A3, B3, C3)
+    [K, 3, 3, w3])``, ``()`` for an ideal stage (see :class:`powerflow.network.Network`).
+
+    Raises:
+      UnsupportedElementError: a regulated bus has a node no regulator feeds.
+    """
+    stages, params = [], []
+    for kind, content, start in layout.stages:
+        if kind == "block":
+            stage, blocks = _block_stage(tree, layout, content, start)
+        elif kind == "ideal":
+            stage, blocks = _ideal_stage(tree, layout, slots, content), ()
+        else:
+            stage, blocks = _run_stage(tree, layout, *content, start)
+        stages.append(stage)
+        params.append(blocks)
+    return tuple(stages), tuple(params)

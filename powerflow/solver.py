@@ -26,16 +26,20 @@ from __future__ import annotations
 import functools
 from functools import cache
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from powerflow.kernels import _row_currents, _row_powers, _row_voltages, kernel, root_current
+from powerflow.implicit import attach_vjp
+from powerflow.kernels import kernel, root_current
 from powerflow.network import Network
+from powerflow.sources import injection_currents, injection_powers, injection_voltages
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
-    "DENSE_PLAIN_FIRST",
+    "DEFAULT_TOL",
+    "PLAIN_FIRST",
     "Controls",
     "Injections",
     "PowerFlowResult",
@@ -44,6 +48,19 @@ __all__ = [
     "solve",
     "solve_batch",
 ]
+
+#: :func:`solve`'s default convergence tolerance (``max |dV| / Vbase`` between iterations, pu)
+#: per float dtype of the network, also the crosscheck's against OpenDSS: 1e-10 in float64
+#: (OpenDSS's own test at Tolerance=1e-10), 1e-6 in float32 (1e-10 is below float32's
+#: resolution: such a solve would never report convergence).
+DEFAULT_TOL = {"float64": 1e-10, "float32": 1e-6}
+
+#: Plain sweeps tried before Anderson mixing where plain-first is on (:func:`solve`'s
+#: ``plain_first``; its default on the dense kernel). On small feeders plain sweeps converge in
+#: a few iterations (13-node: 6.7 on average at 1e-5 pu, against 6.0 mixed) and a mixed
+#: iteration costs 2-3x a plain one, so plain-first is about 2x faster; scenarios they do not
+#: converge still get the mixed iteration, from scratch.
+PLAIN_FIRST = 25
 
 
 def default_controls(net: Network) -> Controls:
@@ -71,9 +88,9 @@ def _outputs(net: Network, inj: Injections, ctrl: Controls, v, jr):
         c = jnp.asarray(coef, dtype=v.dtype)[:, None]
         volts = volts.at[pos].set(_sum0(c * v[rows]))
     vpu = jnp.abs(volts) / net.out_base[:, None]
-    p, q = _row_powers(net, inj)
-    v_rows = _row_voltages(net, v[np.r_[plan.k_rows, plan.ground]])
-    i_rows = _row_currents(net, v_rows, p, q)
+    p, q = injection_powers(net, inj)
+    v_rows = injection_voltages(net, v[np.r_[plan.k_rows, plan.ground]])
+    i_rows = injection_currents(net, v_rows, p, q)
     s_rows = _sum0(v_rows * jnp.conj(i_rows))
     # The source's power from the currents the network draws at the root (what the last
     # sweep summed), not from E - V across its stiff impedance, which cancels in float32.
@@ -138,7 +155,6 @@ def _fixed_point(opts: SolverOptions):
     """``(net, inj, ctrl, tol) -> (V* [NR], outputs, (iterations, converged, residual))``
     for one scenario, batch-last under vmap; ``V*`` implicitly differentiated (the outputs
     carry no gradient here: :func:`_results_fast` gives their derivative)."""
-    from powerflow.implicit import attach_vjp
 
     @jax.custom_batching.custom_vmap
     def core(net, inj, ctrl, tol):
@@ -228,6 +244,7 @@ def _bcast(tree, flags, n):
 
 
 def _check_shapes(network: Network, inj: Injections, ctrl: Controls) -> None:
+    """Each input's per-scenario shape, at trace time; a ``ValueError`` names the field."""
     plan = network.plan
     want = {
         "load_kw": plan.n_loads,
@@ -239,11 +256,15 @@ def _check_shapes(network: Network, inj: Injections, ctrl: Controls) -> None:
     }
     got = {**inj._asdict(), **ctrl._asdict()}
     for name, n in want.items():
-        shape = jnp.shape(got[name])
-        if shape != (n,):
-            raise ValueError(
-                f"network {plan.name!r}: {name} has shape {shape} per scenario, expected ({n},)"
-            )
+        chex.assert_shape(
+            got[name],
+            (n,),
+            custom_message=(
+                f"network {plan.name!r}: {name} has shape {jnp.shape(got[name])} per "
+                f"scenario, expected ({n},)"
+            ),
+            exception_type=ValueError,
+        )
 
 
 def solve(
@@ -265,7 +286,8 @@ def solve(
       injections: :class:`Injections` of the scenario.
       controls: :class:`Controls`; the compiled taps and capacitors when ``None``.
       tol: ``max |dV| / Vbase`` between iterations at which a scenario has converged (pu);
-        an input, not a compile-time constant. Default 1e-10 in float64, 1e-6 in float32.
+        an input, not a compile-time constant. ``None``: :data:`DEFAULT_TOL` of the
+        network's dtype.
       max_iter: iteration limit; scenarios still above ``tol`` report ``converged=False``.
       memory: Anderson memory (0: plain backward/forward sweeps).
       method: ``"auto"``, ``"dense"`` or ``"sweep"`` (see :class:`SolverOptions`); both give
@@ -274,8 +296,7 @@ def solve(
         :class:`SolverOptions`).
       plain_first: try this many plain sweeps before mixing (see :class:`SolverOptions`):
         on feeders where plain sweeps converge (13-, 123-node at normal load) this is faster.
-        ``None``: :data:`DENSE_PLAIN_FIRST` on the dense kernel (small feeders), 0 on the
-        sweep.
+        ``None``: :data:`PLAIN_FIRST` on the dense kernel (small feeders), 0 on the sweep.
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -298,18 +319,11 @@ def solve(
     )
 
 
-#: Plain sweeps the dense kernel tries before Anderson mixing by default. On small feeders
-#: plain sweeps converge in a few iterations (13-node: 6.7 on average at 1e-5 pu, against 6.0
-#: mixed) and a mixed iteration costs 2-3x a plain one, so plain-first is about 2x faster;
-#: scenarios they do not converge still get the mixed iteration, from scratch.
-DENSE_PLAIN_FIRST = 25
-
-
 def _plain_first(network: Network, method: str, plain_first: int | None) -> int:
     if plain_first is not None:
         return plain_first
     dense = network.plan.dense is not None and method != "sweep"
-    return DENSE_PLAIN_FIRST if dense else 0
+    return PLAIN_FIRST if dense else 0
 
 
 @functools.partial(
@@ -321,7 +335,7 @@ def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, 
     _check_shapes(network, injections, controls)
     opts = SolverOptions(max_iter, memory, method, chunk, plain_first)
     if tol is None:
-        tol = 1e-10 if network.dtype == jnp.float64 else 1e-6
+        tol = DEFAULT_TOL["float64" if network.dtype == jnp.float64 else "float32"]
     tol = jnp.asarray(tol, dtype=network.dtype)
     v, outs, (iters, conv, res) = _fixed_point(opts)(network, injections, controls, tol)
     outs = _results_fast(network, injections, controls, v, jax.lax.stop_gradient(outs))

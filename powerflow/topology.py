@@ -30,7 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from powerflow.extract import FeederArrays, UnsupportedElementError
+from powerflow.elements import UnsupportedElementError
+from powerflow.extract import FeederArrays
 
 __all__ = ["Bus", "Tree", "build_tree", "compact_ports", "fold", "heights", "two_port"]
 

@@ -1,13 +1,35 @@
 """Inputs, outputs and settings of a power-flow solve (one scenario; leading batch axes under
-vmap)."""
+vmap), and the dtypes a network computes in."""
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
-__all__ = ["Controls", "Injections", "PowerFlowResult", "SolverOptions"]
+__all__ = [
+    "Controls",
+    "Injections",
+    "PowerFlowResult",
+    "SolverOptions",
+    "complex_dtype",
+    "default_float",
+]
+
+
+def default_float(dtype=None):
+    """``dtype``, or float64 when x64 is enabled and float32 otherwise."""
+    return (
+        jnp.dtype(dtype)
+        if dtype is not None
+        else jnp.dtype(jax.dtypes.canonicalize_dtype(jnp.float64))
+    )
+
+
+def complex_dtype(dtype):
+    """The complex dtype of a float one (complex128 for float64, else complex64)."""
+    return jnp.complex128 if jnp.dtype(dtype) == jnp.float64 else jnp.complex64
 
 
 class Injections(NamedTuple):
@@ -80,7 +102,7 @@ class SolverOptions(NamedTuple):
         have not converged (0: mix from the first iteration); both count towards
         ``max_iter``. Batched, the retry runs once per chunk in which any scenario failed;
         converged scenarios keep their plain result. :func:`powerflow.solve` defaults to
-        ``DENSE_PLAIN_FIRST`` on the dense kernel.
+        ``PLAIN_FIRST`` on the dense kernel.
     """
 
     max_iter: int = 100

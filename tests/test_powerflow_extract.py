@@ -11,7 +11,7 @@ from pf_reference import arrays, reference_solve
 from jaxvvo.grid.crosscheck import random_scenarios
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_network
-from powerflow.extract import UnsupportedElementError
+from powerflow import UnsupportedElementError
 
 REF_TOL_PU = 5e-8  # the LU reference itself sits at ~1e-9 on the stiff 13-bus source
 

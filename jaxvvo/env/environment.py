@@ -124,12 +124,17 @@ def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any
     """The JAX power flow of a compiled case: ``(physics, network)``.
 
     ``physics(network, scenario)`` solves one :class:`~jaxvvo.grid.opendss.Scenario` with
-    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.grid.cases.TapRange`).
+    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.grid.cases.TapRange`),
+    trying :data:`powerflow.PLAIN_FIRST` plain sweeps before Anderson mixing on every kernel
+    (the solver's default does so only on the dense one): on the 13-node feeder they converge
+    in 6-8 iterations at the environment's tolerance and cost less per iteration, which makes
+    the vmapped environment 1.2-1.3x faster; where they do not converge (heavy load on large
+    feeders) the mixed iteration runs from scratch.
 
     Args:
-      tol: the solver's convergence tolerance (``max |dV| / Vbase``, pu); default 1e-10 for
-        float64 scenarios and 1e-5 for float32 ones (1e-10 is below float32's resolution: such
-        a solve would never report convergence).
+      tol: the solver's convergence tolerance (``max |dV| / Vbase``, pu); ``None``: the
+        solver's float64 default (:data:`powerflow.DEFAULT_TOL`, 1e-10) for float64
+        scenarios and :data:`SURROGATE_TOL_FLOAT32` for float32 ones.
     """
     return _surrogate(engine.case.taps, tol), powerflow_network(engine)
 
@@ -147,9 +152,14 @@ def _surrogate(taps, tol) -> Physics:
             tap_ratio=taps.ratio_min + jnp.asarray(scenario.taps, dtype) * taps.step,
             cap_on=jnp.asarray(scenario.caps, dtype),
         )
-        f64 = jnp.dtype(dtype) == jnp.float64
+        if tol is not None:
+            solve_tol = tol
+        elif jnp.dtype(dtype) == jnp.float64:
+            solve_tol = powerflow.DEFAULT_TOL["float64"]
+        else:
+            solve_tol = SURROGATE_TOL_FLOAT32
         r = powerflow.solve(
-            net, injections, controls, tol=tol or (1e-10 if f64 else 1e-5), plain_first=PLAIN_FIRST
+            net, injections, controls, tol=solve_tol, plain_first=powerflow.PLAIN_FIRST
         )
         return PhysicsResult(
             vpu=r.vpu,
@@ -163,11 +173,11 @@ def _surrogate(taps, tol) -> Physics:
     return physics
 
 
-#: Plain sweeps the surrogate tries before Anderson mixing (``powerflow.solve(plain_first=)``):
-#: on the 13-node feeder they converge in 6-8 iterations at the environment's tolerance and cost
-#: less per iteration, which makes the vmapped environment 1.2-1.3x faster; where they do not
-#: converge (heavy load on large feeders) the mixed iteration runs from scratch.
-PLAIN_FIRST = 25
+#: The surrogate's convergence tolerance for float32 scenarios (``max |dV| / Vbase``, pu), ten
+#: times the solver's float32 default (:data:`powerflow.DEFAULT_TOL`): the agents train on
+#: float32 steps whose rewards and voltage-limit tests (0.05 pu from nominal) resolve far
+#: coarser than 1e-5 pu, and every vmapped step saves the iterations the tighter test costs.
+SURROGATE_TOL_FLOAT32 = 1e-5
 
 #: The surrogate network of each engine, built once, found again by make_params; dropped with
 #: the engine (an id() key could be reused by a later engine).

@@ -2,11 +2,11 @@
 
 Draws ``N`` scenarios (every load x U[0.3, 1.4] independently, regulator taps anywhere in
 range, random capacitor states, PV output in [0, rated] with inverter Q anywhere inside its
-limit), solves them with :mod:`powerflow` (one batched call) and with OpenDSS (tolerance
-1e-10, controls off), and prints the worst voltage, angle and loss errors. Exit status 1 when
-an error is above tolerance (float64: 1e-6 pu and 1e-6 relative loss error; float32: 1e-5 pu
-and 1e-4) or the surrogate fails to converge where OpenDSS converged; with ``--json`` the last
-line is one JSON object.
+limit), solves them with :mod:`powerflow` (one batched call, at the solver's default tolerance
+:data:`powerflow.DEFAULT_TOL`) and with OpenDSS (tolerance 1e-10, controls off), and prints
+the worst voltage, angle and loss errors. Exit status 1 when an error is above tolerance
+(float64: 1e-6 pu and 1e-6 relative loss error; float32: 1e-5 pu and 1e-4) or the surrogate
+fails to converge where OpenDSS converged; with ``--json`` the last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def crosscheck(
         refs.append(engine.solve(s))
     f = jnp.float64 if dtype == "float64" else jnp.float32
     inj, ctrl = powerflow_inputs(_stack(scen), engine.case, dtype=f)
-    tol = 1e-10 if dtype == "float64" else 1e-6
+    tol = pf.DEFAULT_TOL[jnp.dtype(f).name]
     solve = jax.jit(lambda i, c: pf.solve_batch(net, i, c, tol=tol, max_iter=200))
     t0 = time.perf_counter()
     res = jax.block_until_ready(solve(inj, ctrl))

@@ -347,7 +347,8 @@ class OpenDSSCase:
                 f"0..{self.case.taps.positions - 1}"
             )
 
-    def _set_injections(self, s: Scenario) -> None:
+    def set_injections(self, s: Scenario) -> None:
+        """Put the scenario's load and PV powers (kW, kvar) into the circuit (no solve)."""
         loads, gens = self.dss.Loads, self.dss.Generators
         for name, p, q in zip(self.loads, s.load_kw, s.load_kvar, strict=True):
             loads.Name(name)
@@ -358,7 +359,9 @@ class OpenDSSCase:
             gens.kW(float(p))
             gens.kvar(float(q))
 
-    def _set_controls(self, taps, caps) -> None:
+    def set_controls(self, taps, caps) -> None:
+        """Set the case's regulator groups to tap positions ``taps`` [R] and its capacitor
+        units to states ``caps`` [C] (no solve)."""
         tr, cp = self.dss.Transformers, self.dss.Capacitors
         for group, pos in zip(self.case.regulators, taps, strict=True):
             ratio = float(self.case.taps.ratio(int(pos)))
@@ -426,8 +429,8 @@ class OpenDSSCase:
         """Solve one scenario with OpenDSS's controls off."""
         self._check(scenario)
         self.restore_fixed()
-        self._set_injections(scenario)
-        self._set_controls(scenario.taps, scenario.caps)
+        self.set_injections(scenario)
+        self.set_controls(scenario.taps, scenario.caps)
         self.dss.Text.Command("Set ControlMode=OFF")
         return self._result(*self._solve())
 
@@ -454,12 +457,12 @@ class OpenDSSCase:
             order.
         """
         self._check(scenario)
-        self._set_injections(scenario)
+        self.set_injections(scenario)
         if start not in ("scenario", "neutral", "current"):
             raise ValueError(f"start must be 'scenario', 'neutral' or 'current', not {start!r}")
         if start != "current":
             neutral = np.full(len(self.case.regulators), self.case.taps.position(1.0))
-            self._set_controls(neutral if start == "neutral" else scenario.taps, scenario.caps)
+            self.set_controls(neutral if start == "neutral" else scenario.taps, scenario.caps)
         if transformer_taps is not None:
             self._set_transformer_taps(transformer_taps)
         self.dss.Text.Command("Set ControlMode=STATIC")
