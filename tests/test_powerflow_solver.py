@@ -200,7 +200,7 @@ def test_vmap_over_perturbed_feeders_and_solve_batch(ieee13):
 def test_float32(ieee13):
     net = powerflow_network(ieee13.engine, dtype=jnp.float32)
     inj, ctrl = powerflow_inputs(stack(ieee13.scenarios), ieee13.engine.case, dtype=jnp.float32)
-    r = jax.jit(lambda i, c: pf.solve_batch(net, i, c, tol=1e-6))(inj, ctrl)
+    r = jax.jit(lambda i, c: pf.solve_batch(net, i, c, tol=pf.DEFAULT_TOL["float32"]))(inj, ctrl)
     assert r.vpu.dtype == jnp.float32
     assert np.all(np.asarray(r.converged))
     base = np.asarray(net.out_base, dtype=float)
@@ -225,6 +225,15 @@ def test_ieee8500_including_every_load_x14(feeders):
     dv, loss = f.errors()
     assert dv <= TOL_PU
     assert loss <= TOL_LOSS
+
+
+def test_default_tolerance_is_the_networks_dtypes(ieee13):
+    inj, ctrl = powerflow_inputs(ieee13.scenarios[0], ieee13.engine.case)
+    default = pf.solve(ieee13.net, inj, ctrl)
+    explicit = pf.solve(ieee13.net, inj, ctrl, tol=pf.DEFAULT_TOL["float64"])
+    np.testing.assert_array_equal(np.asarray(default.voltages), np.asarray(explicit.voltages))
+    assert int(default.iterations) == int(explicit.iterations)
+    assert float(default.residual) <= pf.DEFAULT_TOL["float64"]
 
 
 def test_wrong_input_shapes_are_named(ieee13):
