@@ -3,8 +3,7 @@
 Measured by ``python benchmarks/conformal_sweep.py`` (SimBench grid
 ``1-complete_data-mixed-all-0-sw`` at 30 minutes, each load series normalised to mean 1,
 the first 48 + 2000 half-hours of history then 70 % fitting / 30 % online test, alpha 0.05,
-ridge, B = 20, day-long blocks, online s = 1; see the README section "Data and conformal
-intervals" for the table):
+ridge, B = 20, day-long blocks, online s = 1; the table is in docs/results/conformal.md):
 
 * With MAPIE's window (every training residual) the household profile H0-A covers 0.906: the
   test months (September-December) drift away from the training months. Two weeks of

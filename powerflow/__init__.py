@@ -9,8 +9,9 @@ The linear network (lines, switches, transformers, regulators, capacitors, the s
 read from OpenDSS's primitive admittances and solved exactly by a backward/forward sweep over
 the radial tree (or dense region matrices on small feeders); loads and generators follow
 OpenDSS's models; Anderson mixing accelerates the fixed point; gradients come from implicit
-differentiation. The package knows no VVO case: ``jaxvvo.grid.from_opendss`` reads a compiled
-case into a network and ``jaxvvo.grid.from_scenario`` a scenario into the solver's inputs.
+differentiation. The package knows no VVO case: ``jaxvvo.grid.powerflow_network`` reads a
+compiled case into a network and ``jaxvvo.grid.powerflow_inputs`` a scenario into the solver's
+inputs.
 Modules: :mod:`.extract`, :mod:`.injections` (reading OpenDSS),
 :mod:`.topology`, :mod:`.plan`, :mod:`.network` (the network), :mod:`.loads`, :mod:`.sweep`,
 :mod:`.dense`, :mod:`.anderson`, :mod:`.kernels`, :mod:`.implicit`, :mod:`.solver`.

@@ -15,7 +15,7 @@ from jaxvvo.grid.opendss import OpenDSSCase
 
 powerflow = pytest.importorskip("powerflow")
 if not hasattr(powerflow, "solve"):
-    pytest.skip("powerflow.solve (issue 3) is not in this checkout", allow_module_level=True)
+    pytest.skip("powerflow.solve is not in this checkout", allow_module_level=True)
 
 TOL_PU = 1e-6
 

@@ -20,7 +20,7 @@ from jaxvvo.micp import (
 
 pytest.importorskip("powerflow")
 
-V_TOL_PU = 1e-6  # powerflow reproduces OpenDSS to ~4e-9 pu on this feeder (README)
+V_TOL_PU = 1e-6  # powerflow reproduces OpenDSS to ~4e-9 pu here (docs/results/powerflow.md)
 LOSS_RTOL = 1e-6  # and its loss to ~4e-8 relative
 
 

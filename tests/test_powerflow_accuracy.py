@@ -1,5 +1,5 @@
-"""Issue 3's acceptance runs: 200 random scenarios per feeder (loads x U[0.3, 1.4] each, taps
-anywhere, random capacitors, PV in [0, rated] with Q inside its limit) against OpenDSS at
+"""The power flow's acceptance runs: 200 random scenarios per feeder (loads x U[0.3, 1.4] each,
+taps anywhere, random capacitors, PV in [0, rated] with Q inside its limit) against OpenDSS at
 Tolerance=1e-10, float64 and float32. Slow: run with ``-m slow`` (CI runs the fast subsets in
 test_powerflow_solver.py)."""
 

@@ -13,7 +13,7 @@ from jaxvvo.grid.crosscheck import random_scenarios
 from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
-TOL_PU = 1e-6  # issue 3: max |dV| vs OpenDSS at Tolerance=1e-10
+TOL_PU = 1e-6  # max |dV| vs OpenDSS at Tolerance=1e-10
 TOL_LOSS = 1e-6  # relative loss error
 TOL_PU_F32 = 1e-5
 N = 20  # scenarios per feeder in CI; the slow tests run 200

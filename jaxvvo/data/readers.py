@@ -13,7 +13,7 @@
   spans the period every selected household covers (households joined and left the trial at
   different dates).
 
-Both check the data as :func:`jaxvvo.data.profiles.clean_frame` documents: bad data raises
+Both check the data as :func:`jaxvvo.data.cleaning.clean_frame` documents: bad data raises
 :class:`~jaxvvo.data.profiles.DataError` naming file, column and line, or, with
 ``repair=True``, is repaired and logged.
 """
@@ -139,7 +139,7 @@ def read_lcl(
       households: ``LCLid`` values to keep (default: all in the file).
       tariff: keep only ``Std`` or ``ToU`` households (the ``stdorToU`` column).
       tz: time zone of the naive ``DateTime`` values (default: taken as UTC).
-      repair, max_gap: see :func:`jaxvvo.data.profiles.clean_frame`.
+      repair, max_gap: see :func:`jaxvvo.data.cleaning.clean_frame`.
       chunksize: rows read at a time (the full file has 167 million rows).
     """
     path = Path(path)

@@ -1,7 +1,7 @@
 """Loads, PV units and capacitors of a compiled case, placed on the nodes of a walked tree.
 
 Each function reads one device kind from OpenDSS and returns its entries on model nodes (the
-nodes of a :class:`~jaxvvo.micp.walk.Tree`), for :func:`jaxvvo.micp.network.from_opendss`:
+nodes of a :class:`~jaxvvo.micp.tree.Tree`), for :func:`jaxvvo.micp.network.from_opendss`:
 
 * :func:`load_entries`: wye loads split equally over their phase nodes; delta loads across a
   node pair (or the three pairs of a three-phase delta) with a role per node, so that
