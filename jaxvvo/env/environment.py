@@ -56,7 +56,14 @@ from jaxvvo.env.reward import Costs, make_costs
 from jaxvvo.env.spaces import ActionSpec, VVOAction
 from jaxvvo.grid.surrogate import powerflow_network
 
-__all__ = ["VVOEnv", "make_env", "make_params", "split_rows", "surrogate_physics"]
+__all__ = [
+    "SURROGATE_TOL_FLOAT32",
+    "VVOEnv",
+    "make_env",
+    "make_params",
+    "split_rows",
+    "surrogate_physics",
+]
 
 Physics = Callable[[Any, Any], PhysicsResult]
 
