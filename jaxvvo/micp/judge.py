@@ -209,7 +209,7 @@ def judge(
     vpu = np.asarray(ex.vpu, dtype=float)
     violations = -1
     if ex.converged:
-        violations = int(violation_counts(vpu, by.monitored, v_min=v_min, v_max=v_max)[0])
+        violations = int(violation_counts(vpu, by.monitored, v_min=v_min, v_max=v_max))
     i, k = _pairs(net)
     dv = np.abs(result.model_v[i] - vpu[k])
     return Judgement(
