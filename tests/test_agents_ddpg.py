@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FLOAT32_ACCUM_RTOL, FLOAT32_ATOL, FLOAT32_RTOL
 
 from agents.config import get_config
 from agents.ddpg import make_ddpg, make_robust_ddpg
@@ -60,11 +61,11 @@ def test_one_update_is_eqs_16_to_21():
         return loss, actor_obj, soft
 
     loss, actor_obj, (critic_t, actor_t) = by_hand(state, new, batch)
-    np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=1e-5)
-    np.testing.assert_allclose(metrics["actor_loss"], actor_obj, rtol=1e-5)
+    np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=FLOAT32_ACCUM_RTOL)
+    np.testing.assert_allclose(metrics["actor_loss"], actor_obj, rtol=FLOAT32_ACCUM_RTOL)
     for got, want in ((new.critic_target, critic_t), (new.actor_target, actor_t)):
         for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
-            np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-7)
+            np.testing.assert_allclose(g, w, rtol=FLOAT32_RTOL, atol=FLOAT32_ATOL)
     assert int(new.step) == 1
 
 

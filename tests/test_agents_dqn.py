@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tolerances import FLOAT64_EXACT, FRACTION_ROUNDING
 
 from agents.config import get_config
 from agents.dqn import make_dqn
@@ -48,7 +49,7 @@ def test_epsilon_is_linear_from_one_to_002_over_500_steps():
             | (explored.q != greedy.q[None]).any(-1)
         )
         sd = np.sqrt(eps * (1 - eps) / random.size)
-        assert abs(random.mean() - eps) <= 4 * sd + 1e-9, (step, random.mean(), eps)
+        assert abs(random.mean() - eps) <= 4 * sd + FRACTION_ROUNDING, (step, random.mean(), eps)
     levels = np.unique(np.asarray(explored.q))
     assert np.isin(levels, np.linspace(-1, 1, 100).astype(levels.dtype)).all()
 
@@ -86,9 +87,9 @@ def test_stored_actions_map_to_the_nearest_level():
         return VVOAction(jnp.array([16]), jnp.array([0, 1]), jnp.full((3,), q))
 
     q = jax.jit(AGENT.q)
-    np.testing.assert_allclose(q(state, obs, a(0.0)), q(state, obs, a(1 / 99)), rtol=1e-12)
+    np.testing.assert_allclose(q(state, obs, a(0.0)), q(state, obs, a(1 / 99)), rtol=FLOAT64_EXACT)
     assert q(state, obs, a(0.0)) != q(state, obs, a(-1 / 99))
-    np.testing.assert_allclose(q(state, obs, a(1.0)), q(state, obs, a(0.995)), rtol=1e-12)
+    np.testing.assert_allclose(q(state, obs, a(1.0)), q(state, obs, a(0.995)), rtol=FLOAT64_EXACT)
 
 
 def test_every_head_learns_the_two_step_values():

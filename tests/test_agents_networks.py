@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tolerances import FLOAT32_ACCUM_ATOL, FLOAT32_ACCUM_RTOL, FLOAT32_RTOL
 
 from agents.networks import MLP, Branches, apply_twin, init_twin
 
@@ -20,7 +21,7 @@ def test_mlp_layers_and_activations_match_the_config():
         h = act(h @ p[f"Dense_{i}"]["kernel"] + p[f"Dense_{i}"]["bias"])
     expected = h @ p["Dense_3"]["kernel"] + p["Dense_3"]["bias"]
     got = jax.jit(net.apply)({"params": params}, x)
-    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, expected, rtol=FLOAT32_ACCUM_RTOL, atol=FLOAT32_ACCUM_ATOL)
 
 
 def test_small_output_scale_bounds_the_last_layer():
@@ -54,5 +55,5 @@ def test_twin_critics_are_independent_copies():
     out = jax.jit(lambda p, x: apply_twin(net, p, x))(params, x)
     assert out.shape == (2, 5, 1)
     one = jax.tree_util.tree_map(lambda p: p[1], params)
-    np.testing.assert_allclose(out[1], jax.jit(net.apply)(one, x), rtol=1e-6)
+    np.testing.assert_allclose(out[1], jax.jit(net.apply)(one, x), rtol=FLOAT32_RTOL)
     assert not np.allclose(out[0], out[1])

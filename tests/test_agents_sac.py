@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy import stats
+from tolerances import LOG_DENSITY_RTOL
 
 from agents.config import get_config
 from agents.losses import squashed_gaussian
@@ -27,7 +28,7 @@ def test_squashed_gaussian_density_is_the_change_of_variables():
     q, logp = squashed_gaussian(jax.random.PRNGKey(0), mean, log_std)
     u = np.arctanh(np.asarray(q, np.float64))
     by_hand = stats.norm.logpdf(u, mean, np.exp(log_std)) - np.log(1 - np.tanh(u) ** 2)
-    np.testing.assert_allclose(logp, by_hand.sum(), rtol=1e-6)
+    np.testing.assert_allclose(logp, by_hand.sum(), rtol=LOG_DENSITY_RTOL)
 
 
 def test_policy_samples_follow_its_own_distribution():

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import SEEDS_VMAP_ATOL, SEEDS_VMAP_FIRST_ATOL
 
 from agents.config import get_config
 from agents.probes import EndlessReward, TargetAction, greedy_score, random_transitions
@@ -111,8 +112,12 @@ def test_seeds_vmapped_killed_and_resumed_give_the_single_seed_result(tmp_path):
     one = jax.jit(train)
     for i in range(2):
         _, logs = one(keys[i], None, history)
-        np.testing.assert_allclose(whole.logs["reward"][i, :400], logs["reward"][:400], atol=1e-7)
-        np.testing.assert_allclose(whole.logs["reward"][i, :10], logs["reward"][:10], atol=1e-13)
+        np.testing.assert_allclose(
+            whole.logs["reward"][i, :400], logs["reward"][:400], atol=SEEDS_VMAP_ATOL
+        )
+        np.testing.assert_allclose(
+            whole.logs["reward"][i, :10], logs["reward"][:10], atol=SEEDS_VMAP_FIRST_ATOL
+        )
 
     # the same run killed after two chunks (here: stopped), with a half-written log of the third
     part = tmp_path / "part"

@@ -6,6 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from tolerances import (
+    FLOAT32_ACCUM_ATOL,
+    FLOAT32_ACCUM_RTOL,
+    FLOAT32_RTOL,
+    FLOAT32_STORED_PU,
+    STAND_IN_LOSS_RTOL,
+    VVR_PCT_ATOL,
+)
 
 from agents import load_logs
 from jaxvvo.cli.train import Setup, _as_transition, evaluate_run, train_run
@@ -82,7 +90,9 @@ def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):
     assert logs["reward"].shape == (2, 150)
     # the logged reward is Eq. (11) of the logged terms, times the reward scale 5
     terms = logs["info/loss_cost"] + logs["info/violation_cost"] + logs["info/switching_cost"]
-    np.testing.assert_allclose(logs["reward"], -5.0 * terms, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        logs["reward"], -5.0 * terms, rtol=FLOAT32_ACCUM_RTOL, atol=FLOAT32_ACCUM_ATOL
+    )
     assert np.isfinite(logs["train/critic_loss"]).all() and logs["updated"].all()
     # pre-training: Table II's 500 updates on the history (every half-hour but the split's ends)
     pre = load_logs(tmp_path / "logs" / "pretrain.npz")
@@ -96,9 +106,11 @@ def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):
     # the metrics come from the sweep's own voltages and agree with the environment's counts
     n_mon = int(engine.monitored.sum())
     vvr = 100 * record["info/n_violations"].sum() / (2 * 40 * n_mon)
-    assert summary["vvr_pct"] == pytest.approx(vvr, abs=1e-9)
-    assert summary["loss_mean_mw"] == pytest.approx(record["info/p_loss_kw"].mean() / 1e3, rel=1e-6)
-    assert summary["v_min_pu"] == pytest.approx(record["info/v_min"].min(), abs=1e-6)
+    assert summary["vvr_pct"] == pytest.approx(vvr, abs=VVR_PCT_ATOL)
+    assert summary["loss_mean_mw"] == pytest.approx(
+        record["info/p_loss_kw"].mean() / 1e3, rel=FLOAT32_RTOL
+    )
+    assert summary["v_min_pu"] == pytest.approx(record["info/v_min"].min(), abs=FLOAT32_STORED_PU)
     assert summary["seconds_per_step"] == pytest.approx(summary["ms_per_decision"] / 1e3)
     metrics = pd.read_csv(tmp_path / "metrics_test.csv")
     assert list(metrics["name"]) == [
@@ -117,7 +129,7 @@ def test_robust_ddpg_trains_and_evaluates_on_the_vvo_env(stand_in, tmp_path):
     a, _ = split_rows(data, "test")
     assert row[0, 0] >= a and row[0, 0] % 48 == 0
     net_kw = np.asarray(data.load_kw)[row].sum(-1) - np.asarray(data.pv_kw)[row].sum(-1)
-    np.testing.assert_allclose(record["info/p_loss_kw"], 1e-5 * net_kw**2, rtol=1e-4)
+    np.testing.assert_allclose(record["info/p_loss_kw"], 1e-5 * net_kw**2, rtol=STAND_IN_LOSS_RTOL)
     assert (pd.read_csv(tmp_path / "eval_test.csv")["row"].to_numpy() == row.ravel()).all()
     assert ((record["taps"] >= 0) & (record["taps"] <= 32)).all()
     # the robust observation carries the bounds: [s, y_L, y_U] is wider than s

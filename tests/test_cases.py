@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from tolerances import FLOAT64_ULP, NOMINAL_KV_RTOL
 
 from jaxvvo.grid.cases import CASES, IEEE8500_PV_BUSES, TapRange, get_case, spread_pv_buses
 from jaxvvo.grid.feeders import resolve_feeder
@@ -11,7 +12,7 @@ from jaxvvo.grid.opendss import OpenDSSCase, new_engine
 def test_tap_range_is_the_papers():
     taps = TapRange()
     ratios = np.array([taps.ratio(k) for k in range(taps.positions)])
-    np.testing.assert_allclose(ratios, 1 + (np.arange(33) - 16) * 0.00625, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ratios, 1 + (np.arange(33) - 16) * 0.00625, rtol=0, atol=FLOAT64_ULP)
     assert taps.position(1.0) == 16 and taps.position(0.9) == 0 and taps.position(1.1) == 32
     assert taps.position(1.3) == 32 and taps.position(1.0 + 0.00625 * 0.4) == 16
 
@@ -32,7 +33,7 @@ def test_pv_units_are_the_papers():
         "110",
     ]
     pv = CASES["ieee13"].pvs[0]
-    assert pv.q_limit(500.0) == pytest.approx(np.sqrt(550**2 - 500**2), rel=1e-15)
+    assert pv.q_limit(500.0) == pytest.approx(np.sqrt(550**2 - 500**2), rel=FLOAT64_ULP)
 
 
 def _check_counts(engine):
@@ -75,4 +76,4 @@ def test_ieee8500_pv_buses_follow_the_documented_rule(feeders):
     for bus in IEEE8500_PV_BUSES:
         dss.Circuit.SetActiveBus(bus)
         assert sorted(dss.Bus.Nodes()) == [1, 2, 3]
-        assert dss.Bus.kVBase() == pytest.approx(12.47 / np.sqrt(3), rel=1e-3)
+        assert dss.Bus.kVBase() == pytest.approx(12.47 / np.sqrt(3), rel=NOMINAL_KV_RTOL)

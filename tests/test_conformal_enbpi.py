@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import ENBPI_BATCH_ATOL, FLOAT64_EXACT
 
 from conformal import (
     EnbPIConfig,
@@ -102,15 +103,15 @@ def test_online_matches_reference(horizon, n_slots, update_every):
         phases[n_train:],
         horizon,
     )
-    np.testing.assert_allclose(np.asarray(lo), ref_lo, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(hi), ref_hi, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(lo), ref_lo, rtol=0, atol=FLOAT64_EXACT)
+    np.testing.assert_allclose(np.asarray(hi), ref_hi, rtol=0, atol=FLOAT64_EXACT)
 
     # One jitted step at a time gives the same as the scan.
     step = jax.jit(lambda s, x, yy, p: enbpi.step(fitted, s, x, yy, p))
     for j in range(12):
         state, (c, l1, _) = step(state, X[n_train + j], Y[n_train + j, 0], phases[n_train + j])
-        np.testing.assert_allclose(np.asarray(l1), ref_lo[j], atol=1e-12)
-        np.testing.assert_allclose(np.asarray(c), np.asarray(centers[j]), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(l1), ref_lo[j], atol=FLOAT64_EXACT)
+        np.testing.assert_allclose(np.asarray(c), np.asarray(centers[j]), atol=FLOAT64_EXACT)
 
 
 def test_loo_intervals_match_reference():
@@ -137,8 +138,8 @@ def test_loo_intervals_match_reference():
         if np.isnan(loo[i]):
             assert np.isnan(float(lo[i, 0]))
         else:
-            assert float(hi[i, 0]) == pytest.approx(loo[i] + q, abs=1e-12)
-            assert float(lo[i, 0]) == pytest.approx(loo[i] - q, abs=1e-12)
+            assert float(hi[i, 0]) == pytest.approx(loo[i] + q, abs=FLOAT64_EXACT)
+            assert float(lo[i, 0]) == pytest.approx(loo[i] - q, abs=FLOAT64_EXACT)
 
 
 @pytest.mark.parametrize("noise", ["normal", "t"])
@@ -207,8 +208,10 @@ def test_vmap_over_series_equals_one_by_one():
     batch = enbpi_series(ys, sow, 450, keys, model, chunk=2)
     for k in range(3):
         one = enbpi_series(ys[k], sow, 450, keys[k][None], model)
-        np.testing.assert_allclose(batch.center[k], one.center, atol=1e-10, equal_nan=True)
-        np.testing.assert_allclose(batch.lower[k], one.lower, atol=1e-10, equal_nan=True)
+        np.testing.assert_allclose(
+            batch.center[k], one.center, atol=ENBPI_BATCH_ATOL, equal_nan=True
+        )
+        np.testing.assert_allclose(batch.lower[k], one.lower, atol=ENBPI_BATCH_ATOL, equal_nan=True)
 
 
 def test_too_short_windows_are_refused():

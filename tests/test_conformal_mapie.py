@@ -15,10 +15,9 @@ from mapie.conformity_scores import AbsoluteConformityScore  # noqa: E402
 from mapie.regression import TimeSeriesRegressor  # noqa: E402
 from mapie.subsample import BlockBootstrap  # noqa: E402
 from sklearn.linear_model import Ridge  # noqa: E402
+from tolerances import MAPIE_ATOL  # noqa: E402
 
 from conformal import EnbPIConfig, counts_from_indices, make_enbpi, ridge  # noqa: E402
-
-TOL = 1e-9
 
 
 def test_mapie_version_is_pinned():
@@ -72,7 +71,7 @@ def test_intervals_equal_mapie(data, score, optimize_beta, update_every):
         per_block = jnp.asarray(counts[:, : (n // 7) * 7 : 7])
         fitted = enbpi.fit_blocks(jax.random.key(0), Xj, yj, per_block)
     np.testing.assert_allclose(
-        np.asarray(fitted.scores[:, 0]), ref.conformity_scores_, atol=TOL, equal_nan=True
+        np.asarray(fitted.scores[:, 0]), ref.conformity_scores_, atol=MAPIE_ATOL, equal_nan=True
     )
     state = jax.tree.map(jnp.asarray, enbpi.init(fitted, np.zeros(n, int)))
     step = jax.jit(lambda s, x, yy: enbpi.step(fitted, s, x, yy, 0))
@@ -96,4 +95,4 @@ def test_intervals_equal_mapie(data, score, optimize_beta, update_every):
             abs(float(lo[0]) - bounds[0, 0, 0]),
             abs(float(hi[0]) - bounds[0, 1, 0]),
         )
-    assert worst < TOL
+    assert worst < MAPIE_ATOL

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import BLOCK_STATS_ATOL, FLOAT64_ULP, SKLEARN_RIDGE_ATOL
 
 from conformal import mlp, ridge
 
@@ -21,11 +22,13 @@ def test_ridge_equals_sklearn_on_repeated_rows():
     )
     rows = np.repeat(np.arange(200), counts)
     ref = sklearn.Ridge(alpha=2.0).fit(X[rows], Y[rows])
-    np.testing.assert_allclose(np.asarray(params["coef"]), ref.coef_.T, atol=1e-10)
-    np.testing.assert_allclose(np.asarray(params["intercept"]), ref.intercept_, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(params["coef"]), ref.coef_.T, atol=SKLEARN_RIDGE_ATOL)
+    np.testing.assert_allclose(
+        np.asarray(params["intercept"]), ref.intercept_, atol=SKLEARN_RIDGE_ATOL
+    )
     Xt = rng.normal(size=(5, 6))
     np.testing.assert_allclose(
-        np.asarray(reg.predict(params, jnp.asarray(Xt))), ref.predict(Xt), atol=1e-10
+        np.asarray(reg.predict(params, jnp.asarray(Xt))), ref.predict(Xt), atol=SKLEARN_RIDGE_ATOL
     )
     assert ridge(2.0) is reg  # equal settings, one object: jit caches hit
 
@@ -58,8 +61,10 @@ def test_block_statistics_fit_equals_row_weighted_fit():
     enbpi = make_enbpi(EnbPIConfig(n_models=6, block_length=length), ridge(0.5))
     a = enbpi.fit(jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), counts)
     b = enbpi.fit_blocks(jax.random.key(0), jnp.asarray(X), jnp.asarray(Y), per_block)
-    np.testing.assert_allclose(np.asarray(b.loo), np.asarray(a.loo), atol=1e-9, equal_nan=True)
-    np.testing.assert_allclose(np.asarray(b.weights), np.asarray(a.weights), atol=1e-15)
     np.testing.assert_allclose(
-        np.asarray(b.params["coef"]), np.asarray(a.params["coef"]), atol=1e-9
+        np.asarray(b.loo), np.asarray(a.loo), atol=BLOCK_STATS_ATOL, equal_nan=True
+    )
+    np.testing.assert_allclose(np.asarray(b.weights), np.asarray(a.weights), atol=FLOAT64_ULP)
+    np.testing.assert_allclose(
+        np.asarray(b.params["coef"]), np.asarray(a.params["coef"]), atol=BLOCK_STATS_ATOL
     )

@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FLOAT64_EXACT, KW_ROUNDING, SERIES_PEAK_RTOL
 
 from conformal import EnbPIConfig, FeatureSpec, SeriesModel, coverage, mean_width
 from jaxvvo.data import Profiles, assign_profiles, build_series
@@ -101,17 +102,17 @@ def test_case_series_contract(built):
     np.testing.assert_allclose(
         cs.profile.mean(0),
         [(prof.column(n)[4:] / m).mean() for n, m in zip(cs.profile_names, full_mean)],
-        rtol=1e-12,
+        rtol=FLOAT64_EXACT,
     )
     np.testing.assert_allclose(
         np.asarray(cs.load_kw)[0], 0.5 * kw0 * cs.profile[0, cs.load_profile]
     )
     # Bounds bracket the forecast; a negative snapshot kvar swaps them.
-    assert np.all(cs.load_kw_lo <= cs.load_kw_hat + 1e-12)
-    assert np.all(cs.load_kvar_lo <= cs.load_kvar_hi + 1e-12)
+    assert np.all(cs.load_kw_lo <= cs.load_kw_hat + FLOAT64_EXACT)
+    assert np.all(cs.load_kvar_lo <= cs.load_kvar_hi + FLOAT64_EXACT)
     np.testing.assert_allclose(cs.load_kvar_lo[:, 1], -2.0 * cs.profile_hi[:, cs.load_profile[1]])
     # PV within [0, rating].
-    assert np.all(cs.pv_kw_lo >= 0) and np.all(cs.pv_kw_hi <= cs.pv_kw_rated + 1e-9)
+    assert np.all(cs.pv_kw_lo >= 0) and np.all(cs.pv_kw_hi <= cs.pv_kw_rated + KW_ROUNDING)
 
 
 def test_case_series_is_a_pytree_for_jit(built):
@@ -233,10 +234,10 @@ def test_peak_normalization_makes_the_snapshot_the_peak(built, tmp_path):
     for n in cs.profile_names:
         assert int(np.argmax(prof.column(n))) >= 4  # the peak is on the case series' time axis
     load_kw = np.asarray(cs.load_kw)
-    np.testing.assert_allclose(load_kw.max(0), 0.8 * kw0, rtol=1e-9)
+    np.testing.assert_allclose(load_kw.max(0), 0.8 * kw0, rtol=SERIES_PEAK_RTOL)
     # the same series as under "mean", rescaled: the mean-1 series times mean / max
     ratio = np.array([prof.column(n).mean() / prof.column(n).max() for n in cs.profile_names])
-    np.testing.assert_allclose(cs.profile, mean_cs.profile * ratio, rtol=1e-12)
+    np.testing.assert_allclose(cs.profile, mean_cs.profile * ratio, rtol=FLOAT64_EXACT)
     with pytest.raises(ValueError, match=r"load_normalization must be one of \['mean', 'peak'\]"):
         build_series(prof, load_normalization="max", **kw)
 

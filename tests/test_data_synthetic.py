@@ -5,6 +5,7 @@ pytree), seeded, with the documented shapes of load, PV and forecasts; and the r
 import jax
 import numpy as np
 import pytest
+from tolerances import KW_ROUNDING
 
 from jaxvvo.data import CaseSeries, Split, synthetic_series
 from jaxvvo.env import split_rows
@@ -32,7 +33,7 @@ def test_synthetic_series_is_a_case_series(engine):
     np.testing.assert_allclose(s.load_kw_lo, 0.9 * s.load_kw_hat)
     np.testing.assert_allclose(s.pv_kw_hi, 1.1 * s.pv_kw_hat)
     night = (s.hours % 24 <= 6) | (s.hours % 24 >= 18)
-    assert np.all(s.pv_kw[night] < 1e-9) and np.all(s.pv_kw[~night].max(0) > 0)
+    assert np.all(s.pv_kw[night] < KW_ROUNDING) and np.all(s.pv_kw[~night].max(0) > 0)
     assert "synthetic" in s.source
     again = synthetic_series(engine, days=4, seed=1)
     np.testing.assert_array_equal(again.profile_hat, s.profile_hat)

@@ -3,6 +3,7 @@ engine; the schema round-trips through parquet; pre-training transitions by hand
 
 import numpy as np
 import pytest
+from tolerances import FLOAT32_RTOL, FLOAT32_STORED_PU, OPENDSS_RESOLVE_LOSS_RTOL
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import (
@@ -46,9 +47,9 @@ def test_schema_round_trips(built):
     vpu = _cols(frame, "vpu", engine.nodes)[:, engine.monitored].astype(float)
     n_viol = np.sum((vpu < 0.95) | (vpu > 1.05), axis=1)
     np.testing.assert_array_equal(frame["n_violations"], n_viol)
-    np.testing.assert_allclose(frame["v_min"], vpu.min(axis=1), atol=1e-6)
-    np.testing.assert_allclose(frame["v_max"], vpu.max(axis=1), atol=1e-6)
-    np.testing.assert_allclose(frame["v_mean"], vpu.mean(axis=1), atol=1e-6)
+    np.testing.assert_allclose(frame["v_min"], vpu.min(axis=1), atol=FLOAT32_STORED_PU)
+    np.testing.assert_allclose(frame["v_max"], vpu.max(axis=1), atol=FLOAT32_STORED_PU)
+    np.testing.assert_allclose(frame["v_mean"], vpu.mean(axis=1), atol=FLOAT32_STORED_PU)
 
 
 def test_taps_are_what_the_controllers_settle_on_in_a_fresh_engine(built):
@@ -68,10 +69,11 @@ def test_taps_are_what_the_controllers_settle_on_in_a_fresh_engine(built):
         np.testing.assert_array_equal(out.transformer_taps, xfmr[t])
         np.testing.assert_array_equal(out.taps, taps[t])
         np.testing.assert_array_equal(out.caps, caps[t])
-        np.testing.assert_allclose(
-            out.result.vpu, _cols(frame.iloc[[t]], "vpu", fresh.nodes)[0], rtol=0, atol=1e-6
-        )  # fmt: skip  (stored as float32)
-        assert out.result.p_loss_kw == pytest.approx(frame["p_loss_kw"][t], rel=1e-9)
+        stored = _cols(frame.iloc[[t]], "vpu", fresh.nodes)[0]  # float32
+        np.testing.assert_allclose(out.result.vpu, stored, rtol=0, atol=FLOAT32_STORED_PU)
+        assert out.result.p_loss_kw == pytest.approx(
+            frame["p_loss_kw"][t], rel=OPENDSS_RESOLVE_LOSS_RTOL
+        )
         # Settled means settled: starting from its own settings the controller stays there.
         again = fresh.solve_controlled(s._replace(taps=taps[t], caps=caps[t]),
                                        transformer_taps=xfmr[t])  # fmt: skip
@@ -97,7 +99,7 @@ def test_pretraining_transitions_by_hand(built):
     loss = frame["p_loss_kw"].to_numpy()[rows]
     viol = frame["n_violations"].to_numpy()[rows]
     by_hand = -5.0 * (20.0 * loss / 1000 + viol + 0.1 * switch)
-    np.testing.assert_allclose(batch.reward, by_hand, rtol=1e-6)
+    np.testing.assert_allclose(batch.reward, by_hand, rtol=FLOAT32_RTOL)
     np.testing.assert_array_equal(info["switchings"], switch)
     # Half-hours chain: what one transition reaches is what the next one starts from.
     np.testing.assert_allclose(batch.next_obs[:-1], batch.obs[1:], rtol=0, atol=0)
@@ -107,7 +109,7 @@ def test_pretraining_transitions_by_hand(built):
     slim = frame[[c for c in frame.columns if not c.startswith("vpu.")]]
     slim.attrs.update(frame.attrs)
     batch2, _ = history_transitions(env, engine, data, slim, split="history")
-    np.testing.assert_allclose(batch2.reward, batch.reward, rtol=1e-6)
+    np.testing.assert_allclose(batch2.reward, batch.reward, rtol=FLOAT32_RTOL)
     taps_prev, caps_prev = settings_before(frame, engine, len(data.time))
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])
@@ -122,7 +124,7 @@ def test_baseline_metrics_by_hand(built):
     assert m["vvr"] == pytest.approx(100 * np.sum((vpu < 0.95) | (vpu > 1.05)) / vpu.size)
     assert vpu.shape[1] == n_ph == 38  # 41 nodes less the source bus's three
     assert m["loss_mw_mean"] == pytest.approx(frame["p_loss_kw"].mean() / 1000)
-    assert m["v_min"] == pytest.approx(vpu.min(), abs=1e-6)
+    assert m["v_min"] == pytest.approx(vpu.min(), abs=FLOAT32_STORED_PU)
     taps = frame[["tap.reg1"]].to_numpy()
     caps = _cols(frame, "cap", ["cap1", "cap2"])
     assert (

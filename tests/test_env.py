@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FLOAT64_EXACT
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import EnvParams, PhysicsResult, VVOAction, make_costs, make_env, make_params
@@ -129,8 +130,8 @@ def test_vmapped_environments_are_independent(setup, jitted):
         obs, state = jitted["reset"](keys[e], params)
         for i in range(steps):
             obs, state, r, *_ = jitted["step"](step_keys[e], state, _at(actions, e, i), params)
-            np.testing.assert_allclose(out_b[i][0][e], obs, rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(out_b[i][1][e], r, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(out_b[i][0][e], obs, rtol=FLOAT64_EXACT, atol=FLOAT64_EXACT)
+            np.testing.assert_allclose(out_b[i][1][e], r, rtol=FLOAT64_EXACT, atol=FLOAT64_EXACT)
 
 
 def test_vmap_over_params_and_lax_scan_rollout(setup):
@@ -156,7 +157,7 @@ def test_vmap_over_params_and_lax_scan_rollout(setup):
         return jax.lax.scan(body, state, (keys, actions))[1]
 
     r, n_viol, trunc = jax.jit(jax.vmap(rollout))(both)
-    np.testing.assert_allclose(r[1], 2.0 * r[0], rtol=1e-12)
+    np.testing.assert_allclose(r[1], 2.0 * r[0], rtol=FLOAT64_EXACT)
     np.testing.assert_array_equal(n_viol[0], n_viol[1])
     assert np.asarray(trunc[0]).tolist() == ([False] * 5 + [True]) * 3 + [False] * 2
 

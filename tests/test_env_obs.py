@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from tolerances import FLOAT32_RTOL, FLOAT64_EXACT
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import make_env, make_params, split_rows
@@ -54,12 +55,12 @@ def test_time_features_at_known_times():
         ["2016-01-04T00:00", "2016-01-04T06:00", "2016-01-07T12:00"], dtype="datetime64[m]"
     )
     f = time_features(t)  # 2016-01-04 is a Monday
-    np.testing.assert_allclose(f[0], [0, 1, 0, 1], atol=1e-12)
-    np.testing.assert_allclose(f[1, :2], [1, 0], atol=1e-12)
+    np.testing.assert_allclose(f[0], [0, 1, 0, 1], atol=FLOAT64_EXACT)
+    np.testing.assert_allclose(f[1, :2], [1, 0], atol=FLOAT64_EXACT)
     week = (3.5) / 7 * 2 * np.pi  # Thursday noon
-    np.testing.assert_allclose(f[2], [0, -1, np.sin(week), np.cos(week)], atol=1e-12)
+    np.testing.assert_allclose(f[2], [0, -1, np.sin(week), np.cos(week)], atol=FLOAT64_EXACT)
     local = pd.DatetimeIndex(t).tz_localize("Europe/Berlin")  # wall-clock time counts
-    np.testing.assert_allclose(time_features(local), f, atol=1e-12)
+    np.testing.assert_allclose(time_features(local), f, atol=FLOAT64_EXACT)
 
 
 def test_observation_values_by_hand(engine, data):
@@ -109,15 +110,15 @@ def test_observation_values_by_hand(engine, data):
         *lo.items(),
     ]:
         np.testing.assert_allclose(
-            obs[sl[block]], [ref[b] / scale[b] for b in buses], rtol=1e-12, err_msg=block
+            obs[sl[block]], [ref[b] / scale[b] for b in buses], rtol=FLOAT64_EXACT, err_msg=block
         )
     np.testing.assert_allclose(obs[sl["taps"]], [(20 - 16) / 16])
     np.testing.assert_array_equal(obs[sl["caps"]], [-1, 1])
     np.testing.assert_allclose(
-        obs[sl["time"]], [0, 1, *time_features(data.time[row : row + 1])[0, 2:]], atol=1e-12
+        obs[sl["time"]], [0, 1, *time_features(data.time[row : row + 1])[0, 2:]], atol=FLOAT64_EXACT
     )
-    assert np.all(obs[sl["p_lo"]] <= obs[sl["p_hat"]] + 1e-12) and np.all(
-        obs[sl["p_hat"]] <= obs[sl["p_hi"]] + 1e-12
+    assert np.all(obs[sl["p_lo"]] <= obs[sl["p_hat"]] + FLOAT64_EXACT) and np.all(
+        obs[sl["p_hat"]] <= obs[sl["p_hi"]] + FLOAT64_EXACT
     )
 
 
@@ -131,7 +132,7 @@ def test_offline_observes_actual_values(engine, data):
     assert obs.dtype == np.float32 and obs.shape == (51,) and s.bounds.shape[1] == 0
     sl = env.layout.slices()
     np.testing.assert_allclose(
-        obs[sl["p_hat"]], np.asarray(s.p_bus[s.starts[0]] / s.scale), rtol=1e-6
+        obs[sl["p_hat"]], np.asarray(s.p_bus[s.starts[0]] / s.scale), rtol=FLOAT32_RTOL
     )
     assert np.all(np.abs(obs) <= 2.0)  # normalised: |injection| within two bus ratings
 

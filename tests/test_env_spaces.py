@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FLOAT32_ATOL, FLOAT64_EXACT
 
 from jaxvvo.env.spaces import (
     ActionSpec,
@@ -40,7 +41,7 @@ def test_unit_and_box_forms_round_trip_on_the_whole_grid():
         ):
             np.testing.assert_array_equal(back.taps, a.taps)
             np.testing.assert_array_equal(back.caps, a.caps)
-            np.testing.assert_allclose(back.q, a.q, rtol=0, atol=1e-7)
+            np.testing.assert_allclose(back.q, a.q, rtol=0, atol=FLOAT32_ATOL)
 
 
 def test_unit_form_reads_sigmoid_and_tanh_heads():
@@ -81,10 +82,10 @@ def test_inverter_kvar_obeys_eq5():
     # At 500 kW of a 550 kVA inverter: sqrt(550^2 - 500^2) = 229.128... kvar left.
     kvar = inverter_kvar(jnp.array([1.0, -1.0, 0.5]), jnp.full(3, 500.0), kva)
     np.testing.assert_allclose(
-        kvar, [229.128784747792, -229.128784747792, 114.564392373896], rtol=1e-12
+        kvar, [229.128784747792, -229.128784747792, 114.564392373896], rtol=FLOAT64_EXACT
     )
     # The paper's example: s = 1.1 p -> |q| <= sqrt(1.21 - 1) p = 0.4583 p.
-    np.testing.assert_allclose(inverter_kvar(1.0, 1.0, 1.1), np.sqrt(0.21), rtol=1e-12)
+    np.testing.assert_allclose(inverter_kvar(1.0, 1.0, 1.1), np.sqrt(0.21), rtol=FLOAT64_EXACT)
     # No headroom at or above the rating, and never NaN.
     np.testing.assert_array_equal(
         inverter_kvar(jnp.ones(3), jnp.array([550.0, 600.0, 0.0]), kva)[:2], [0, 0]
@@ -92,7 +93,7 @@ def test_inverter_kvar_obeys_eq5():
     rng = np.random.default_rng(0)
     q, p = rng.uniform(-3, 3, 1000), rng.uniform(0, 560, 1000)
     k = jax.jit(inverter_kvar)(q, p, jnp.full(1000, 550.0))
-    assert np.all(np.abs(k) <= np.sqrt(np.maximum(550.0**2 - p**2, 0)) * (1 + 1e-12))
+    assert np.all(np.abs(k) <= np.sqrt(np.maximum(550.0**2 - p**2, 0)) * (1 + FLOAT64_EXACT))
     np.testing.assert_allclose(
-        k, np.clip(q, -1, 1) * np.sqrt(np.maximum(550.0**2 - p**2, 0)), rtol=1e-12
+        k, np.clip(q, -1, 1) * np.sqrt(np.maximum(550.0**2 - p**2, 0)), rtol=FLOAT64_EXACT
     )

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FLOAT64_EXACT, SURROGATE_LOSS_RTOL, SURROGATE_PU, SURROGATE_REWARD_ATOL
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import VVOAction, make_env, make_params
@@ -17,8 +18,6 @@ powerflow = pytest.importorskip("powerflow")
 if not hasattr(powerflow, "solve"):
     pytest.skip("powerflow.solve (issue 3) is not in this checkout", allow_module_level=True)
 
-TOL_PU = 1e-6
-
 
 def _compare(engine, n_steps=10, robust=False):
     data = synthetic_series(engine)
@@ -30,7 +29,7 @@ def _compare(engine, n_steps=10, robust=False):
     solve = jax.jit(lambda p, s, a: env.physics(p.network, pre_physics(env, p, s, a)))
     obs, state = jax.jit(env.reset)(jax.random.key(0), params)
     obs_t, _ = twin.reset(options={"start": int(state.t)})
-    np.testing.assert_allclose(obs, obs_t, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(obs, obs_t, rtol=0, atol=FLOAT64_EXACT)
     rng = np.random.default_rng(0)
     spec = env.spec
     for i in range(n_steps):
@@ -43,15 +42,19 @@ def _compare(engine, n_steps=10, robust=False):
         obs, state, reward, _, truncated, info = step(jax.random.key(i), state, a, params)
         obs_t, reward_t, _, truncated_t, info_t = twin.step(a)
         assert bool(result.converged) and bool(info["converged"]) and info_t["converged"]
-        np.testing.assert_allclose(result.vpu, info_t["vpu"], rtol=0, atol=TOL_PU)
+        np.testing.assert_allclose(result.vpu, info_t["vpu"], rtol=0, atol=SURROGATE_PU)
         assert int(info["n_violations"]) == int(info_t["n_violations"])
         assert int(info["switchings"]) == int(info_t["switchings"])
-        assert float(info["p_loss_kw"]) == pytest.approx(float(info_t["p_loss_kw"]), rel=1e-6)
-        assert float(reward) == pytest.approx(reward_t, rel=1e-6, abs=1e-6)
+        assert float(info["p_loss_kw"]) == pytest.approx(
+            float(info_t["p_loss_kw"]), rel=SURROGATE_LOSS_RTOL
+        )
+        assert float(reward) == pytest.approx(
+            reward_t, rel=SURROGATE_LOSS_RTOL, abs=SURROGATE_REWARD_ATOL
+        )
         for k in ("v_min", "v_max", "v_mean"):
-            assert abs(float(info[k]) - float(info_t[k])) <= TOL_PU
+            assert abs(float(info[k]) - float(info_t[k])) <= SURROGATE_PU
         assert bool(truncated) == truncated_t
-        np.testing.assert_allclose(info["final_obs"], obs_t, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(info["final_obs"], obs_t, rtol=0, atol=FLOAT64_EXACT)
 
 
 def test_surrogate_equals_opendss_twin_builtin13():

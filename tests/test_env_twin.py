@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from tolerances import FLOAT64_EXACT, OPENDSS_RESOLVE_LOSS_RTOL
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env.spaces import VVOAction
@@ -65,8 +66,9 @@ def test_reward_terms_by_hand_on_opendss_steps(twin, engine):
         loss = engine.solve(info["scenario"]).p_loss_kw
         by_hand = -5.0 * (20.0 * loss / 1000.0 + 1.0 * n_viol + 0.1 * switchings)
         assert int(info["n_violations"]) == n_viol and int(info["switchings"]) == switchings
-        assert float(info["p_loss_kw"]) == pytest.approx(loss, rel=1e-9)
-        assert reward == pytest.approx(by_hand, rel=1e-9)  # the re-solve warm-starts elsewhere
+        # the re-solve warm-starts elsewhere
+        assert float(info["p_loss_kw"]) == pytest.approx(loss, rel=OPENDSS_RESOLVE_LOSS_RTOL)
+        assert reward == pytest.approx(by_hand, rel=OPENDSS_RESOLVE_LOSS_RTOL)
         assert float(info["v_min"]) == pytest.approx(vpu.min()) and float(
             info["v_max"]
         ) == pytest.approx(vpu.max())
@@ -85,13 +87,13 @@ def test_inverter_q_is_clipped_at_the_actual_pv(twin, engine):
     )
     headroom = np.sqrt(550.0**2 - pv_kw**2)
     np.testing.assert_allclose(
-        info["scenario"].pv_kvar, headroom * np.array([1, -1, 1]), rtol=1e-12
+        info["scenario"].pv_kvar, headroom * np.array([1, -1, 1]), rtol=FLOAT64_EXACT
     )
     dss = engine.dss
     for name, kvar in zip(engine.pvs, info["scenario"].pv_kvar):  # what OpenDSS was given
         dss.Generators.Name(name)
-        assert dss.Generators.kvar() == pytest.approx(kvar, rel=1e-12)
-        assert abs(kvar) <= np.sqrt(550.0**2 - dss.Generators.kW() ** 2) * (1 + 1e-12)
+        assert dss.Generators.kvar() == pytest.approx(kvar, rel=FLOAT64_EXACT)
+        assert abs(kvar) <= np.sqrt(550.0**2 - dss.Generators.kW() ** 2) * (1 + FLOAT64_EXACT)
 
 
 def test_episode_truncates_after_a_day(engine):

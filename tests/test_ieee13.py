@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from tolerances import BUILTIN_VS_OFFICIAL_PU, FLOAT64_EXACT, KW_ROUNDING
 
 from jaxvvo.grid import ieee13
 from jaxvvo.grid.feeders import KNOWN_FEEDERS, feeders_folder, resolve_feeder
@@ -126,8 +127,8 @@ def test_total_load_is_the_published_one(builtin):
     assert ieee13.total_load() == (3466.0, 2102.0)
     loads = _loads(builtin)
     assert len(loads) == 15
-    assert sum(v[0] for v in loads.values()) == pytest.approx(3466.0, abs=1e-9)
-    assert sum(v[1] for v in loads.values()) == pytest.approx(2102.0, abs=1e-9)
+    assert sum(v[0] for v in loads.values()) == pytest.approx(3466.0, abs=KW_ROUNDING)
+    assert sum(v[1] for v in loads.values()) == pytest.approx(2102.0, abs=KW_ROUNDING)
 
 
 def test_spot_load_totals_per_phase_are_the_published_ones():
@@ -171,7 +172,7 @@ def test_same_elements_as_official(builtin, official):
 def test_controlled_solve_settles_on_the_official_taps(builtin, official):
     assert official.Solution.Converged() and builtin.Solution.Converged()
     ours, theirs = _taps(builtin), _taps(official)
-    assert ours == pytest.approx(theirs, abs=1e-12), (ours, theirs)
+    assert ours == pytest.approx(theirs, abs=FLOAT64_EXACT), (ours, theirs)
 
 
 @pytest.mark.feeders
@@ -185,7 +186,7 @@ def test_voltages_match_official_by_node(taps):
     assert set(v_ours) == set(v_theirs)
     assert len(v_ours) == 41
     worst = max(abs(v_ours[n] - v_theirs[n]) for n in v_theirs)
-    assert worst <= 1e-8, f"max |dV| = {worst:.3e} pu at taps {settled}"
+    assert worst <= BUILTIN_VS_OFFICIAL_PU, f"max |dV| = {worst:.3e} pu at taps {settled}"
 
 
 @pytest.mark.feeders
@@ -193,7 +194,7 @@ def test_loads_match_official_by_name(builtin, official):
     ours, theirs = _loads(builtin), _loads(official)
     assert set(ours) == set(theirs)
     for name, (kw, kvar, model, delta, kv, bus, phases) in theirs.items():
-        assert ours[name][:2] == pytest.approx((kw, kvar), abs=1e-12), name
+        assert ours[name][:2] == pytest.approx((kw, kvar), abs=FLOAT64_EXACT), name
         assert ours[name][2:4] == (model, delta), name
-        assert ours[name][4] == pytest.approx(kv, abs=1e-12), name
+        assert ours[name][4] == pytest.approx(kv, abs=FLOAT64_EXACT), name
         assert ours[name][5:] == (bus, phases), name

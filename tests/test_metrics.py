@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from tolerances import FLOAT64_EXACT, FLOAT64_ULP
 
 from jaxvvo.metrics import (
     format_table,
@@ -26,7 +27,7 @@ def test_violations_are_strict_and_per_phase():
     # step 0: 0.94 < 0.95 and 1.06 > 1.05; step 1: 0.95 and 1.05 sit on the limits (no
     # violation), 1.051 violates; the unmonitored 0.90 does not count.
     np.testing.assert_array_equal(violation_counts(VPU, MON), [2, 1])
-    assert vvr(VPU, MON) == pytest.approx(100 * 3 / 6, abs=1e-12)
+    assert vvr(VPU, MON) == pytest.approx(100 * 3 / 6, abs=FLOAT64_EXACT)
     assert vvr(VPU, MON, v_min=0.9, v_max=1.1) == 0.0
 
 
@@ -41,16 +42,17 @@ def test_one_counter_for_numpy_and_jax():
     nan = VPU.copy()
     nan[0, 1] = np.nan  # not counted here (vvr raises, the environment decides)
     np.testing.assert_array_equal(violation_counts(nan, MON), [1, 1])
-    assert vvr_from_counts([2, 1], 3) == pytest.approx(50.0, abs=1e-12)
+    assert vvr_from_counts([2, 1], 3) == pytest.approx(50.0, abs=FLOAT64_EXACT)
 
 
 def test_voltage_and_loss_statistics():
     vmin, vmax, vmean = voltage_stats(VPU, MON)
     assert (vmin, vmax) == (0.94, 1.06)
-    assert vmean == pytest.approx((1.00 + 0.94 + 1.06 + 0.95 + 1.05 + 1.051) / 6, abs=1e-15)
+    assert vmean == pytest.approx((1.00 + 0.94 + 1.06 + 0.95 + 1.05 + 1.051) / 6, abs=FLOAT64_ULP)
     mean, std = loss_stats([30.0, 50.0])  # kW
-    assert mean == pytest.approx(0.040, abs=1e-15) and std == pytest.approx(0.010, abs=1e-15)
-    assert loss_stats([30.0, 50.0], ddof=1)[1] == pytest.approx(0.01 * np.sqrt(2), abs=1e-15)
+    assert mean == pytest.approx(0.040, abs=FLOAT64_ULP)
+    assert std == pytest.approx(0.010, abs=FLOAT64_ULP)
+    assert loss_stats([30.0, 50.0], ddof=1)[1] == pytest.approx(0.01 * np.sqrt(2), abs=FLOAT64_ULP)
 
 
 def test_summarize_and_table(tmp_path):
@@ -61,7 +63,7 @@ def test_summarize_and_table(tmp_path):
     text = write_table([row], tmp_path / "m.csv")
     assert text.splitlines()[0].split() == list(row.as_dict())
     back = pd.read_csv(tmp_path / "m.csv")
-    assert back.loc[0, "loss_mean_mw"] == pytest.approx(0.04, abs=1e-15)
+    assert back.loc[0, "loss_mean_mw"] == pytest.approx(0.04, abs=FLOAT64_ULP)
     assert back.loc[0, "gap_pct"] == pytest.approx(0.25)
     assert "algo" in format_table([row])
 

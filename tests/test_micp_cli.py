@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from tolerances import IEEE13_VERDICT_LOSS_PCT, KW_ROUNDING
 
 from jaxvvo.cli import main
 from jaxvvo.data import synthetic_series
@@ -20,7 +21,7 @@ def test_synthetic_series_is_the_data_package_one():
     assert s.load_kw.shape == (480, len(engine.loads)) and s.pv_kw.shape == (480, 3)
     assert s.split.train == (96, 364) and s.split.test == (364, 480)
     np.testing.assert_allclose(np.diff(s.hours), 0.5)
-    assert np.all(s.pv_kw[(s.hours % 24 <= 6) | (s.hours % 24 >= 18)] < 1e-9)  # night
+    assert np.all(s.pv_kw[(s.hours % 24 <= 6) | (s.hours % 24 >= 18)] < KW_ROUNDING)  # night
     with pytest.raises(ValueError, match="unknown"):
         half_hour_series(engine, source="london")
 
@@ -59,7 +60,7 @@ def test_cli_json_on_the_test_split(capsys, tmp_path):
     assert 0.95 <= m["v_min_pu"] <= m["v_mean_pu"] <= m["v_max_pu"] <= 1.05
     for p in out["steps"]:
         assert p["mode"] == "hard" and 0 <= min(p["taps"]) and max(p["taps"]) <= 32
-        assert p["exact_loss_kw"] > 0 and abs(p["loss_error_pct"]) < 25
+        assert p["exact_loss_kw"] > 0 and abs(p["loss_error_pct"]) < IEEE13_VERDICT_LOSS_PCT
         # planned on the forecasts: the verdict's injections are not the planned ones
         assert p["planned_exact_loss_kw"] != p["exact_loss_kw"]
     assert out["plan"] == "forecast" and out["judge"] == "opendss"

@@ -5,6 +5,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tolerances import (
+    CONE_GAP_IEEE123,
+    IEEE123_610_PU,
+    IEEE123_MODEL_PU,
+    IEEE8500_LOSS_RTOL,
+    IEEE8500_MODEL_PU,
+)
 
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.micp import SolverOptions, StepInput, from_opendss, linearize, solve_step
@@ -36,16 +43,16 @@ def test_ieee123_model_error(feeders):
     err, model, exact = _model_vs_exact("ieee123")
     # measured: 1.2e-3 pu away from bus 610, 3.0e-2 at 610 (floating delta-delta secondary);
     # loss -21 % (LinDist3Flow's positive-sequence loss misses zero-sequence currents)
-    assert max(e for n, e in err.items() if not n.startswith("610.")) < 3e-3
-    assert max(err.values()) < 5e-2
+    assert max(e for n, e in err.items() if not n.startswith("610.")) < IEEE123_MODEL_PU
+    assert max(err.values()) < IEEE123_610_PU
     assert -0.30 < (model - exact) / exact < -0.10
 
 
 def test_ieee8500_split_phase_equivalents(feeders):
     err, model, exact = _model_vs_exact("ieee8500", load=0.6)
     # measured: 5.5e-4 pu (at split-phase equivalents), loss -1.6 %
-    assert max(err.values()) < 1.5e-3
-    assert abs(model - exact) / exact < 0.03
+    assert max(err.values()) < IEEE8500_MODEL_PU
+    assert abs(model - exact) / exact < IEEE8500_LOSS_RTOL
 
 
 def test_ieee123_step_meets_the_speed_goal(feeders):
@@ -56,7 +63,7 @@ def test_ieee123_step_meets_the_speed_goal(feeders):
     res = solve_step(
         net, linearize(net), step, options=SolverOptions(method="rrf", time_limit=10, corrections=0)
     )
-    assert res.mode == "hard" and res.cone_gap < 1e-4
+    assert res.mode == "hard" and res.cone_gap < CONE_GAP_IEEE123
     assert res.rrf["relaxation_status"] == "optimal"
     assert res.gap < 0.02  # against the relaxation bound
 

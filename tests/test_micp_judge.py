@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import SURROGATE_LOSS_PCT, SURROGATE_LOSS_RTOL, SURROGATE_PU
 
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_network
@@ -19,9 +20,6 @@ from jaxvvo.micp import (
 )
 
 pytest.importorskip("powerflow")
-
-V_TOL_PU = 1e-6  # powerflow reproduces OpenDSS to ~4e-9 pu on this feeder (README)
-LOSS_RTOL = 1e-6  # and its loss to ~4e-8 relative
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +44,11 @@ def test_surrogate_and_opendss_judges_agree(ieee13, load, pv):
     b = judge(make_judge(engine, "surrogate"), net, res, *actual)
     assert a.converged and b.converged and b.backend == "surrogate"
     assert b.vpu.dtype == np.float64 and b.vpu.shape == a.vpu.shape
-    np.testing.assert_allclose(b.vpu, a.vpu, rtol=0, atol=V_TOL_PU)
-    assert b.loss_kw == pytest.approx(a.loss_kw, rel=LOSS_RTOL)
+    np.testing.assert_allclose(b.vpu, a.vpu, rtol=0, atol=SURROGATE_PU)
+    assert b.loss_kw == pytest.approx(a.loss_kw, rel=SURROGATE_LOSS_RTOL)
     assert b.violations == a.violations
-    assert b.v_error_max == pytest.approx(a.v_error_max, abs=V_TOL_PU)
-    assert b.loss_error_pct == pytest.approx(a.loss_error_pct, abs=1e-4)
+    assert b.v_error_max == pytest.approx(a.v_error_max, abs=SURROGATE_PU)
+    assert b.loss_error_pct == pytest.approx(a.loss_error_pct, abs=SURROGATE_LOSS_PCT)
 
 
 def test_unknown_judge_is_named(ieee13):

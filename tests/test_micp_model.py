@@ -3,6 +3,14 @@
 import numpy as np
 import pytest
 from scipy.optimize import fsolve
+from tolerances import (
+    CLARABEL_TOL,
+    CONE_GAP_EXACT,
+    FSOLVE_RESIDUAL,
+    MICP_POWER_BALANCE_KW,
+    SCIP_OBJECTIVE_RTOL,
+    SOLVER_ROUNDING,
+)
 
 from jaxvvo.micp import (
     BranchNetwork,
@@ -88,7 +96,7 @@ def _by_hand(t, u, p_pv, q_pv):
 
     sol, info, ok, msg = fsolve(eqs, [p, q, p * p + q * q, 1.0], xtol=1e-12, full_output=True)
     assert ok == 1, msg
-    assert np.abs(info["fvec"]).max() < 1e-12
+    assert np.abs(info["fvec"]).max() < FSOLVE_RESIDUAL
     return sol
 
 
@@ -114,13 +122,12 @@ def test_fixed_integer_socp_equals_the_branch_flow_equations(tap, cap):
     assert sol.status == "optimal"
     P, Q, l, v2 = _by_hand(TAPS[tap], cap, 200.0, 50.0)
     x = sol.x
-    tol = 1e-7  # Clarabel's default 1e-8 tolerances on a problem of unit scale
-    assert prog.var("v", x) == pytest.approx([V0, TAPS[tap] ** 2, v2], abs=tol)
-    assert prog.var("P", x)[1] == pytest.approx(P, abs=tol)
-    assert prog.var("Q", x)[1] == pytest.approx(Q, abs=tol)
-    assert prog.var("l", x)[1] == pytest.approx(l, abs=tol)
-    assert prog.loss @ x == pytest.approx(R * l, abs=tol)  # MW
-    assert cone_gap(prog, x)[0] < 1e-6
+    assert prog.var("v", x) == pytest.approx([V0, TAPS[tap] ** 2, v2], abs=CLARABEL_TOL)
+    assert prog.var("P", x)[1] == pytest.approx(P, abs=CLARABEL_TOL)
+    assert prog.var("Q", x)[1] == pytest.approx(Q, abs=CLARABEL_TOL)
+    assert prog.var("l", x)[1] == pytest.approx(l, abs=CLARABEL_TOL)
+    assert prog.loss @ x == pytest.approx(R * l, abs=CLARABEL_TOL)  # MW
+    assert cone_gap(prog, x)[0] < CONE_GAP_EXACT
 
 
 def test_micp_relaxation_bounds_and_integer_optimum():
@@ -141,13 +148,13 @@ def test_micp_relaxation_bounds_and_integer_optimum():
         for c in (0, 1)
     )
     relax = solve_conic(build_program(net, lin, step, cfg))
-    assert relax.status == "optimal" and relax.objective <= best[0] + 1e-9
+    assert relax.status == "optimal" and relax.objective <= best[0] + SOLVER_ROUNDING
     from jaxvvo.micp import solve_scip
 
     sc = solve_scip(build_program(net, lin, step, cfg), time_limit=20)
     assert sc.status in ("optimal", "gaplimit")  # gap target 1e-4
-    assert sc.objective == pytest.approx(best[0], rel=2e-4)
-    assert sc.bound <= best[0] + 1e-9
+    assert sc.objective == pytest.approx(best[0], rel=SCIP_OBJECTIVE_RTOL)
+    assert sc.bound <= best[0] + SOLVER_ROUNDING
 
 
 def test_power_balance_identity():
@@ -157,4 +164,4 @@ def test_power_balance_identity():
     prog = build_program(net, linearize(net), step, fixed=(np.array([20]), np.array([1])))
     x = solve_conic(prog).x
     source = prog.var("P", x)[0] * 1000
-    assert source == pytest.approx(P_KW - 150.0 + prog.loss @ x * 1000, abs=1e-5)
+    assert source == pytest.approx(P_KW - 150.0 + prog.loss @ x * 1000, abs=MICP_POWER_BALANCE_KW)

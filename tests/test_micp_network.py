@@ -4,6 +4,20 @@ import dataclasses
 
 import numpy as np
 import pytest
+from tolerances import (
+    BALANCED_MODEL_LOSS_RTOL,
+    BALANCED_MODEL_PU,
+    BALANCED_VERDICT_LOSS_PCT,
+    BALANCED_VERDICT_PU,
+    CONE_GAP_EXACT,
+    FAKE_LOSS_BALANCED_KW,
+    FLOAT64_ULP,
+    IEEE13_CALIBRATED_PU,
+    IEEE13_MODEL_PU,
+    POSITIVE_SEQUENCE_RTOL,
+    SCIP_GAP_TARGET,
+    SOLVER_ROUNDING,
+)
 
 from jaxvvo.grid.cases import CapacitorUnit, PVUnit, RegulatorGroup, VVOCase, get_case
 from jaxvvo.grid.opendss import OpenDSSCase
@@ -80,8 +94,8 @@ def test_positive_sequence_coupling_of_a_symmetric_line(balanced):
     e = net.elem_names.index("Line.l2")
     f = np.flatnonzero(net.bp_elem == e)
     zb = (12.47e3 / np.sqrt(3)) ** 2 / 1e6
-    np.testing.assert_allclose(lin.bp_r[f], 0.3 * 3 / zb, rtol=1e-9)
-    np.testing.assert_allclose(lin.bp_x[f], 0.6 * 3 / zb, rtol=1e-9)
+    np.testing.assert_allclose(lin.bp_r[f], 0.3 * 3 / zb, rtol=POSITIVE_SEQUENCE_RTOL)
+    np.testing.assert_allclose(lin.bp_x[f], 0.6 * 3 / zb, rtol=POSITIVE_SEQUENCE_RTOL)
 
 
 @pytest.mark.parametrize("tap,cap,pv,q", [(16, 0, 0.0, 0.0), (21, 1, 400.0, 150.0)])
@@ -95,8 +109,8 @@ def test_balanced_model_equals_opendss(balanced, tap, cap, pv, q):
     exact = engine.solve(s)
     v = np.sqrt(prog.var("v", sol.x))
     dv = max(abs(v[i] - exact.vpu[k]) for i in range(net.n_nodes) for k in net.node_dss[i])
-    assert dv < 1e-5  # pu; regulator impedance scaling with tap^2 is the residual
-    assert prog.loss @ sol.x * 1000 == pytest.approx(exact.p_loss_kw, rel=1e-4)
+    assert dv < BALANCED_MODEL_PU  # pu; regulator impedance scaling with tap^2 is the residual
+    assert prog.loss @ sol.x * 1000 == pytest.approx(exact.p_loss_kw, rel=BALANCED_MODEL_LOSS_RTOL)
 
 
 @pytest.mark.parametrize("load,pv", [(1.0, 0.0), (0.6, 450.0)])
@@ -113,11 +127,11 @@ def test_balanced_sanity_micp_is_tight_and_exact(balanced, load, pv):
         options=SolverOptions(method="scip", time_limit=30, corrections=0),
     )
     assert res.mode == "hard" and res.method in ("scip", "rrf")
-    assert res.gap <= 1e-4 + 1e-9
-    assert res.cone_gap < 1e-6 and abs(res.fake_loss_kw) < 1e-4
+    assert res.gap <= SCIP_GAP_TARGET + SOLVER_ROUNDING
+    assert res.cone_gap < CONE_GAP_EXACT and abs(res.fake_loss_kw) < FAKE_LOSS_BALANCED_KW
     verdict = judge(make_judge(engine), net, res, step.load_kw, step.load_kvar, step.pv_kw)
-    assert abs(verdict.loss_error_pct) < 0.1  # percent, i.e. 1e-3 relative
-    assert verdict.v_error_max < 1e-4 and verdict.violations == 0
+    assert abs(verdict.loss_error_pct) < BALANCED_VERDICT_LOSS_PCT
+    assert verdict.v_error_max < BALANCED_VERDICT_PU and verdict.violations == 0
 
 
 def test_builtin_ieee13_extraction():
@@ -137,7 +151,8 @@ def test_builtin_ieee13_extraction():
     # delta split sums to the element's power under balanced ratios
     lin = linearize(net)
     sel = net.ld_elem == k
-    assert lin.ld_pp[sel].sum() == pytest.approx(1 / 1000) and abs(lin.ld_pq[sel].sum()) < 1e-15
+    assert lin.ld_pp[sel].sum() == pytest.approx(1 / 1000)
+    assert abs(lin.ld_pq[sel].sum()) < FLOAT64_ULP
 
 
 def test_unbalanced_model_error_is_bounded_and_calibration_reduces_it():
@@ -165,5 +180,5 @@ def test_unbalanced_model_error_is_bounded_and_calibration_reduces_it():
         mon = np.flatnonzero(net.monitored)
         errors[label] = max(abs(v[i] - exact.vpu[k]) for i in mon for k in net.node_dss[i])
     # measured: 2.5e-3 (balanced), 6.1e-4 (calibrated); a regression shows up well above these
-    assert errors["balanced"] < 4e-3
-    assert errors["calibrated"] < 1.5e-3
+    assert errors["balanced"] < IEEE13_MODEL_PU
+    assert errors["calibrated"] < IEEE13_CALIBRATED_PU

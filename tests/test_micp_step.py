@@ -3,6 +3,15 @@ balanced sanity case judged by OpenDSS."""
 
 import numpy as np
 import pytest
+from tolerances import (
+    CLARABEL_KVAR_ATOL,
+    CLARABEL_TOL,
+    CONE_GAP_IEEE13,
+    CONE_TOL,
+    FAKE_LOSS_IEEE13_KW,
+    SCIP_GAP_TARGET,
+    SOLVER_ROUNDING,
+)
 
 from jaxvvo.grid.cases import get_case
 from jaxvvo.grid.opendss import OpenDSSCase
@@ -29,7 +38,7 @@ def _check_ranges(engine, res, pv_kw):
     assert d.taps.dtype.kind == "i" and np.all((d.taps >= 0) & (d.taps <= 32))
     assert set(d.caps.tolist()) <= {0, 1}
     q_max = np.array([pv.q_limit(p) for pv, p in zip(engine.case.pvs, pv_kw)])
-    assert np.all(np.abs(d.q_kvar) <= q_max * (1 + 1e-7) + 1e-6)
+    assert np.all(np.abs(d.q_kvar) <= q_max * (1 + CLARABEL_TOL) + CLARABEL_KVAR_ATOL)
 
 
 def test_scip_certifies_relax_round_fix(ieee13):
@@ -44,17 +53,17 @@ def test_scip_certifies_relax_round_fix(ieee13):
     for res in (scip, rrf):
         assert res.mode == "hard" and res.message == ""
         _check_ranges(engine, res, pv)
-        assert res.cone_gap < 1e-5 and abs(res.fake_loss_kw) < 1e-3
+        assert res.cone_gap < CONE_GAP_IEEE13 and abs(res.fake_loss_kw) < FAKE_LOSS_IEEE13_KW
         assert np.all(
-            (res.model_v[net.monitored] >= 0.953 - 1e-7)
-            & (res.model_v[net.monitored] <= 1.047 + 1e-7)
+            (res.model_v[net.monitored] >= 0.953 - CLARABEL_TOL)
+            & (res.model_v[net.monitored] <= 1.047 + CLARABEL_TOL)
         )
     assert scip.method == "scip" and scip.scip["warm_start"] is True
-    assert scip.gap <= 1e-4 + 1e-9
+    assert scip.gap <= SCIP_GAP_TARGET + SOLVER_ROUNDING
     # relax-round-fix is feasible for the same MICP: never below SCIP's bound, and its own
     # bound (the relaxation) never above SCIP's incumbent
-    assert rrf.objective >= scip.bound - 1e-7
-    assert rrf.bound <= scip.objective + 1e-7
+    assert rrf.objective >= scip.bound - CLARABEL_TOL
+    assert rrf.bound <= scip.objective + CLARABEL_TOL
     assert rrf.objective <= scip.objective * 1.01  # within 1 %, as measured on the case
 
 
@@ -106,7 +115,7 @@ def test_inexact_hard_relaxation_tries_the_violation_model(ieee13, ieee13_series
     res = solve_step(net, lin, step, options=SolverOptions(**opts))
     assert inexact.mode == "hard" and inexact.cone_gap > 0.5 and inexact.fake_loss_kw > 10
     assert res.mode == "violations" and "relaxation not exact" in res.message
-    assert res.cone_gap < 1e-3 and res.objective < inexact.objective
+    assert res.cone_gap < CONE_TOL and res.objective < inexact.objective
     _check_ranges(engine, res, step.pv_kw)
     bad, good = (judge(make_judge(engine), net, r, *step) for r in (inexact, res))
     # fake current is no physics: OpenDSS's loss is far from the inexact model's, not this one's
