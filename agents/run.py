@@ -34,7 +34,15 @@ from tqdm.auto import tqdm
 from agents.checkpoint import load_json, restore_pytree, save_json, save_pytree
 from agents.train import Trainer
 
-__all__ = ["FitResult", "fit", "load_logs", "logs_to_frame", "restore_state", "vmapped_trainer"]
+__all__ = [
+    "FitResult",
+    "check_run",
+    "fit",
+    "load_logs",
+    "logs_to_frame",
+    "restore_state",
+    "vmapped_trainer",
+]
 
 
 class FitResult(NamedTuple):
@@ -86,7 +94,13 @@ def restore_state(trainer: Trainer, keys, env_params, out_dir, history=None):
     return restore_pytree(Path(out_dir) / "checkpoint.npz", template)
 
 
-def _check_run(out: Path, run: dict) -> None:
+def check_run(out: Path, run: dict) -> None:
+    """Record ``run`` (the settings of a run, JSON-able) as ``out/run.json``, or check that the
+    folder's recorded run has the same settings (a resumed run must be the same run).
+
+    Raises:
+      ValueError: naming the settings that differ.
+    """
     run = json.loads(json.dumps(run))
     path = out / "run.json"
     if not path.exists():
@@ -131,7 +145,7 @@ def fit(
         else int(jax.tree.leaves(history)[0].shape[0]),
     }
     out.mkdir(parents=True, exist_ok=True)
-    _check_run(out, run)
+    check_run(out, run)
     init, pretrain, chunk = vmapped_trainer(trainer)
     ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
     if meta_path.exists() and ckpt.exists():

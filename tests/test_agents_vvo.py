@@ -16,7 +16,7 @@ from tolerances import (
 )
 
 from agents import load_logs
-from jaxvvo.cli.train import Setup, _as_transition, evaluate_run, train_run
+from jaxvvo.cli.train import Setup, as_transition, evaluate_run, train_run
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import PhysicsResult, make_costs, make_env, make_params, split_rows
 from jaxvvo.env.history import historical_dataset, history_transitions
@@ -74,7 +74,7 @@ def stand_in():
         def series_row0(split):
             return max(split_rows(data, split)[0] - 1, 0)
 
-        return Setup("ieee13", env, params, _as_transition(batch), eval_env, series_row0)
+        return Setup("ieee13", env, params, as_transition(batch), eval_env, series_row0)
 
     setup.data = data
     return setup, len(frame), engine

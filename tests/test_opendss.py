@@ -2,11 +2,16 @@
 
 import numpy as np
 import pytest
+from tolerances import (
+    GANGED_REGULATOR_PU,
+    OFFICIAL_SOLUTION_PU,
+    OPENDSS_POWER_BALANCE_RTOL,
+    OPENDSS_VS_OPENDSS_LOSS_RTOL,
+    OPENDSS_VS_OPENDSS_PU,
+)
 
 from jaxvvo.grid.cases import get_case
 from jaxvvo.grid.opendss import OpenDSSCase, Scenario, new_engine
-
-TOL_PU = 1e-9  # both sides solve to Tolerance=1e-10 (max |dV|/Vbase per iteration)
 
 
 def _random_scenario(engine, rng):
@@ -65,8 +70,8 @@ def _compare(engine, rng, n):
         ref, loss = _by_hand(engine, s)
         assert set(ref) == set(engine.nodes)
         dv = max(abs(ref[k] - v) for k, v in zip(engine.nodes, result.vpu))
-        assert dv <= TOL_PU
-        assert result.p_loss_kw == pytest.approx(loss, rel=1e-8)
+        assert dv <= OPENDSS_VS_OPENDSS_PU
+        assert result.p_loss_kw == pytest.approx(loss, rel=OPENDSS_VS_OPENDSS_LOSS_RTOL)
 
 
 def test_backend_equals_hand_typed_commands_builtin13():
@@ -89,7 +94,7 @@ def test_scenario_changes_move_the_solution():
         assert np.max(np.abs(r.vpu - r0.vpu)) > 1e-3
     assert r_pv.source_kw < r0.source_kw - 1400
     # Back to the base: no memory of the previous scenario beyond the 1e-10 tolerance.
-    np.testing.assert_allclose(engine.solve(base).vpu, r0.vpu, rtol=0, atol=TOL_PU)
+    np.testing.assert_allclose(engine.solve(base).vpu, r0.vpu, rtol=0, atol=OPENDSS_VS_OPENDSS_PU)
 
 
 def test_power_balance():
@@ -102,7 +107,9 @@ def test_power_balance():
     while i:
         load_kw += sum(dss.CktElement.Powers()[0::2])
         i = dss.Loads.Next()
-    assert r.source_kw + np.sum(s.pv_kw) == pytest.approx(load_kw + r.p_loss_kw, rel=1e-8)
+    assert r.source_kw + np.sum(s.pv_kw) == pytest.approx(
+        load_kw + r.p_loss_kw, rel=OPENDSS_POWER_BALANCE_RTOL
+    )
 
 
 def test_controller_reproduces_official_settled_taps(feeders):
@@ -131,7 +138,7 @@ def test_controller_reproduces_official_settled_taps(feeders):
             for k in engine.nodes
         ],
         rtol=0,
-        atol=2e-4,
+        atol=OFFICIAL_SOLUTION_PU,
     )  # official solved at the default 1e-4
 
 
@@ -144,8 +151,8 @@ def test_two_cases_in_one_process_stay_independent(feeders):
     e123.solve_controlled(e123.default_scenario())
     b13 = e13.solve(s13)
     fresh = OpenDSSCase("ieee13").solve(s13)
-    np.testing.assert_allclose(b13.vpu, a13.vpu, rtol=0, atol=TOL_PU)
-    np.testing.assert_allclose(fresh.vpu, a13.vpu, rtol=0, atol=TOL_PU)
+    np.testing.assert_allclose(b13.vpu, a13.vpu, rtol=0, atol=OPENDSS_VS_OPENDSS_PU)
+    np.testing.assert_allclose(fresh.vpu, a13.vpu, rtol=0, atol=OPENDSS_VS_OPENDSS_PU)
     assert len(a123.vpu) == 278 + 0 and e123.dss.Circuit.Name() == "ieee123"
 
 
@@ -184,8 +191,8 @@ def test_ganged_ieee13_regulator_equals_the_three_single_phase_units():
         a = ganged.solve(s)
         b = feeder.solve(s._replace(taps=np.array([tap, tap, tap])))
         assert a.converged and b.converged
-        np.testing.assert_allclose(a.vpu, b.vpu[order], rtol=0, atol=1e-8)
-        assert a.p_loss_kw == pytest.approx(b.p_loss_kw, rel=1e-8)
+        np.testing.assert_allclose(a.vpu, b.vpu[order], rtol=0, atol=GANGED_REGULATOR_PU)
+        assert a.p_loss_kw == pytest.approx(b.p_loss_kw, rel=OPENDSS_VS_OPENDSS_LOSS_RTOL)
     out = ganged.solve_controlled(ganged.default_scenario(), start="neutral")
     assert out.result.converged and out.transformer_taps.tolist() == out.taps.tolist()
 

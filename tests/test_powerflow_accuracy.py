@@ -40,8 +40,8 @@ def test_two_hundred_scenarios(feeders, spec, dtype):
 
 @pytest.mark.parametrize("spec", FLOAT32_ILL_CONDITIONED)
 def test_float32_on_floating_delta_secondaries(feeders, spec):
-    """The fast subset of the float32 runs on the ill-conditioned 4Bus cases (was 4e-2 pu with
-    the sweep's readout)."""
+    """The fast subset of the float32 runs on the ill-conditioned 4Bus cases (a zero sequence
+    held only by ppm_antifloat), which the dense kernel's float64-built matrices keep accurate."""
     s = crosscheck(str(feeders / spec), scenarios=30, seed=11, dtype="float32", progress=False)
     tol_v, tol_loss = TOLERANCES["float32"]
     assert s["converged_frac"] == 1.0

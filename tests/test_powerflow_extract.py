@@ -7,13 +7,12 @@ one sparse nodal matrix and the load models iterated with a sparse LU (no tree, 
 import numpy as np
 import pytest
 from pf_reference import arrays, reference_solve
+from tolerances import EXTRACT_RTOL, REFERENCE_LU_PU
 
 from jaxvvo.grid.crosscheck import random_scenarios
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_network
 from powerflow import UnsupportedElementError
-
-REF_TOL_PU = 5e-8  # the LU reference itself sits at ~1e-9 on the stiff 13-bus source
 
 
 @pytest.mark.parametrize(
@@ -26,7 +25,7 @@ def test_extracted_network_reproduces_opendss(feeders, spec):
     for s in random_scenarios(engine, 3, rng):
         ref = engine.solve(s)
         v = reference_solve(fa, s, engine.case.taps.ratio(np.asarray(s.taps)))
-        assert np.max(np.abs(v - ref.voltages) / (fa.node_kv * 1e3)) < REF_TOL_PU
+        assert np.max(np.abs(v - ref.voltages) / (fa.node_kv * 1e3)) < REFERENCE_LU_PU
 
 
 def test_regulator_admittance_is_rational_in_the_tap(feeders):
@@ -53,7 +52,7 @@ def test_regulator_admittance_is_rational_in_the_tap(feeders):
         # conductors: (bus1 phase, bus1 neutral=ground, bus2 phase, bus2 neutral=ground)
         idx = [k if nodes[0] == a else 3 + k, k if nodes[1] == a else 3 + k]
         direct[np.ix_(idx, idx)] += y[np.ix_([0, 2], [0, 2])]
-    assert np.max(np.abs(model - direct)) <= 1e-9 * np.max(np.abs(direct))
+    assert np.max(np.abs(model - direct)) <= EXTRACT_RTOL * np.max(np.abs(direct))
 
 
 def test_capacitor_unit_admittance_matches_its_rating(feeders):
@@ -63,7 +62,7 @@ def test_capacitor_unit_admittance_matches_its_rating(feeders):
     bus = list(fa.bus_names).index("675")
     b = np.diag(fa.cap_delta[unit, bus]).imag
     kv = 4.16 / np.sqrt(3.0)
-    np.testing.assert_allclose(b, 200.0 / (kv * kv) * 1e-3, rtol=1e-9)  # 600 kvar, 3 phases
+    np.testing.assert_allclose(b, 200.0 / (kv * kv) * 1e-3, rtol=EXTRACT_RTOL)  # 600 kvar, 3 phases
 
 
 def _tiny(tmp_path, body):

@@ -6,12 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tolerances import FD_ATOL, FD_RTOL
 
 import powerflow as pf
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
-
-RTOL = 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +66,7 @@ def test_gradient_matches_finite_differences(setup, which, h):
     else:
         g = np.asarray(jac[2])
     fd = _fd(f, inj, ctrl, 1.0, which, h)
-    np.testing.assert_allclose(g, fd, rtol=RTOL, atol=1e-9)
+    np.testing.assert_allclose(g, fd, rtol=FD_RTOL, atol=FD_ATOL)
     assert np.all(np.abs(g) > 0)
 
 
@@ -94,5 +93,5 @@ def test_gradient_under_vmap_matches_finite_differences(setup, method):
     h = 0.5
     for b, k in ((0, 0), (1, 4), (2, 7)):
         fd = (float(f(kw.at[b, k].add(h))) - float(f(kw.at[b, k].add(-h)))) / (2 * h)
-        np.testing.assert_allclose(g[b, k], fd, rtol=RTOL, atol=1e-9)
+        np.testing.assert_allclose(g[b, k], fd, rtol=FD_RTOL, atol=FD_ATOL)
         assert abs(g[b, k]) > 0

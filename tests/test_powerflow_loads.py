@@ -3,6 +3,7 @@ push every model through every regime."""
 
 import numpy as np
 import pytest
+from tolerances import KAPPA_CONTINUITY_RTOL, REGIME_LOSS_RTOL, REGIME_PU, REGIME_SOURCE_RTOL
 
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
@@ -19,7 +20,7 @@ def _k(vpu, model, vmin=VMIN):
 def test_regimes_are_continuous(model):
     for edge in (VLOW, VMIN, VMAX):
         below, above = _k(edge * (1 - 1e-12), model), _k(edge * (1 + 1e-12), model)
-        assert below == pytest.approx(above, rel=1e-9)
+        assert below == pytest.approx(above, rel=KAPPA_CONTINUITY_RTOL)
 
 
 def test_regimes_match_opendss_formulas():
@@ -95,6 +96,6 @@ def test_every_regime_matches_opendss(regimes, pu):
     r = solve(net.scale_source(pu), inj, ctrl)
     assert bool(r.converged)
     dv = np.max(np.abs(np.asarray(r.voltages) - ref.voltages) / np.asarray(net.out_base))
-    assert dv < 1e-8
-    assert float(r.p_loss_kw) == pytest.approx(ref.p_loss_kw, rel=1e-7)
-    assert float(r.source_kw) == pytest.approx(ref.source_kw, rel=1e-8)
+    assert dv < REGIME_PU
+    assert float(r.p_loss_kw) == pytest.approx(ref.p_loss_kw, rel=REGIME_LOSS_RTOL)
+    assert float(r.source_kw) == pytest.approx(ref.source_kw, rel=REGIME_SOURCE_RTOL)

@@ -7,15 +7,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from pf_reference import arrays, model_currents, nodal_matrix
+from tolerances import (
+    KCL_SCALED,
+    KERNELS_LOSS_RTOL,
+    KERNELS_PU,
+    SURROGATE_BALANCE_RTOL,
+    SURROGATE_F32_PU,
+    SURROGATE_LOSS_RTOL,
+    SURROGATE_PU,
+    SURROGATE_SOURCE_SCALED,
+    SURROGATE_VMAP_PU,
+)
 
 import powerflow as pf
 from jaxvvo.grid.crosscheck import random_scenarios
 from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
-TOL_PU = 1e-6  # max |dV| vs OpenDSS at Tolerance=1e-10
-TOL_LOSS = 1e-6  # relative loss error
-TOL_PU_F32 = 1e-5
 N = 20  # scenarios per feeder in CI; the slow tests run 200
 
 
@@ -80,14 +88,18 @@ def test_matches_opendss(request, name):
     assert all(r.converged for r in f.refs)
     assert np.all(np.asarray(f.result.converged))
     dv, loss = f.errors()
-    assert dv <= TOL_PU
-    assert loss <= TOL_LOSS
+    assert dv <= SURROGATE_PU
+    assert loss <= SURROGATE_LOSS_RTOL
     # absolute, on the scale of the load: source power can be near zero under reverse flow
     scale = max(abs(r.source_kw) + r.p_loss_kw for r in f.refs)
     src = np.array([r.source_kw for r in f.refs])
-    np.testing.assert_allclose(np.asarray(f.result.source_kw), src, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(
+        np.asarray(f.result.source_kw), src, rtol=0, atol=SURROGATE_SOURCE_SCALED * scale
+    )
     q = np.array([r.q_loss_kvar for r in f.refs])
-    np.testing.assert_allclose(np.asarray(f.result.q_loss_kvar), q, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(
+        np.asarray(f.result.q_loss_kvar), q, rtol=0, atol=SURROGATE_SOURCE_SCALED * scale
+    )
 
 
 @pytest.mark.parametrize("name", ["ieee13", "ieee123"])
@@ -111,7 +123,9 @@ def test_power_balance_and_kcl(request, name):
             yy = y + sum(t.y1 / ratio[t.group] + t.y2 / ratio[t.group] ** 2 for t in terms)
             vb = v[[3 * a, 3 * a + 1, 3 * a + 2, 3 * b, 3 * b + 1, 3 * b + 2]]
             branch_loss += np.real(vb @ np.conj(yy @ vb))
-        assert float(f.result.p_loss_kw[k]) == pytest.approx(branch_loss / 1e3, rel=TOL_LOSS)
+        assert float(f.result.p_loss_kw[k]) == pytest.approx(
+            branch_loss / 1e3, rel=SURROGATE_LOSS_RTOL
+        )
         # KCL: Y V + drawn currents = source Norton current at every node
         lt, gt = fa.loads, fa.gens
         pl = s.load_kw[lt.element] * 1e3 * lt.share
@@ -131,12 +145,14 @@ def test_power_balance_and_kcl(request, name):
         scale = np.max(np.abs(il)) + np.max(np.abs(ig), initial=0.0)
         # 1e-7 of the largest load current at worst: the floating delta-delta secondary of the
         # 123-bus (610, fixed only by ppm_antifloat) is the ill-conditioned node
-        assert np.max(np.abs(mismatch[real])) <= 1e-6 * scale
+        assert np.max(np.abs(mismatch[real])) <= KCL_SCALED * scale
         # power balance: source + generation = load + losses (+ shunt capacitors' reactive)
         p_load = np.real(np.sum((v[lt.node_a] - v[lt.node_b]) * np.conj(il)))
         p_gen = np.real(np.sum((v[gt.node_a] - v[gt.node_b]) * np.conj(ig)))
         lhs = float(f.result.source_kw[k]) + p_gen / 1e3
-        assert lhs == pytest.approx(p_load / 1e3 + float(f.result.p_loss_kw[k]), rel=1e-9)
+        assert lhs == pytest.approx(
+            p_load / 1e3 + float(f.result.p_loss_kw[k]), rel=SURROGATE_BALANCE_RTOL
+        )
         assert float(f.result.p_loss_kw[k]) > 0
 
 
@@ -177,8 +193,12 @@ def test_dense_and_sweep_kernels_agree(ieee13):
         lambda i, c: pf.solve_batch(ieee13.net, i, c, method=m, tol=1e-12)
     )(inj, ctrl)
     a, b = run("dense"), run("sweep")
-    np.testing.assert_allclose(np.asarray(a.voltages), np.asarray(b.voltages), rtol=0, atol=1e-6)
-    np.testing.assert_allclose(np.asarray(a.p_loss_kw), np.asarray(b.p_loss_kw), rtol=1e-10)
+    np.testing.assert_allclose(
+        np.asarray(a.voltages), np.asarray(b.voltages), rtol=0, atol=KERNELS_PU
+    )
+    np.testing.assert_allclose(
+        np.asarray(a.p_loss_kw), np.asarray(b.p_loss_kw), rtol=KERNELS_LOSS_RTOL
+    )
 
 
 def test_vmap_over_perturbed_feeders_and_solve_batch(ieee13):
@@ -189,12 +209,12 @@ def test_vmap_over_perturbed_feeders_and_solve_batch(ieee13):
     single = jax.jit(lambda a: pf.solve(ieee13.net.scale_source(a), inj, ctrl).vpu)
     batched = jax.jit(jax.vmap(single))(factors)
     one = np.stack([single(a) for a in factors])
-    np.testing.assert_allclose(np.asarray(batched), one, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(batched), one, rtol=0, atol=SURROGATE_VMAP_PU)
     i2, c2 = powerflow_inputs(stack([s, s]), ieee13.engine.case)
     rb = ieee13.solve(
         *(jax.tree_util.tree_map(lambda a: jnp.concatenate([a] * 10), x) for x in (i2, c2))
     )
-    np.testing.assert_allclose(np.asarray(rb.vpu[1]), one[1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(rb.vpu[1]), one[1], rtol=0, atol=SURROGATE_VMAP_PU)
 
 
 def test_float32(ieee13):
@@ -206,7 +226,7 @@ def test_float32(ieee13):
     base = np.asarray(net.out_base, dtype=float)
     v = np.asarray(r.voltages, dtype=complex)
     dv = max(np.max(np.abs(v[k] - ref.voltages) / base) for k, ref in enumerate(ieee13.refs))
-    assert dv <= TOL_PU_F32
+    assert dv <= SURROGATE_F32_PU
 
 
 @pytest.mark.parametrize("name", ["YD", "DY", "GrdYD", "YY"])
@@ -214,8 +234,8 @@ def test_four_bus_transformer_cases(feeders, name):
     f = Feeder(str(feeders / f"4Bus-{name}-Bal" / f"4Bus-{name}-Bal.DSS"), 4, seed=2)
     assert np.all(np.asarray(f.result.converged))
     dv, loss = f.errors()
-    assert dv <= TOL_PU
-    assert loss <= TOL_LOSS
+    assert dv <= SURROGATE_PU
+    assert loss <= SURROGATE_LOSS_RTOL
 
 
 def test_ieee8500_including_every_load_x14(feeders):
@@ -223,8 +243,8 @@ def test_ieee8500_including_every_load_x14(feeders):
     assert all(r.converged for r in f.refs)
     assert np.all(np.asarray(f.result.converged))
     dv, loss = f.errors()
-    assert dv <= TOL_PU
-    assert loss <= TOL_LOSS
+    assert dv <= SURROGATE_PU
+    assert loss <= SURROGATE_LOSS_RTOL
 
 
 def test_default_tolerance_is_the_networks_dtypes(ieee13):
@@ -259,7 +279,7 @@ def test_plain_sweeps_first_then_mixing(ieee13, plain_first):
     base = np.asarray(ieee13.net.out_base)
     v = np.asarray(r.voltages)
     for k, ref in enumerate(ieee13.refs):
-        assert np.max(np.abs(v[k] - ref.voltages) / base) <= TOL_PU
+        assert np.max(np.abs(v[k] - ref.voltages) / base) <= SURROGATE_PU
     it, it_plain = np.asarray(r.iterations), np.asarray(plain.iterations)
     kept = it_plain <= plain_first  # plain sweeps finished: their result is kept
     np.testing.assert_array_equal(it[kept], it_plain[kept])
@@ -269,4 +289,6 @@ def test_plain_sweeps_first_then_mixing(ieee13, plain_first):
     one = pf.solve(
         ieee13.net, *(jax.tree_util.tree_map(lambda a: a[0], x) for x in (inj, ctrl)), **kw
     )
-    np.testing.assert_allclose(np.asarray(one.vpu), np.asarray(r.vpu[0]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(one.vpu), np.asarray(r.vpu[0]), rtol=0, atol=SURROGATE_VMAP_PU
+    )

@@ -9,7 +9,7 @@ import types
 import pytest
 
 import jaxvvo.cli.train as tc
-from agents.run import _check_run
+from agents.run import check_run
 from jaxvvo.cli import build_parser
 
 
@@ -24,11 +24,11 @@ class _Stop(Exception):
 
 @pytest.fixture
 def stubbed(monkeypatch):
-    """train_run with fit() reduced to its run.json bookkeeping (agents.run._check_run)."""
+    """train_run with fit() reduced to its run.json bookkeeping (agents.run.check_run)."""
     calls = []
 
     def fit(trainer, keys, env_params, out, *, run_info=None, **kw):
-        _check_run(out, {**run_info, "n_seeds": len(keys)})
+        check_run(out, {**run_info, "n_seeds": len(keys)})
         return types.SimpleNamespace(finished=False, logs={})
 
     monkeypatch.setattr(tc, "fit", fit)  # the name train_run calls

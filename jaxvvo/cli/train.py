@@ -60,7 +60,7 @@ from jaxvvo.grid import powerflow_network
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.metrics import write_table
 
-__all__ = ["Setup", "build_setup", "evaluate_run", "register", "train_run"]
+__all__ = ["Setup", "as_transition", "build_setup", "evaluate_run", "register", "train_run"]
 
 
 class Setup(NamedTuple):
@@ -126,7 +126,7 @@ def build_setup(
         # jaxvvo.env.obs.build_series keeps the row before the split (its t - 1) as row 0
         return max(split_rows(data, split)[0] - 1, 0)
 
-    return Setup(engine.case.name, env, params, _as_transition(batch), eval_env, series_row0)
+    return Setup(engine.case.name, env, params, as_transition(batch), eval_env, series_row0)
 
 
 def _first_midnight(time, a: int, b: int) -> int:
@@ -138,7 +138,9 @@ def _first_midnight(time, a: int, b: int) -> int:
     return a + int(ok[0])
 
 
-def _as_transition(batch):
+def as_transition(batch):
+    """The historical dataset's :class:`~jaxvvo.env.history.HistoryBatch` as the agents'
+    :class:`~agents.Transition` (``None`` stays ``None``)."""
     if batch is None:
         return None
     return Transition(batch.obs, batch.action, batch.reward, batch.next_obs, batch.done)
