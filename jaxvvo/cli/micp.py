@@ -23,6 +23,7 @@ from jaxvvo.cli.plots import plot_micp
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.metrics import write_table
 from jaxvvo.micp.baseline import BaselineConfig, metrics_row, run_baseline
+from jaxvvo.micp.judge import BACKENDS
 from jaxvvo.micp.model import MICPConfig
 from jaxvvo.micp.series import half_hour_series
 from jaxvvo.micp.step import SolverOptions
@@ -192,7 +193,7 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--judge",
-        choices=("opendss", "surrogate"),
+        choices=tuple(BACKENDS),
         default="opendss",
         help="exact power flow for the verdict",
     )
