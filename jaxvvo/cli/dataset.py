@@ -1,4 +1,6 @@
-"""``jaxvvo dataset CASE``: the historical dataset (:mod:`jaxvvo.env.history`) as parquet."""
+"""``jaxvvo dataset CASE``: the historical dataset (:mod:`jaxvvo.env.history`) as parquet, on
+SimBench's profiles or the user's (``--profiles``, ``--pv-profiles``, ``--time-column``:
+:mod:`jaxvvo.cli.data_options`)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import time
 from pathlib import Path
 
 from jaxvvo.cli import add_command
+from jaxvvo.cli.data_options import add_data_arguments, data_options, read_data
 from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
 from jaxvvo.env import split_rows
 from jaxvvo.env.history import (
@@ -22,8 +25,9 @@ __all__ = ["register"]
 
 def _run(args) -> int:
     engine = OpenDSSCase(args.case)
+    profiles = read_data(data_options(args))
     data = build_case_series(
-        engine, load_normalization=args.load_normalization, progress=not args.quiet
+        engine, profiles, load_normalization=args.load_normalization, progress=not args.quiet
     )
     rows = split_rows(data, args.split)
     out = Path(args.out or f"{engine.case.name}-history.parquet")
@@ -65,5 +69,6 @@ def register(sub) -> None:
         default="mean",
         help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
     )
+    add_data_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

@@ -8,7 +8,10 @@ split), and trains ``N`` seeds vmapped, with Table II's hyperparameters for the 
 and per-step logs in ``DIR`` (see :mod:`agents.run`). Run again on the same ``DIR`` it resumes.
 ``--load-normalization peak`` builds the loads with the snapshot as their peak instead of their
 mean (:func:`jaxvvo.data.build_case_series`); it is stored in ``DIR/run.json``, so that
-``evaluate`` rebuilds the same data.
+``evaluate`` rebuilds the same data. ``--profiles FILE`` (and ``--pv-profiles FILE``,
+``--time-column NAME``) build the case series from the user's load (and PV) series instead of
+SimBench's (:func:`jaxvvo.data.user_profiles`); the options, paths made absolute, are stored in
+``run.json`` under ``data`` and read back by ``evaluate`` unless it is given ``--profiles``.
 It ends with ``DIR/training.png``: reward and maximum voltage deviation per step (Fig. 9).
 
 ``jaxvvo evaluate DIR`` rebuilds the run's environment on the test split with forecasts in the
@@ -50,9 +53,10 @@ from agents import (
 )
 from agents.checkpoint import load_json
 from jaxvvo.cli import add_command
+from jaxvvo.cli.data_options import add_data_arguments, data_options, read_data
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
-from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.data import LOAD_NORMALIZATIONS, Profiles, build_case_series
 from jaxvvo.env import make_costs, make_env, make_params, split_rows
 from jaxvvo.env.core import observation, reset_state
 from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
@@ -72,7 +76,8 @@ class Setup(NamedTuple):
     midnight (``params.series.starts[0]``), forecasts observed, the environment made with
     ``info_voltages=True`` (the metrics are computed from every step's node voltages). A setup
     function is called as ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
-    ``load_normalization=...`` when that is not ``"mean"``. ``series_row0(split)``, where
+    ``load_normalization=...`` when that is not ``"mean"`` and ``profiles=...`` (a
+    :class:`~jaxvvo.data.Profiles`) for user data. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
     """
@@ -92,12 +97,15 @@ def build_setup(
     history_path=None,
     progress: bool = True,
     load_normalization: str = "mean",
+    profiles: Profiles | None = None,
 ) -> Setup:
-    """The default setup: the case's profiles (:mod:`jaxvvo.data`, loads normalised by
-    ``load_normalization``), the JAX power flow, the historical controllers' transitions; costs
-    with Table II's reward scale."""
+    """The default setup: the case's profiles (:mod:`jaxvvo.data`: ``profiles``, default
+    SimBench's; loads normalised by ``load_normalization``), the JAX power flow, the historical
+    controllers' transitions; costs with Table II's reward scale."""
     engine = OpenDSSCase(case)
-    data = build_case_series(engine, load_normalization=load_normalization, progress=progress)
+    data = build_case_series(
+        engine, profiles, load_normalization=load_normalization, progress=progress
+    )
     net = powerflow_network(engine)  # one network for the training and the test splits
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
@@ -156,14 +164,17 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
-def _setup_kwargs(load_normalization: str) -> dict:
+def _setup_kwargs(load_normalization: str, data: dict | None = None) -> dict:
     if load_normalization not in LOAD_NORMALIZATIONS:
         raise ValueError(
             f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, "
             f"got {load_normalization!r}"
         )
-    # the default is not passed, so setup functions without the option keep working
-    return {} if load_normalization == "mean" else {"load_normalization": load_normalization}
+    # defaults are not passed, so setup functions without the options keep working
+    out = {} if load_normalization == "mean" else {"load_normalization": load_normalization}
+    if data is not None:
+        out["profiles"] = read_data(data)
+    return out
 
 
 def _keys(seed: int, n: int):
@@ -185,11 +196,16 @@ def train_run(
     setup_fn: Callable[..., Setup] = build_setup,
     max_chunks: int | None = None,
     load_normalization: str = "mean",
+    data: dict | None = None,
 ) -> dict:
-    """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict."""
+    """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict.
+
+    ``data``: user-data options (:func:`jaxvvo.cli.data_options.data_options`), stored in
+    ``run.json``; ``None`` for SimBench's profiles.
+    """
     if seeds < 1 or steps < 1:
         raise ValueError(f"--seeds and --steps must be >= 1, got {seeds} and {steps}")
-    extra = _setup_kwargs(load_normalization)
+    extra = _setup_kwargs(load_normalization, data)
     setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
     trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
     history_batch = setup.history if pretrain else None
@@ -204,6 +220,8 @@ def train_run(
         "obs_dim": setup.env.obs_dim,
         "load_normalization": load_normalization,
     }
+    if data is not None:
+        run_info["data"] = data
     old = Path(out) / "run.json"
     if load_normalization == "mean" and old.exists() and "load_normalization" not in load_json(old):
         del run_info["load_normalization"]  # a run from before the option resumes as it was
@@ -229,9 +247,12 @@ def train_run(
 
 def evaluate_run(
     out, *, split: str = "test", steps: int | None = None, progress: bool = True,
-    setup_fn: Callable[..., Setup] = build_setup,
+    setup_fn: Callable[..., Setup] = build_setup, data: dict | None = None,
 ) -> dict:  # fmt: skip
     """Sweep ``split`` with every seed's deterministic policy; write the record and the metrics.
+
+    The case series is built from the run's data options (``run.json``'s ``data``; SimBench's
+    profiles where it has none), or from ``data`` where given.
 
     Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info``, ``row`` (the case-series
     row, where the setup knows it) and, on feeders of at most 1000 nodes, node voltages),
@@ -243,7 +264,7 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = _setup_kwargs(run.get("load_normalization", "mean"))
+    extra = _setup_kwargs(run.get("load_normalization", "mean"), data or run.get("data"))
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )
@@ -323,13 +344,20 @@ def _run_train(args: argparse.Namespace) -> int:
         pretrain=not args.no_pretrain,
         progress=not args.quiet,
         load_normalization=args.load_normalization,
+        data=data_options(args),
     )
     print(json.dumps(summary))
     return 0
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
-    summary = evaluate_run(args.dir, split=args.split, steps=args.steps, progress=not args.quiet)
+    summary = evaluate_run(
+        args.dir,
+        split=args.split,
+        steps=args.steps,
+        progress=not args.quiet,
+        data=data_options(args),
+    )
     print(json.dumps(summary))
     return 0
 
@@ -354,6 +382,7 @@ def register(sub) -> None:
         help="load series normalised to mean 1 (default; snapshot = average load, scaled by "
         "the case's load scale) or peak 1 (snapshot = peak load, OpenDSS's LoadShape convention)",
     )
+    add_data_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
@@ -361,5 +390,6 @@ def register(sub) -> None:
     e.add_argument("dir", help="a folder written by `jaxvvo train`")
     e.add_argument("--split", default="test", help="split to sweep (default test)")
     e.add_argument("--steps", type=int, help="steps to run (default: the whole split)")
+    add_data_arguments(e, default="the run's (run.json), else SimBench's")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_run_evaluate)

@@ -1,5 +1,6 @@
 """Load and PV profiles, their EnbPI forecasts and intervals, and the case series built from
-them (:class:`CaseSeries`, :func:`build_case_series`; :func:`synthetic_series` for tests)."""
+them (:class:`CaseSeries`, :func:`build_case_series`; :func:`user_profiles` for the user's
+own files; :func:`synthetic_series` for tests)."""
 
 from jaxvvo.data.build import (
     DEFAULT_LOAD_SCALE,
@@ -19,6 +20,7 @@ from jaxvvo.data.profiles import DataError, Profiles, resample_mean
 from jaxvvo.data.readers import is_lcl, read_csv, read_lcl, read_table
 from jaxvvo.data.simbench import DEFAULT_GRID, profile_kind, read_simbench, simbench_grids
 from jaxvvo.data.synthetic import synthetic_series
+from jaxvvo.data.user import to_half_hours, user_profiles
 
 __all__ = [
     "DEFAULT_GRID",
@@ -45,5 +47,7 @@ __all__ = [
     "series_intervals",
     "simbench_grids",
     "synthetic_series",
+    "to_half_hours",
     "total_load_intervals",
+    "user_profiles",
 ]

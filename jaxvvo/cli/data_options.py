@@ -1,0 +1,68 @@
+"""The user-data flags of ``train``, ``evaluate`` and ``dataset``: ``--profiles FILE`` (load
+series: a plain CSV or a London smart-meter file), ``--pv-profiles FILE`` (PV series; default
+SimBench's) and ``--time-column NAME`` (:func:`jaxvvo.data.user_profiles`).
+
+The options travel as a JSON-able dict ``{"profiles", "pv_profiles", "time_column"}`` with
+absolute paths (what ``train`` stores in ``run.json`` under ``data``), or ``None`` for the
+default SimBench profiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from jaxvvo.data import Profiles, user_profiles
+
+__all__ = ["add_data_arguments", "data_options", "read_data"]
+
+
+def add_data_arguments(p: argparse.ArgumentParser, *, default: str = "SimBench's") -> None:
+    """Add ``--profiles``, ``--pv-profiles`` and ``--time-column`` to a parser."""
+    p.add_argument(
+        "--profiles",
+        metavar="FILE",
+        help="load series: a CSV with a timestamp column and one column per load/customer "
+        "series (any regular step, brought to 30 min), or a London smart-meter (LCL) file; "
+        f"default {default}",
+    )
+    p.add_argument(
+        "--pv-profiles",
+        metavar="FILE",
+        help="PV series: a CSV with a timestamp column and one column per PV series (per unit "
+        "of its maximum); default SimBench's PV by time of year (needs --profiles)",
+    )
+    p.add_argument(
+        "--time-column",
+        metavar="NAME",
+        help="timestamp column of the CSV files (default: time/timestamp/datetime/date, else "
+        "the first column)",
+    )
+
+
+def data_options(args: argparse.Namespace) -> dict | None:
+    """The parsed flags as the options dict (paths made absolute), or ``None`` when none is
+    given.
+
+    Raises:
+      ValueError: ``--pv-profiles`` or ``--time-column`` without ``--profiles``.
+    """
+    if args.profiles is None:
+        if args.pv_profiles is not None or args.time_column is not None:
+            raise ValueError("--pv-profiles and --time-column need --profiles")
+        return None
+    return {
+        "profiles": str(Path(args.profiles).absolute()),
+        "pv_profiles": None if args.pv_profiles is None else str(Path(args.pv_profiles).absolute()),
+        "time_column": args.time_column,
+    }
+
+
+def read_data(options: dict | None) -> Profiles | None:
+    """The profiles the options name (:func:`jaxvvo.data.user_profiles`); ``None`` for
+    ``None``."""
+    if options is None:
+        return None
+    return user_profiles(
+        options["profiles"], options.get("pv_profiles"), time_column=options.get("time_column")
+    )
