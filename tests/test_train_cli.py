@@ -2,46 +2,19 @@
 ``run.json`` and given back to the setup on evaluation (training itself is stubbed here; the
 real training and evaluation path is tested in test_agents_vvo.py)."""
 
-import dataclasses
 import json
-import types
 
 import pytest
+from train_stub import Stop, stub_training
 
 import jaxvvo.cli.train as tc
-from agents.run import check_run
 from jaxvvo.cli import build_parser
-
-
-@dataclasses.dataclass(frozen=True)
-class _Cfg:
-    lr: float = 1e-3
-
-
-class _Stop(Exception):
-    pass
 
 
 @pytest.fixture
 def stubbed(monkeypatch):
-    """train_run with fit() reduced to its run.json bookkeeping (agents.run.check_run)."""
-    calls = []
-
-    def fit(trainer, keys, env_params, out, *, run_info=None, **kw):
-        check_run(out, {**run_info, "n_seeds": len(keys)})
-        return types.SimpleNamespace(finished=False, logs={})
-
-    monkeypatch.setattr(tc, "fit", fit)  # the name train_run calls
-    monkeypatch.setattr(tc, "_trainer", lambda *a, **k: (None, None, _Cfg()))
-
-    def setup(case, *, algo, history_path=None, progress=True, **kw):
-        stop = kw.pop("stop", True)
-        calls.append(kw)
-        if len(calls) > 1 and stop:
-            raise _Stop
-        return tc.Setup("ieee13", types.SimpleNamespace(obs_dim=3), None, None, None)
-
-    return setup, calls
+    """train_run with fit() reduced to its run.json bookkeeping (tests/train_stub.py)."""
+    return stub_training(monkeypatch)
 
 
 def _train(tmp_path, setup, **kw):
@@ -54,7 +27,7 @@ def test_peak_normalization_round_trips_through_run_json(stubbed, tmp_path):
     _train(tmp_path, setup, load_normalization="peak")
     assert calls == [{"load_normalization": "peak"}]
     assert json.loads((tmp_path / "run.json").read_text())["load_normalization"] == "peak"
-    with pytest.raises(_Stop):
+    with pytest.raises(Stop):
         tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
     assert calls[1] == {"load_normalization": "peak"}
     # resuming with the other normalisation is refused, naming the field
@@ -72,7 +45,7 @@ def test_default_normalization_and_runs_from_before_the_option(stubbed, tmp_path
     del run["load_normalization"]
     (tmp_path / "run.json").write_text(json.dumps(run))
     _train(tmp_path, lambda *a, **k: setup(*a, **k, stop=False))
-    with pytest.raises(_Stop):
+    with pytest.raises(Stop):
         tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
     assert calls[-1] == {}
     with pytest.raises(ValueError, match=r"must be one of \['mean', 'peak'\], got 'max'"):

@@ -1,18 +1,15 @@
 """The user's own load and PV files: :func:`jaxvvo.data.user_profiles`, the case series built
 from them, and the ``--profiles`` / ``--pv-profiles`` flags of ``train`` / ``evaluate`` (training
-stubbed as in test_train_cli.py)."""
+stubbed: tests/train_stub.py)."""
 
-import dataclasses
 import json
-import types
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from train_stub import Stop, stub_training
 
 import jaxvvo.cli.train as tc
-from agents.run import check_run
 from jaxvvo.cli import main
 from jaxvvo.data import DataError, Profiles, build_case_series, to_half_hours, user_profiles
 
@@ -93,33 +90,11 @@ def test_case_series_from_user_files(files, tmp_path):
     np.testing.assert_allclose(s.pv, np.asarray(s.pv).clip(0, 1))
 
 
-@dataclasses.dataclass(frozen=True)
-class _Cfg:
-    lr: float = 1e-3
-
-
-class _Stop(Exception):
-    pass
-
-
 @pytest.fixture
 def stubbed(monkeypatch):
-    """The CLI's train_run / evaluate_run with fit() reduced to its run.json bookkeeping and a
-    setup that records what it is given."""
-    calls = []
-
-    def fit(trainer, keys, env_params, out, *, run_info=None, **kw):
-        check_run(Path(out), {**run_info, "n_seeds": len(keys)})
-        return types.SimpleNamespace(finished=False, logs={})
-
-    def setup(case, *, algo, history_path=None, progress=True, **kw):
-        calls.append(kw)
-        if len(calls) > 1:
-            raise _Stop
-        return tc.Setup("ieee13", types.SimpleNamespace(obs_dim=3), None, None, None)
-
-    monkeypatch.setattr(tc, "fit", fit)
-    monkeypatch.setattr(tc, "_trainer", lambda *a, **k: (None, None, _Cfg()))
+    """The CLI's train_run / evaluate_run with training stubbed (tests/train_stub.py), its setup
+    the default of both; returns what the setup was given."""
+    setup, calls = stub_training(monkeypatch)
     monkeypatch.setitem(tc.train_run.__kwdefaults__, "setup_fn", setup)
     monkeypatch.setitem(tc.evaluate_run.__kwdefaults__, "setup_fn", setup)
     return calls
@@ -146,12 +121,12 @@ def test_train_stores_the_data_options_and_evaluate_reads_them(files, stubbed, t
         "pv_a",
         "pv_b",
     )
-    with pytest.raises(_Stop):
+    with pytest.raises(Stop):
         main(["evaluate", str(out), "--quiet"])
     np.testing.assert_array_equal(stubbed[1]["profiles"].values, given.values)
     # evaluate --profiles overrides the run's options (here: SimBench's PV)
     stubbed.pop()
-    with pytest.raises(_Stop):
+    with pytest.raises(Stop):
         main(["evaluate", str(out), "--profiles", "loads.csv", "--quiet"])
     assert stubbed[1]["profiles"].names[3:] == tuple(f"PV{k}" for k in range(1, 9))
 
@@ -161,7 +136,7 @@ def test_runs_without_data_options_keep_simbench(stubbed, tmp_path):
     assert main(["train", "ieee13", "--steps", "5", "--seeds", "1", "--out", str(out)]) == 0
     assert "data" not in json.loads((out / "run.json").read_text())
     assert stubbed == [{}]
-    with pytest.raises(_Stop):
+    with pytest.raises(Stop):
         main(["evaluate", str(out), "--quiet"])
     assert stubbed[1] == {}
 
