@@ -8,7 +8,7 @@ the historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.env.hist
 utility's own. The grid grows as 33^R 4^C: meant for the 13-bus case (1188 actions per step).
 
     JAXVVO_FEEDERS=... python benchmarks/vvr_floor.py ieee13 [--split test] [--json]
-        [--load-normalization {mean,peak}]
+        [--loads NAME]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 # the checkout under test, ahead of benchmarks/ (whose conformal.py would shadow the package)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.data import DEFAULT_LOADS, LOAD_PRESETS, build_case_series
 from jaxvvo.env import split_rows, surrogate_physics
 from jaxvvo.env.history import baseline_metrics, historical_dataset
 from jaxvvo.env.spaces import inverter_kvar
@@ -35,37 +35,30 @@ from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 from jaxvvo.metrics import violation_counts, vvr_from_counts
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("case", nargs="?", default="ieee13")
-    p.add_argument("--split", default="test")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--load-normalization", choices=LOAD_NORMALIZATIONS, default="mean")
-    args = p.parse_args(argv)
+def action_grid(case) -> jnp.ndarray:
+    """[A, R + C + G] every tap and capacitor setting with inverter Q in {-1, 0, 1} (the
+    first inverter on its own, the others together)."""
+    R, C, G = len(case.regulators), len(case.capacitors), len(case.pvs)
+    levels = (-1.0, 0.0, 1.0)
+    qs = [(q0, *([q1] * (G - 1))) for q0 in levels for q1 in (levels if G > 1 else (0.0,))]
+    grid = [
+        (*taps, *caps, *(q if G else ()))
+        for taps in itertools.product(range(case.taps.positions), repeat=R)
+        for caps in itertools.product((0, 1), repeat=C)
+        for q in (qs if G else qs[:1])
+    ]
+    return jnp.asarray(grid, jnp.float32)
 
-    engine = OpenDSSCase(args.case)
+
+def floor_counts(engine, data, rows, grid) -> np.ndarray:
+    """[len(rows)] the fewest violated monitored phases over ``grid`` at each row (float32)."""
     case = engine.case
-    data = build_case_series(engine, load_normalization=args.load_normalization)
-    a, b = split_rows(data, args.split)
     mon = np.asarray(engine.monitored, bool)
-    t0 = time.perf_counter()
-    hist = baseline_metrics(historical_dataset(engine, data, rows=(a, b), progress=False))
-    t_hist = time.perf_counter() - t0
-
     f32 = jnp.float32
     load_kw, load_kvar = jnp.asarray(data.load_kw, f32), jnp.asarray(data.load_kvar, f32)
     pv_kw = jnp.asarray(data.pv_kw, f32)
     kva = jnp.asarray([pv.kva_rated for pv in case.pvs], f32)
-    R, C, G = len(case.regulators), len(case.capacitors), len(case.pvs)
-    levels = (-1.0, 0.0, 1.0)
-    grid = [
-        (*taps, *caps, q0, *([q1] * (G - 1)))
-        for taps in itertools.product(range(case.taps.positions), repeat=R)
-        for caps in itertools.product((0, 1), repeat=C)
-        for q0 in levels
-        for q1 in (levels if G > 1 else (0.0,))
-    ]
-    grid = jnp.asarray(grid, f32)
+    R, C = len(case.regulators), len(case.capacitors)
     physics, net = surrogate_physics(engine)
 
     def violations(row, g):
@@ -79,13 +72,35 @@ def main(argv=None) -> int:
         return jnp.where(r.converged, n, mon.sum())
 
     best_of = jax.jit(lambda row: jax.vmap(violations, in_axes=(None, 0))(row, grid).min())
+    return np.array([int(best_of(r)) for r in rows])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("case", nargs="?", default="ieee13")
+    p.add_argument("--split", default="test")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--loads", choices=list(LOAD_PRESETS), help="load construction (default "
+                   "the data's default)")  # fmt: skip
+    args = p.parse_args(argv)
+
+    engine = OpenDSSCase(args.case)
+    case = engine.case
+    data = build_case_series(engine, loads=args.loads)
+    a, b = split_rows(data, args.split)
+    mon = np.asarray(engine.monitored, bool)
     t0 = time.perf_counter()
-    best = np.array([int(best_of(r)) for r in range(a, b)])
+    hist = baseline_metrics(historical_dataset(engine, data, rows=(a, b), progress=False))
+    t_hist = time.perf_counter() - t0
+
+    grid = action_grid(case)
+    t0 = time.perf_counter()
+    best = floor_counts(engine, data, range(a, b), grid)
     t_grid = time.perf_counter() - t0
     out = {
         "case": case.name,
         "split": args.split,
-        "load_normalization": args.load_normalization,
+        "loads": args.loads or DEFAULT_LOADS,
         "half_hours": int(b - a),
         "grid_actions": int(grid.shape[0]),
         "floor_vvr_pct": vvr_from_counts(best, int(mon.sum())),

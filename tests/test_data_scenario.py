@@ -11,7 +11,7 @@ import pytest
 from tolerances import FLOAT64_EXACT, KW_ROUNDING, SERIES_PEAK_RTOL
 
 from conformal import EnbPIConfig, FeatureSpec, SeriesModel, coverage, mean_width
-from jaxvvo.data import Profiles, assign_profiles, build_series
+from jaxvvo.data import DEFAULT_LOADS, Profiles, assign_profiles, build_series, load_construction
 
 SPD = 48
 
@@ -55,6 +55,7 @@ def _build(prof, kw0, kvar0, cache):
         load_kvar0=kvar0,
         pv_kw_rated=[500.0, 250.0, 100.0],
         seed=3,
+        loads="single-mean",
         load_scale=0.5,
         history_hours=100,
         train_frac=0.7,
@@ -229,7 +230,7 @@ def test_peak_normalization_makes_the_snapshot_the_peak(built, tmp_path):
         "pv_model": _small((0.0, 1.0)),
         "cache_dir": cache,
     }
-    cs = build_series(prof, load_scale=0.8, load_normalization="peak", **kw)
+    cs = build_series(prof, loads="single-peak", load_scale=0.8, load_normalization="peak", **kw)
     assert cs.load_profile.tolist() == mean_cs.load_profile.tolist()
     for n in cs.profile_names:
         assert int(np.argmax(prof.column(n))) >= 4  # the peak is on the case series' time axis
@@ -238,24 +239,27 @@ def test_peak_normalization_makes_the_snapshot_the_peak(built, tmp_path):
     # the same series as under "mean", rescaled: the mean-1 series times mean / max
     ratio = np.array([prof.column(n).mean() / prof.column(n).max() for n in cs.profile_names])
     np.testing.assert_allclose(cs.profile, mean_cs.profile * ratio, rtol=FLOAT64_EXACT)
-    with pytest.raises(ValueError, match=r"load_normalization must be one of \['mean', 'peak'\]"):
+    with pytest.raises(ValueError, match=r"normalization must be one of \['mean', 'peak', 'co"):
         build_series(prof, load_normalization="max", **kw)
 
 
 @pytest.mark.skipif(importlib.util.find_spec("opendssdirect") is None, reason="no OpenDSS")
-def test_case_series_load_scale_defaults_follow_the_normalization(monkeypatch):
-    """``build_case_series``: 0.5 on ieee13 under "mean", 1 under "peak"; a bad value is a
-    clear error before any data is read."""
+def test_case_series_load_scale_defaults_follow_the_construction(monkeypatch):
+    """``build_case_series``: ``single-mean`` takes the case's scale (0.5 on ieee13), every
+    other construction 1, a given scale wins; a bad name is a clear error before any data is
+    read."""
     import jaxvvo.data.build as sc
 
     seen = {}
     monkeypatch.setattr(sc, "build_series", lambda profiles, **kw: seen.update(kw) or kw)
     prof = _profiles(days=2)
+    sc.build_case_series("builtin:ieee13", prof, loads="single-mean")
+    assert seen["loads"].scale == 0.5 and seen["loads"].normalization == "mean"
+    sc.build_case_series("builtin:ieee13", prof, loads="single-peak")
+    assert seen["loads"].scale == 1.0 and seen["loads"].normalization == "peak"
     sc.build_case_series("builtin:ieee13", prof)
-    assert seen["load_scale"] == 0.5 and seen["load_normalization"] == "mean"
-    sc.build_case_series("builtin:ieee13", prof, load_normalization="peak")
-    assert seen["load_scale"] == 1.0 and seen["load_normalization"] == "peak"
-    sc.build_case_series("builtin:ieee13", prof, load_normalization="peak", load_scale=0.7)
-    assert seen["load_scale"] == 0.7
-    with pytest.raises(ValueError, match="load_normalization must be one of"):
-        sc.build_case_series("builtin:ieee13", prof, load_normalization="Peak")
+    assert seen["loads"] == load_construction(DEFAULT_LOADS, scale=1.0)
+    sc.build_case_series("builtin:ieee13", prof, loads="single-peak", load_scale=0.7)
+    assert seen["loads"].scale == 0.7
+    with pytest.raises(ValueError, match="unknown load construction 'Peak'"):
+        sc.build_case_series("builtin:ieee13", prof, loads="Peak")

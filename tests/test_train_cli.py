@@ -1,4 +1,4 @@
-"""``jaxvvo train`` / ``evaluate`` run metadata: the load normalisation is stored in
+"""``jaxvvo train`` / ``evaluate`` run metadata: the load construction is stored in
 ``run.json`` and given back to the setup on evaluation (training itself is stubbed here; the
 real training and evaluation path is tested in test_agents_vvo.py)."""
 
@@ -9,6 +9,8 @@ from train_stub import Stop, stub_training
 
 import jaxvvo.cli.train as tc
 from jaxvvo.cli import build_parser
+from jaxvvo.cli.data_options import load_options
+from jaxvvo.data import DEFAULT_LOADS, load_construction
 
 
 @pytest.fixture
@@ -22,41 +24,46 @@ def _train(tmp_path, setup, **kw):
     return tc.train_run("ieee13", setup_fn=setup, **kw)
 
 
-def test_peak_normalization_round_trips_through_run_json(stubbed, tmp_path):
+def test_load_construction_round_trips_through_run_json(stubbed, tmp_path):
     setup, calls = stubbed
-    _train(tmp_path, setup, load_normalization="peak")
-    assert calls == [{"load_normalization": "peak"}]
-    assert json.loads((tmp_path / "run.json").read_text())["load_normalization"] == "peak"
+    _train(tmp_path, setup, loads="single-peak")
+    peak = load_construction("single-peak")
+    assert calls == [{"loads": peak}]
+    assert json.loads((tmp_path / "run.json").read_text())["loads"] == peak.as_dict()
     with pytest.raises(Stop):
         tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
-    assert calls[1] == {"load_normalization": "peak"}
-    # resuming with the other normalisation is refused, naming the field
-    with pytest.raises(ValueError, match="load_normalization"):
+    assert calls[1] == {"loads": peak}
+    # resuming with another construction is refused, naming the field
+    with pytest.raises(ValueError, match="loads"):
         _train(tmp_path, lambda *a, **k: setup(*a, **k, stop=False))
 
 
-def test_default_normalization_and_runs_from_before_the_option(stubbed, tmp_path):
+def test_default_construction_and_runs_from_before_the_constructions(stubbed, tmp_path):
     setup, calls = stubbed
     _train(tmp_path, setup)
     assert calls == [{}]  # setup functions without the option keep working
     run = json.loads((tmp_path / "run.json").read_text())
-    assert run["load_normalization"] == "mean"
-    # a run.json written before the option resumes (as "mean") and evaluates as "mean"
-    del run["load_normalization"]
-    (tmp_path / "run.json").write_text(json.dumps(run))
-    _train(tmp_path, lambda *a, **k: setup(*a, **k, stop=False))
-    with pytest.raises(Stop):
-        tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
-    assert calls[-1] == {}
-    with pytest.raises(ValueError, match=r"must be one of \['mean', 'peak'\], got 'max'"):
-        _train(tmp_path, setup, load_normalization="max")
+    assert run["loads"] == load_construction(DEFAULT_LOADS).as_dict()
+    # a run.json that names only the normalisation resumes and evaluates as single-mean/peak
+    for legacy, name in (({}, "single-mean"), ({"load_normalization": "peak"}, "single-peak")):
+        old = {k: v for k, v in run.items() if k != "loads"} | legacy
+        (tmp_path / "run.json").write_text(json.dumps(old))
+        _train(tmp_path, lambda *a, **k: setup(*a, **k, stop=False), loads=name)
+        assert json.loads((tmp_path / "run.json").read_text()) == old
+        with pytest.raises(Stop):
+            tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
+        assert calls[-1] == {"loads": load_construction(name)}
+    with pytest.raises(ValueError, match="unknown load construction 'max'"):
+        _train(tmp_path, setup, loads="max")
 
 
-def test_cli_flag():
+def test_cli_flags():
     parser = build_parser()
-    args = parser.parse_args(["train", "ieee13", "--out", "x", "--load-normalization", "peak"])
-    assert args.load_normalization == "peak"
-    assert parser.parse_args(["train", "ieee13", "--out", "x"]).load_normalization == "mean"
-    assert parser.parse_args(["dataset", "ieee13"]).load_normalization == "mean"
+    args = parser.parse_args(
+        ["train", "ieee13", "--out", "x", "--loads", "single-peak", "--kw-per-customer", "3"]
+    )
+    assert load_options(args) == load_construction("single-peak", kw_per_customer=3.0)
+    assert parser.parse_args(["train", "ieee13", "--out", "x"]).loads == DEFAULT_LOADS
+    assert parser.parse_args(["dataset", "ieee13"]).loads == DEFAULT_LOADS
     with pytest.raises(SystemExit):
-        parser.parse_args(["train", "ieee13", "--out", "x", "--load-normalization", "max"])
+        parser.parse_args(["train", "ieee13", "--out", "x", "--loads", "max"])

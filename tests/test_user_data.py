@@ -70,12 +70,12 @@ def test_to_half_hours_averages_finer_steps():
 def test_case_series_from_user_files(files, tmp_path):
     folder, loads, _ = files
     p = user_profiles(folder / "loads.csv", folder / "pv.csv")
-    s = build_case_series("ieee13", p, cache_dir=tmp_path)
+    s = build_case_series("ieee13", p, loads="single-mean", cache_dir=tmp_path)
     start = DAYS * 48 - s.profile.shape[0]
     assert s.profile_names == ("cust0", "cust1", "cust2")  # 15 loads cycle over 3 columns
     assert sorted(np.bincount(s.load_profile)) == [5, 5, 5]
     assert s.pv_profile_names and set(s.pv_profile_names) <= {"pv_a", "pv_b"}
-    # "mean" normalisation: over the whole data each load averages its snapshot kW times the
+    # single-mean: over the whole data each load averages its snapshot kW times the
     # case's load scale (0.5 on ieee13)
     kw = np.asarray(s.load_kw)
     for j, name in enumerate(s.profile_names):

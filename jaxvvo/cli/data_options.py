@@ -1,6 +1,8 @@
-"""The user-data flags of ``train``, ``evaluate`` and ``dataset``: ``--profiles FILE`` (load
+"""The data flags of ``train``, ``evaluate`` and ``dataset``: ``--profiles FILE`` (load
 series: a plain CSV or a London smart-meter file), ``--pv-profiles FILE`` (PV series; default
-SimBench's) and ``--time-column NAME`` (:func:`jaxvvo.data.user_profiles`).
+SimBench's) and ``--time-column NAME`` (:func:`jaxvvo.data.user_profiles`); and the load
+construction of ``train`` and ``dataset``, ``--loads NAME`` and ``--kw-per-customer KW``
+(:mod:`jaxvvo.data.construction`).
 
 The options travel as a JSON-able dict ``{"profiles", "pv_profiles", "time_column"}`` with
 absolute paths (what ``train`` stores in ``run.json`` under ``data``), or ``None`` for the
@@ -12,9 +14,26 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from jaxvvo.data import Profiles, user_profiles
+from jaxvvo.data import (
+    DEFAULT_LOADS,
+    LOAD_PRESETS,
+    LoadConstruction,
+    Profiles,
+    load_construction,
+    user_profiles,
+)
 
-__all__ = ["add_data_arguments", "data_options", "read_data"]
+__all__ = [
+    "add_data_arguments",
+    "add_load_arguments",
+    "data_options",
+    "load_options",
+    "read_data",
+    "run_loads",
+]
+
+# run.json files written before the load constructions name only the normalisation
+_LEGACY = {"mean": "single-mean", "peak": "single-peak"}
 
 
 def add_data_arguments(p: argparse.ArgumentParser, *, default: str = "SimBench's") -> None:
@@ -66,3 +85,35 @@ def read_data(options: dict | None) -> Profiles | None:
     return user_profiles(
         options["profiles"], options.get("pv_profiles"), time_column=options.get("time_column")
     )
+
+
+def add_load_arguments(p: argparse.ArgumentParser) -> None:
+    """Add ``--loads`` and ``--kw-per-customer`` to a parser."""
+    p.add_argument(
+        "--loads",
+        choices=list(LOAD_PRESETS),
+        default=DEFAULT_LOADS,
+        help=f"load construction (default {DEFAULT_LOADS}: each load element the mean of its "
+        "customers, sized to the feeder's coincident peak; single-mean: one customer per "
+        "element at mean 1 times the case's load scale; see docs/data.md)",
+    )
+    p.add_argument(
+        "--kw-per-customer",
+        type=float,
+        metavar="KW",
+        help="diversified peak kW of one customer, which sets the customers per aggregate "
+        "element (default 5)",
+    )
+
+
+def load_options(args: argparse.Namespace) -> LoadConstruction:
+    """The load construction the flags name."""
+    return load_construction(args.loads, kw_per_customer=args.kw_per_customer)
+
+
+def run_loads(run: dict) -> LoadConstruction:
+    """The load construction a ``run.json`` records (its ``loads`` fields, or, in a file from
+    before the constructions, its ``load_normalization``: ``single-mean`` or ``single-peak``)."""
+    if "loads" in run:
+        return load_construction(run["loads"])
+    return load_construction(_LEGACY[run.get("load_normalization", "mean")])

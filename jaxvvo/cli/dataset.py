@@ -1,6 +1,6 @@
 """``jaxvvo dataset CASE``: the historical dataset (:mod:`jaxvvo.env.history`) as parquet, on
-SimBench's profiles or the user's (``--profiles``, ``--pv-profiles``, ``--time-column``:
-:mod:`jaxvvo.cli.data_options`)."""
+SimBench's profiles or the user's (``--profiles``, ``--pv-profiles``, ``--time-column``), with
+the load construction of ``--loads`` and ``--kw-per-customer`` (:mod:`jaxvvo.cli.data_options`)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,14 @@ import time
 from pathlib import Path
 
 from jaxvvo.cli import add_command
-from jaxvvo.cli.data_options import add_data_arguments, data_options, read_data
-from jaxvvo.data import LOAD_NORMALIZATIONS, build_case_series
+from jaxvvo.cli.data_options import (
+    add_data_arguments,
+    add_load_arguments,
+    data_options,
+    load_options,
+    read_data,
+)
+from jaxvvo.data import build_case_series
 from jaxvvo.env import split_rows
 from jaxvvo.env.history import (
     MAX_VOLTAGE_COLUMNS,
@@ -26,9 +32,7 @@ __all__ = ["register"]
 def _run(args) -> int:
     engine = OpenDSSCase(args.case)
     profiles = read_data(data_options(args))
-    data = build_case_series(
-        engine, profiles, load_normalization=args.load_normalization, progress=not args.quiet
-    )
+    data = build_case_series(engine, profiles, loads=load_options(args), progress=not args.quiet)
     rows = split_rows(data, args.split)
     out = Path(args.out or f"{engine.case.name}-history.parquet")
     start = time.perf_counter()
@@ -63,12 +67,7 @@ def register(sub) -> None:
         help="store every node voltage (default: feeders of at most "
         f"jaxvvo.env.history.MAX_VOLTAGE_COLUMNS = {MAX_VOLTAGE_COLUMNS} nodes)",
     )
-    p.add_argument(
-        "--load-normalization",
-        choices=LOAD_NORMALIZATIONS,
-        default="mean",
-        help="load series normalised to mean 1 (default) or peak 1 (see `jaxvvo train`)",
-    )
+    add_load_arguments(p)
     add_data_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run)

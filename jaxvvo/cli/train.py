@@ -6,8 +6,8 @@ assumption; the EnbPI bounds appended for robust DDPG), the historical dataset's
 transitions (``--history`` parquet from ``jaxvvo dataset CASE``, or computed from the history
 split), and trains ``N`` seeds vmapped, with Table II's hyperparameters for the case, checkpoints
 and per-step logs in ``DIR`` (see :mod:`agents.run`). Run again on the same ``DIR`` it resumes.
-``--load-normalization peak`` builds the loads with the snapshot as their peak instead of their
-mean (:func:`jaxvvo.data.build_case_series`); it is stored in ``DIR/run.json``, so that
+``--loads NAME`` (and ``--kw-per-customer KW``) chooses the load construction
+(:mod:`jaxvvo.data.construction`); its fields are stored in ``DIR/run.json``, so that
 ``evaluate`` rebuilds the same data. ``--profiles FILE`` (and ``--pv-profiles FILE``,
 ``--time-column NAME``) build the case series from the user's load (and PV) series instead of
 SimBench's (:func:`jaxvvo.data.user_profiles`); the options, paths made absolute, are stored in
@@ -53,10 +53,17 @@ from agents import (
 )
 from agents.checkpoint import load_json
 from jaxvvo.cli import add_command
-from jaxvvo.cli.data_options import add_data_arguments, data_options, read_data
+from jaxvvo.cli.data_options import (
+    add_data_arguments,
+    add_load_arguments,
+    data_options,
+    load_options,
+    read_data,
+    run_loads,
+)
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
-from jaxvvo.data import LOAD_NORMALIZATIONS, Profiles, build_case_series
+from jaxvvo.data import LoadConstruction, Profiles, build_case_series, load_construction
 from jaxvvo.env import make_costs, make_env, make_params, split_rows
 from jaxvvo.env.core import observation, reset_state
 from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
@@ -76,7 +83,8 @@ class Setup(NamedTuple):
     midnight (``params.series.starts[0]``), forecasts observed, the environment made with
     ``info_voltages=True`` (the metrics are computed from every step's node voltages). A setup
     function is called as ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
-    ``load_normalization=...`` when that is not ``"mean"`` and ``profiles=...`` (a
+    ``loads=...`` (a :class:`~jaxvvo.data.LoadConstruction`) when that is not the default
+    construction and ``profiles=...`` (a
     :class:`~jaxvvo.data.Profiles`) for user data. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
@@ -96,16 +104,14 @@ def build_setup(
     algo: str,
     history_path=None,
     progress: bool = True,
-    load_normalization: str = "mean",
+    loads: LoadConstruction | None = None,
     profiles: Profiles | None = None,
 ) -> Setup:
     """The default setup: the case's profiles (:mod:`jaxvvo.data`: ``profiles``, default
-    SimBench's; loads normalised by ``load_normalization``), the JAX power flow, the historical
-    controllers' transitions; costs with Table II's reward scale."""
+    SimBench's; loads built by ``loads``, default :data:`~jaxvvo.data.DEFAULT_LOADS`), the JAX
+    power flow, the historical controllers' transitions; costs with Table II's reward scale."""
     engine = OpenDSSCase(case)
-    data = build_case_series(
-        engine, profiles, load_normalization=load_normalization, progress=progress
-    )
+    data = build_case_series(engine, profiles, loads=loads, progress=progress)
     net = powerflow_network(engine)  # one network for the training and the test splits
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
@@ -164,14 +170,9 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
-def _setup_kwargs(load_normalization: str, data: dict | None = None) -> dict:
-    if load_normalization not in LOAD_NORMALIZATIONS:
-        raise ValueError(
-            f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, "
-            f"got {load_normalization!r}"
-        )
+def _setup_kwargs(loads: LoadConstruction, data: dict | None = None) -> dict:
     # defaults are not passed, so setup functions without the options keep working
-    out = {} if load_normalization == "mean" else {"load_normalization": load_normalization}
+    out = {} if loads == load_construction() else {"loads": loads}
     if data is not None:
         out["profiles"] = read_data(data)
     return out
@@ -195,17 +196,26 @@ def train_run(
     progress: bool = True,
     setup_fn: Callable[..., Setup] = build_setup,
     max_chunks: int | None = None,
-    load_normalization: str = "mean",
+    loads: str | LoadConstruction | dict | None = None,
     data: dict | None = None,
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict.
 
-    ``data``: user-data options (:func:`jaxvvo.cli.data_options.data_options`), stored in
-    ``run.json``; ``None`` for SimBench's profiles.
+    ``loads``: the load construction (:func:`jaxvvo.data.load_construction`; default
+    :data:`~jaxvvo.data.DEFAULT_LOADS`), its fields stored in ``run.json``. ``data``: user-data
+    options (:func:`jaxvvo.cli.data_options.data_options`), stored in ``run.json``; ``None``
+    for SimBench's profiles.
     """
     if seeds < 1 or steps < 1:
         raise ValueError(f"--seeds and --steps must be >= 1, got {seeds} and {steps}")
-    extra = _setup_kwargs(load_normalization, data)
+    loads = load_construction(loads)
+    old = Path(out) / "run.json"
+    old_run = load_json(old) if old.exists() else None
+    if old_run is not None and "loads" not in old_run and run_loads(old_run) == loads:
+        loads_info = {"load_normalization": old_run.get("load_normalization")}
+    else:
+        loads_info = {"loads": loads.as_dict()}
+    extra = _setup_kwargs(loads, data)
     setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
     trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
     history_batch = setup.history if pretrain else None
@@ -218,13 +228,11 @@ def train_run(
         "pretrain": pretrain,
         "agent_config": asdict(cfg),
         "obs_dim": setup.env.obs_dim,
-        "load_normalization": load_normalization,
+        # a run from before the load constructions resumes with its run.json as it was
+        **{k: v for k, v in loads_info.items() if v is not None},
     }
     if data is not None:
         run_info["data"] = data
-    old = Path(out) / "run.json"
-    if load_normalization == "mean" and old.exists() and "load_normalization" not in load_json(old):
-        del run_info["load_normalization"]  # a run from before the option resumes as it was
     result = fit(
         trainer,
         _keys(seed, seeds),
@@ -264,7 +272,7 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = _setup_kwargs(run.get("load_normalization", "mean"), data or run.get("data"))
+    extra = _setup_kwargs(run_loads(run), data or run.get("data"))
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )
@@ -343,7 +351,7 @@ def _run_train(args: argparse.Namespace) -> int:
         history=args.history,
         pretrain=not args.no_pretrain,
         progress=not args.quiet,
-        load_normalization=args.load_normalization,
+        loads=load_options(args),
         data=data_options(args),
     )
     print(json.dumps(summary))
@@ -375,13 +383,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--history", help="historical dataset parquet (jaxvvo dataset CASE)")
     p.add_argument("--no-pretrain", action="store_true", help="skip pre-training on the history")
-    p.add_argument(
-        "--load-normalization",
-        choices=LOAD_NORMALIZATIONS,
-        default="mean",
-        help="load series normalised to mean 1 (default; snapshot = average load, scaled by "
-        "the case's load scale) or peak 1 (snapshot = peak load, OpenDSS's LoadShape convention)",
-    )
+    add_load_arguments(p)
     add_data_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)

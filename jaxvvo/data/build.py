@@ -2,18 +2,17 @@
 
 How a case gets its time series (seeded, reproducible):
 
-* **Loads.** Each load element draws a customer class from ``mix`` (default 60 % household,
-  30 % commercial, 10 % agricultural; classes absent from the profiles are dropped and the
-  rest renormalised), then a customer series of that class: the loads of a class take the
-  class's series in a seeded random order, cycling when there are more loads than series, so
-  no series repeats while unused ones remain (with thousands of smart-meter customers every
-  load gets its own). Each series is normalised over the whole data (``load_normalization``):
-  to mean 1 (``"mean"``, the default: the snapshot is the average load) or to peak 1
-  (``"peak"``, OpenDSS's LoadShape convention: the snapshot is the peak load); the load's kW
-  and kvar are ``load_scale`` times its snapshot kW and kvar times that series (constant power
-  factor, as the paper builds its loads). Under ``"mean"``, ``load_scale`` defaults to 0.5 on
-  ``ieee13`` and ``ieee8500`` and 1.0 elsewhere (the 13-node snapshot is heavily loaded);
-  under ``"peak"`` to 1.0.
+* **Loads.** The load construction (:mod:`jaxvvo.data.construction`, default
+  :data:`~jaxvvo.data.DEFAULT_LOADS`) gives each load element its series: under ``single``
+  each element draws a customer class from ``mix`` (default 60 % household, 30 % commercial,
+  10 % agricultural; classes absent from the profiles are dropped and the rest renormalised),
+  then a customer series of that class: the loads of a class take the class's series in a
+  seeded random order, cycling when there are more loads than series, so no series repeats
+  while unused ones remain; under ``aggregate`` each element is the mean of its customers
+  (their number from its kW), each element's own series. The series is normalised over the
+  whole data to mean 1 or peak 1, and the load's kW and kvar are the construction's scale
+  (times the coincident factor under ``coincident``) times its snapshot kW and kvar times
+  that series (constant power factor, as the paper builds its loads).
 * **PV.** The PV units take the PV profiles (per unit of installed capacity) in a seeded
   random order, cycling; a unit's kW is its ``kw_rated`` times its profile.
 * **Split.** The time axis starts after the longest lag of the forecasting models; then
@@ -23,7 +22,8 @@ How a case gets its time series (seeded, reproducible):
   distinct series on history + training; those parts carry the LOO forecasts and intervals,
   the test part the online ones (window updated every step). A load's forecast and bounds
   are its series' times its scale (kvar bounds swap where a snapshot kvar is negative), so
-  1177 loads sharing 18 series cost 18 EnbPI runs. Results per series are cached on disk
+  loads sharing a series share its EnbPI run (1177 loads of ``single`` cost 18 runs; of
+  ``aggregate`` 1177, about a minute on one core). Results per series are cached on disk
   (``cache_dir``, :func:`default_cache_dir`), keyed by the series values, the model, the
   split, the seed and the compute precision (float32 and float64 fits differ).
 """
@@ -43,6 +43,12 @@ from conformal import SeriesModel, enbpi_series
 from conformal.defaults import load_model as default_load_model
 from conformal.defaults import pv_model as default_pv_model
 from jaxvvo.data.case_series import CaseSeries, Split
+from jaxvvo.data.construction import (
+    LoadConstruction,
+    aggregate_profiles,
+    coincident_factor,
+    load_construction,
+)
 from jaxvvo.data.profiles import DataError, Profiles
 from jaxvvo.data.simbench import read_simbench
 from jaxvvo.grid.opendss import OpenDSSCase
@@ -50,11 +56,12 @@ from jaxvvo.grid.opendss import OpenDSSCase
 __all__ = [
     "DEFAULT_LOAD_SCALE",
     "DEFAULT_MIX",
-    "LOAD_NORMALIZATIONS",
+    "assign_classes",
     "assign_profiles",
     "assign_pv",
     "build_case_series",
     "build_series",
+    "case_loads",
     "default_cache_dir",
     "series_intervals",
     "total_load_intervals",
@@ -65,9 +72,8 @@ DEFAULT_MIX: tuple[tuple[str, float], ...] = (
     ("commercial", 0.3),
     ("agricultural", 0.1),
 )
+#: The load scale of the ``single-mean`` construction (the 13-node snapshot is heavily loaded).
 DEFAULT_LOAD_SCALE = {"ieee13": 0.5, "ieee8500": 0.5, "ieee123": 1.0}
-#: How load series are normalised before scaling by the snapshot (see the module docstring).
-LOAD_NORMALIZATIONS = ("mean", "peak")
 _LOAD_KINDS = ("household", "commercial", "agricultural", "load")
 _CACHE_VERSION = "case-series-1"
 
@@ -115,6 +121,30 @@ def assign_profiles(
     return out
 
 
+def assign_classes(
+    n_loads: int,
+    profiles: Profiles,
+    *,
+    seed: int = 0,
+    mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
+) -> list[str]:
+    """Seeded customer class of each of ``n_loads`` aggregate loads, drawn from ``mix`` (classes
+    with no series in ``profiles`` dropped; if none is left, the user's kind ``load``)."""
+    pools = _pools(profiles)
+    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
+    if not classes:
+        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
+    if not classes:
+        raise DataError(
+            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
+            f"{list(_LOAD_KINDS)})"
+        )
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
+    weights = np.array([w for _, w in classes], dtype=float)
+    drawn = rng.choice(len(classes), size=n_loads, p=weights / weights.sum())
+    return [classes[i][0] for i in drawn]
+
+
 def assign_pv(n_units: int, profiles: Profiles, *, seed: int = 0) -> list[str]:
     """Seeded PV profile of each of ``n_units`` units (a random order of the PV series,
     cycling)."""
@@ -142,10 +172,8 @@ def _compute_dtype() -> str:
 
 
 def _check_normalization(value) -> str:
-    if value not in LOAD_NORMALIZATIONS:
-        raise ValueError(
-            f"load_normalization must be one of {list(LOAD_NORMALIZATIONS)}, got {value!r}"
-        )
+    if value not in ("mean", "peak"):
+        raise ValueError(f"normalize must be 'mean' or 'peak', got {value!r}")
     return value
 
 
@@ -261,8 +289,9 @@ def build_series(
     load_buses: Sequence[str] | None = None,
     pv_names: Sequence[str] | None = None,
     seed: int = 0,
-    load_scale: float = 1.0,
-    load_normalization: str = "mean",
+    loads: str | LoadConstruction | dict | None = None,
+    load_scale: float | None = None,
+    load_normalization: str | None = None,
     mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
     history_hours: float = 1000.0,
     train_frac: float = 0.7,
@@ -278,10 +307,11 @@ def build_series(
       load_kw0, load_kvar0: [L] snapshot kW and kvar of the loads.
       pv_kw_rated: [G] installed kW of the PV units.
       seed: assignment and EnbPI seed.
-      load_scale: loads average (``"mean"``) or peak at (``"peak"``) ``load_scale`` times
-        their snapshot.
-      load_normalization: ``"mean"`` (default) or ``"peak"``: each customer series is divided
-        by its mean or its maximum over the whole data.
+      loads: the load construction (:mod:`jaxvvo.data.construction`: a preset name, a
+        :class:`~jaxvvo.data.LoadConstruction` or its fields); default
+        :data:`~jaxvvo.data.DEFAULT_LOADS`. Its ``scale`` ``None`` means 1 here.
+      load_scale, load_normalization: where given, replace the construction's ``scale`` and
+        ``normalization``.
       mix: customer class weights.
       history_hours, train_frac: the split (see the module docstring).
       load_model, pv_model: EnbPI models (:mod:`conformal.defaults` by default, at the data's
@@ -289,7 +319,8 @@ def build_series(
       cache_dir: EnbPI cache folder; ``False`` disables caching.
       progress: show progress.
     """
-    _check_normalization(load_normalization)
+    loads = load_construction(loads, scale=load_scale, normalization=load_normalization)
+    scale = 1.0 if loads.scale is None else float(loads.scale)
     load_kw0 = np.asarray(load_kw0, dtype=float)
     load_kvar0 = np.asarray(load_kvar0, dtype=float)
     pv_kw_rated = np.asarray(pv_kw_rated, dtype=float).reshape(-1)
@@ -302,7 +333,14 @@ def build_series(
 
     load_names = tuple(load_names or (f"load{i}" for i in range(n_loads)))
     pv_names = tuple(pv_names or (f"pv{i}" for i in range(n_pv)))
-    load_of = assign_profiles(n_loads, profiles, seed=seed, mix=mix)
+    if loads.construction == "single":
+        load_table = profiles
+        load_of = assign_profiles(n_loads, profiles, seed=seed, mix=mix)
+    else:
+        classes = assign_classes(n_loads, profiles, seed=seed, mix=mix)
+        load_table, load_of = aggregate_profiles(
+            profiles, load_kw0, loads, classes=classes, seed=seed, load_names=load_names
+        )
     pv_of = assign_pv(n_pv, profiles, seed=seed)
     k_names = tuple(dict.fromkeys(load_of))
     p_names = tuple(dict.fromkeys(pv_of))
@@ -313,34 +351,31 @@ def build_series(
     split = _split(n_raw - start, steps_per_hour, history_hours, train_frac)
     n_fit = start + split.test[0]
 
-    loads = series_intervals(
-        profiles,
-        k_names,
-        load_model,
-        n_fit,
-        seed=seed,
-        normalize=load_normalization,
-        cache_dir=cache_dir,
-        progress=progress,
+    series_kw = {"seed": seed, "cache_dir": cache_dir, "progress": progress}
+    normalize = "peak" if loads.normalization == "peak" else "mean"
+    fitted = series_intervals(
+        load_table, k_names, load_model, n_fit, normalize=normalize, **series_kw
     )
-    pvs = series_intervals(
-        profiles, p_names, pv_model, n_fit, seed=seed, cache_dir=cache_dir, progress=progress
-    )
+    pvs = series_intervals(profiles, p_names, pv_model, n_fit, **series_kw)
 
     def stack(results, names, i):
         if not names:
             return np.zeros((n_raw - start, 0))
         return np.stack([results[n][i][start:] for n in names], axis=1)
 
+    load_profile = np.array([k_names.index(n) for n in load_of], dtype=np.int32)
+    profile = stack(fitted, k_names, 0)
+    if loads.normalization == "coincident" and n_loads:
+        scale = scale * coincident_factor(profile[:, load_profile], load_kw0)
     step = profiles.step.astype("timedelta64[m]").astype(int)
     return CaseSeries(
-        profile=stack(loads, k_names, 0),
-        profile_hat=stack(loads, k_names, 1),
-        profile_lo=stack(loads, k_names, 2),
-        profile_hi=stack(loads, k_names, 3),
-        load_profile=np.array([k_names.index(n) for n in load_of], dtype=np.int32),
-        load_kw_base=load_scale * load_kw0,
-        load_kvar_base=load_scale * load_kvar0,
+        profile=profile,
+        profile_hat=stack(fitted, k_names, 1),
+        profile_lo=stack(fitted, k_names, 2),
+        profile_hi=stack(fitted, k_names, 3),
+        load_profile=load_profile,
+        load_kw_base=scale * load_kw0,
+        load_kvar_base=scale * load_kvar0,
         pv=stack(pvs, p_names, 0),
         pv_hat=stack(pvs, p_names, 1),
         pv_lo=stack(pvs, p_names, 2),
@@ -355,17 +390,29 @@ def build_series(
         pv_names=pv_names,
         profile_names=k_names,
         pv_profile_names=p_names,
-        source=profiles.source,
+        source=load_table.source,
         models=(load_model.key, pv_model.key),
     )
+
+
+def case_loads(case_name: str, loads=None, **overrides) -> LoadConstruction:
+    """The load construction of a case with its scale resolved: ``single`` under ``mean``
+    takes :data:`DEFAULT_LOAD_SCALE` of the case (else 1), every other construction 1."""
+    loads = load_construction(loads, **overrides)
+    if loads.scale is not None:
+        return loads
+    single_mean = loads.construction == "single" and loads.normalization == "mean"
+    scale = DEFAULT_LOAD_SCALE.get(case_name.lower(), 1.0) if single_mean else 1.0
+    return load_construction(loads, scale=scale)
 
 
 def build_case_series(
     case,
     profiles: Profiles | None = None,
     *,
+    loads: str | LoadConstruction | dict | None = None,
     load_scale: float | None = None,
-    load_normalization: str = "mean",
+    load_normalization: str | None = None,
     **kwargs,
 ) -> CaseSeries:
     """:func:`build_series` for a case: its loads (OpenDSS order) and PV units.
@@ -374,23 +421,18 @@ def build_case_series(
       case: a case name (``ieee13``, ``ieee123``, ``ieee8500``, ...), a
         :class:`~jaxvvo.grid.cases.VVOCase` or an :class:`~jaxvvo.grid.opendss.OpenDSSCase`.
       profiles: default :func:`jaxvvo.data.read_simbench` (30 minutes).
-      load_scale: default :data:`DEFAULT_LOAD_SCALE` for the case (else 1) under ``"mean"``,
-        1 under ``"peak"``.
-      load_normalization: ``"mean"`` (default: the snapshot is the average load) or ``"peak"``
-        (the snapshot is the peak load); see the module docstring.
+      loads: the load construction (a name of :data:`~jaxvvo.data.LOAD_PRESETS`, a
+        :class:`~jaxvvo.data.LoadConstruction` or its fields); default
+        :data:`~jaxvvo.data.DEFAULT_LOADS`; its scale resolved by :func:`case_loads`.
+      load_scale, load_normalization: where given, replace the construction's fields.
       kwargs: passed to :func:`build_series`.
     """
-    _check_normalization(load_normalization)
     engine = case if isinstance(case, OpenDSSCase) else OpenDSSCase(case)
     if profiles is None:
         profiles = read_simbench()
-    name = engine.case.name.lower()
-    if load_scale is not None:
-        scale = load_scale
-    elif load_normalization == "mean":
-        scale = DEFAULT_LOAD_SCALE.get(name, 1.0)
-    else:
-        scale = 1.0
+    resolved = case_loads(
+        engine.case.name, loads, scale=load_scale, normalization=load_normalization
+    )
     return build_series(
         profiles,
         load_kw0=engine.load_kw0,
@@ -399,8 +441,7 @@ def build_case_series(
         load_names=engine.loads,
         load_buses=engine.load_buses,
         pv_names=engine.pvs,
-        load_scale=scale,
-        load_normalization=load_normalization,
+        loads=resolved,
         **kwargs,
     )
 
