@@ -129,9 +129,12 @@ def grid_floor(engine, data, days, max_grid: int) -> float | None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from vvr_floor import action_grid, floor_counts
 
-    grid = action_grid(engine.case)
-    if grid.shape[0] > max_grid:
+    case = engine.case
+    size = case.taps.positions ** len(case.regulators) * 2 ** len(case.capacitors)
+    size *= 3 ** min(len(case.pvs), 2)
+    if size > max_grid:
         return None
+    grid = action_grid(case)
     rows = [t for a, b in days for t in range(a, b)]
     best = floor_counts(engine, data, rows, grid)
     return vvr_from_counts(best, int(np.asarray(engine.monitored).sum()))

@@ -5,6 +5,7 @@ own files; :func:`synthetic_series` for tests)."""
 from jaxvvo.data.build import (
     DEFAULT_LOAD_SCALE,
     DEFAULT_MIX,
+    TRAIN_FORECASTS,
     assign_classes,
     assign_profiles,
     assign_pv,
@@ -44,6 +45,7 @@ __all__ = [
     "LOAD_CONSTRUCTIONS",
     "LOAD_NORMALIZATIONS",
     "LOAD_PRESETS",
+    "TRAIN_FORECASTS",
     "CaseSeries",
     "DataError",
     "LoadConstruction",

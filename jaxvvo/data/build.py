@@ -19,13 +19,16 @@ How a case gets its time series (seeded, reproducible):
   ``history_hours`` (1000 h = 2000 half-hours) of history for pre-training, then the rest
   split chronologically ``train_frac`` (70 %) offline training / 30 % online test.
 * **Forecasts and intervals.** EnbPI (:func:`conformal.enbpi_series`) is fitted once per
-  distinct series on history + training; those parts carry the LOO forecasts and intervals,
-  the test part the online ones (window updated every step). A load's forecast and bounds
-  are its series' times its scale (kvar bounds swap where a snapshot kvar is negative), so
-  loads sharing a series share its EnbPI run (1177 loads of ``single`` cost 18 runs; of
-  ``aggregate`` 1177, about a minute on one core). Results per series are cached on disk
-  (``cache_dir``, :func:`default_cache_dir`), keyed by the series values, the model, the
-  split, the seed and the compute precision (float32 and float64 fits differ).
+  distinct series on history + training; the history rows carry its LOO forecasts and
+  intervals, the test rows the online ones (window updated every step). The training rows carry
+  (``train_forecasts``) the online forecasts of the same model fitted on the history alone
+  (``"rolling"``, the default: rolling origin, no later data seen) or the LOO ones (``"loo"``).
+  A load's forecast and bounds are its series' times its scale (kvar bounds swap where a
+  snapshot kvar is negative), so loads sharing a series share its EnbPI run (1177 loads of
+  ``single`` cost 18 runs; of ``aggregate`` 1177, about a minute on one core). Results per
+  series are cached on disk (``cache_dir``, :func:`default_cache_dir`), keyed by the series
+  values, the model, the split, the seed and the compute precision (float32 and float64 fits
+  differ).
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from jaxvvo.grid.opendss import OpenDSSCase
 __all__ = [
     "DEFAULT_LOAD_SCALE",
     "DEFAULT_MIX",
+    "TRAIN_FORECASTS",
     "assign_classes",
     "assign_profiles",
     "assign_pv",
@@ -75,6 +79,8 @@ DEFAULT_MIX: tuple[tuple[str, float], ...] = (
 #: The load scale of the ``single-mean`` construction (the 13-node snapshot is heavily loaded).
 DEFAULT_LOAD_SCALE = {"ieee13": 0.5, "ieee8500": 0.5, "ieee123": 1.0}
 _LOAD_KINDS = ("household", "commercial", "agricultural", "load")
+#: What the training rows' forecasts are (see :func:`build_series`).
+TRAIN_FORECASTS = ("loo", "rolling")
 _CACHE_VERSION = "case-series-1"
 
 
@@ -295,6 +301,7 @@ def build_series(
     mix: Sequence[tuple[str, float]] = DEFAULT_MIX,
     history_hours: float = 1000.0,
     train_frac: float = 0.7,
+    train_forecasts: str = "rolling",
     load_model: SeriesModel | None = None,
     pv_model: SeriesModel | None = None,
     cache_dir: str | Path | bool | None = None,
@@ -314,11 +321,20 @@ def build_series(
         ``normalization``.
       mix: customer class weights.
       history_hours, train_frac: the split (see the module docstring).
+      train_forecasts: the training rows' forecasts and intervals (:data:`TRAIN_FORECASTS`):
+        ``"rolling"`` (default: online, of models fitted on the history alone, issued as the
+        test's are, with no later data seen) or ``"loo"`` (leave-one-out, of the models fitted
+        on history and training, which saw the later rows; on the 13-bus case their load MAE is
+        11 % below the test's, the rolling one's 9 % above, docs/results/loads.md).
       load_model, pv_model: EnbPI models (:mod:`conformal.defaults` by default, at the data's
         steps per day).
       cache_dir: EnbPI cache folder; ``False`` disables caching.
       progress: show progress.
     """
+    if train_forecasts not in TRAIN_FORECASTS:
+        raise ValueError(
+            f"train_forecasts must be one of {list(TRAIN_FORECASTS)}, got {train_forecasts!r}"
+        )
     loads = load_construction(loads, scale=load_scale, normalization=load_normalization)
     scale = 1.0 if loads.scale is None else float(loads.scale)
     load_kw0 = np.asarray(load_kw0, dtype=float)
@@ -357,6 +373,16 @@ def build_series(
         load_table, k_names, load_model, n_fit, normalize=normalize, **series_kw
     )
     pvs = series_intervals(profiles, p_names, pv_model, n_fit, **series_kw)
+    if train_forecasts == "rolling":
+        # the same models fitted on the history alone, run online through the training rows
+        n_hist = start + split.train[0]
+        rows = slice(n_hist, n_fit)
+        rolled = series_intervals(
+            load_table, k_names, load_model, n_hist, normalize=normalize, **series_kw
+        )
+        fitted = _splice(fitted, rolled, rows)
+        pvs = _splice(pvs, series_intervals(profiles, p_names, pv_model, n_hist, **series_kw),
+                      rows)  # fmt: skip
 
     def stack(results, names, i):
         if not names:
@@ -392,7 +418,22 @@ def build_series(
         pv_profile_names=p_names,
         source=load_table.source,
         models=(load_model.key, pv_model.key),
+        train_forecasts=train_forecasts,
     )
+
+
+def _splice(base: dict, other: dict, rows: slice) -> dict:
+    """``base``'s forecasts and bounds with ``other``'s on ``rows`` (the actual values are the
+    same series)."""
+    out = {}
+    for name, (y, *parts) in base.items():
+        spliced = []
+        for mine, theirs in zip(parts, other[name][1:], strict=True):
+            part = np.array(mine, copy=True)
+            part[rows] = theirs[rows]
+            spliced.append(part)
+        out[name] = (y, *spliced)
+    return out
 
 
 def case_loads(case_name: str, loads=None, **overrides) -> LoadConstruction:

@@ -34,7 +34,8 @@ class CaseSeries:
     properties, ``[T, L]`` for loads and ``[T, G]`` for PV: ``load_kw``, ``load_kvar``,
     ``pv_kw`` (actual) and ``*_hat`` (forecast, issued before the step), ``*_lo``, ``*_hi``
     (EnbPI bounds at ``1 - alpha``), in ``OpenDSSCase.loads`` and case PV order. History and
-    training steps carry leave-one-out forecasts and intervals, test steps the online ones.
+    training steps carry leave-one-out (or, ``train_forecasts="rolling"``, rolling-origin online)
+    forecasts and intervals, test steps the online ones.
     Static metadata (names, split, time axis) is not a pytree leaf, so the whole object can be
     passed to ``jax.jit``.
 
@@ -49,6 +50,9 @@ class CaseSeries:
       time0: first timestamp (ISO, UTC); step_minutes: sampling step.
       load_names, load_buses, pv_names: element names; profile_names, pv_profile_names: the
         series' names; source: the data; models: the load and PV model keys.
+      train_forecasts: what the training rows carry: ``"loo"`` (leave-one-out forecasts of
+        the models fitted on history and training) or ``"rolling"`` (online forecasts of the
+        models fitted on the history alone, made as the test's are).
     """
 
     profile: np.ndarray
@@ -74,6 +78,7 @@ class CaseSeries:
     pv_profile_names: tuple[str, ...] = flax.struct.field(pytree_node=False)
     source: str = flax.struct.field(pytree_node=False)
     models: tuple[str, str] = flax.struct.field(pytree_node=False)
+    train_forecasts: str = flax.struct.field(pytree_node=False, default="loo")
 
     # ---- time
     @property
