@@ -27,15 +27,10 @@ from powerflow.dense import DensePlan, RegionMatrices
 from powerflow.fixed_point import FixedPoint, iterate, with_plain_first
 from powerflow.loads import row_current_parts
 from powerflow.network import Network
-from powerflow.sources import batch_controls, injection_powers, lag_scale, row_constants
+from powerflow.sources import batch_controls, injection_powers, lag_scale, local_constants
 from powerflow.types import Controls, Injections, SolverOptions
 
 __all__ = ["dense_kernel"]
-
-#: Row constants of a lagged shunt's entry, as :func:`powerflow.sources.row_constants`
-#: orders them: constant Z with ``z = 1 / vbase^2 = 1`` (its admittance is in the matrices).
-_LAG_CONSTANTS = (1.0, 0.95, 1.05, 0.5, 2, 1.0)
-
 
 class RegionOperators(NamedTuple):
     """One region's real matrices and load constants for one batch (``m`` state entries,
@@ -47,7 +42,7 @@ class RegionOperators(NamedTuple):
         currents drawn at their own voltage.
       p, q: [n_local, B] nominal powers (W, var) of those entries (a lag entry: its
         capacitor's state, and no reactive power).
-      constants: the load model's row constants, [n_local, 1] each.
+      constants: the load model's row constants (``[n_local, K]`` table, features).
       sources_to_state: [2m (+ 6 below a regulator), 2m] the state's ``Z @ sources`` and,
         below a regulator, the region's draw on it.
       top_to_state: [2m, 6] the state from the top voltages.
@@ -142,10 +137,7 @@ def _region_operators(net: Network, region, mats: RegionMatrices, p, q, scale):
         n_local=nr + 3 * nl,
         p=jnp.concatenate([p[region.rows], lag_p]),
         q=jnp.concatenate([q[region.rows], jnp.zeros_like(lag_p)]),
-        constants=tuple(
-            jnp.concatenate([c[region.rows], jnp.full((3 * nl,), lc, c.dtype)])[:, None]
-            for c, lc in zip(row_constants(net), _LAG_CONSTANTS, strict=True)
-        ),
+        constants=local_constants(net, region.rows, 3 * nl),
         sources_to_state=to_state.T,
         top_to_state=_real_block(mats.state_top).T,
         no_load=_parts(mats.state_no_load),

@@ -12,7 +12,7 @@ surrogate solves. Elements whose admittance a scenario changes are sampled and f
 * a switched capacitor bank: ``Y(c) = Yoff + c (Yon - Yoff)``.
 
 Power-conversion elements are read as models, not matrices (their YPrim cancels at the
-converged solution of OpenDSS's fixed point): loads of models 1, 2 and 5, constant-PQ
+converged solution of OpenDSS's fixed point): loads of every model (1-8), constant-PQ
 generators (model 1), and exactly one grounded voltage source. Anything else raises
 :class:`UnsupportedElementError` naming the element.
 
@@ -38,7 +38,7 @@ from powerflow.elements import (
     scatter,
     yprim,
 )
-from powerflow.injections import LoadTable, read_injections
+from powerflow.injections import LoadTable, check_loads, read_injections
 
 __all__ = ["FeederArrays", "TapTerm", "extract"]
 
@@ -378,6 +378,7 @@ def extract(
       UnsupportedElementError: naming the element that cannot be represented.
     """
     _check_snapshot(dss, label)
+    check_loads(dss, loads)
     dss.Solution.Solve()  # initialises nodes; the source EMF is read back from this state
     buses = _read_buses(dss)
     ckt = dss.Circuit

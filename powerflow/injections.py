@@ -7,8 +7,9 @@ the element's power (``multiplier / phases``; LoadMult for variable loads, GenMu
 generators) and its regime limits. Wye rows return through the element's last conductor
 (ground, or the node a 1-phase wye load is connected across); delta rows go from phase ``i``
 to ``i + 1`` (wrapping for 3-phase, through the extra conductor for 1- and 2-phase delta).
-Loads of models 1, 2, 5 and constant-PQ (model 1) wye generators are supported; anything else
-raises :class:`powerflow.elements.UnsupportedElementError` naming the element.
+Loads of every OpenDSS model (1-8, with model 4's CVR exponents and model 8's seven ZIPV
+coefficients) and constant-PQ (model 1) wye generators are supported; anything else raises
+:class:`powerflow.elements.UnsupportedElementError` naming the element and why.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from powerflow.elements import UnsupportedElementError, conductor_nodes
+from powerflow.load_models import LOAD_MODELS
 
-__all__ = ["LoadTable", "read_injections"]
+__all__ = ["LoadTable", "check_loads", "read_injections"]
 
 
 @dataclass(frozen=True)
@@ -37,8 +39,12 @@ class LoadTable:
       node_a, node_b: [K] padded node indices.
       vbase: [K] the model's base voltage (V): kV/sqrt(3) for 2- and 3-phase wye, kV otherwise.
       share: [K] per-phase share of the element's power.
-      model: [K] OpenDSS load model (1 constant PQ, 2 constant Z, 5 constant |I|); generators 1.
+      model: [K] OpenDSS load model (1-8, see :mod:`powerflow.load_models`); generators 1.
       vminpu, vmaxpu, vlowpu: [K] regime limits (per unit of ``vbase``).
+      cvr_watts, cvr_vars: [K] model 4's exponents (``CVRwatts``, ``CVRvars``).
+      zipv: [K, 7] model 8's coefficients (zeros for other models).
+      qscale: [K] ``varBase / varNominal``: models 6 and 7 hold Q at the element's kvar
+        without LoadMult (``1 / multiplier``); 1 for the other models.
     """
 
     element: np.ndarray
@@ -50,10 +56,54 @@ class LoadTable:
     vminpu: np.ndarray
     vmaxpu: np.ndarray
     vlowpu: np.ndarray
+    cvr_watts: np.ndarray
+    cvr_vars: np.ndarray
+    zipv: np.ndarray
+    qscale: np.ndarray
+
+
+#: Why a power-conversion class is refused, per OpenDSS class name.
+_UNSUPPORTED_CLASS = {
+    "pvsystem": "PVSystem elements are not modelled (neither their inverter, irradiance and "
+    "kVA limits nor an InvControl); declare the unit as a Generator (model=1) at the power "
+    "it should inject, or disable it",
+    "storage": "Storage elements are not modelled (neither their dispatch nor a "
+    "StorageController); declare the unit as a Generator (model=1) or a Load at its "
+    "dispatched power, or disable it",
+    "isource": "current sources (Isource) are not modelled",
+    "vsource": "a second Vsource is not modelled (one source feeds a radial feeder)",
+}
+
+#: OpenDSS's generator models, for the error that refuses them.
+_GENERATOR_MODELS = {
+    1: "constant kW and kvar",
+    2: "constant admittance",
+    3: "constant kW at a regulated |V|, a PV bus",
+    4: "constant kW with fixed kvar",
+    5: "constant kW with fixed reactance",
+    6: "a user-written model",
+    7: "constant kW with a current limit",
+}
+
+_NO_ZIPV = (0.0,) * 7
+#: A load's model parameters beyond its regime limits: (CVRwatts, CVRvars, ZIPV, qscale).
+_PLAIN = (1.0, 2.0, _NO_ZIPV, 1.0)
 
 
 def _load_rows(
-    dss, cond_nodes, *, element, conn_delta, phases, kv, share, model, vmin, vmax, vlow, name
+    cond_nodes,
+    *,
+    element,
+    conn_delta,
+    phases,
+    kv,
+    share,
+    model,
+    vmin,
+    vmax,
+    vlow,
+    name,
+    params=_PLAIN,
 ):
     ncond = len(cond_nodes)
     if conn_delta:
@@ -72,12 +122,12 @@ def _load_rows(
                 f"{name}: a phase conductor is grounded while its return is not; "
                 "connect phases to phase nodes"
             )
-        rows.append((element, na, nb, vbase, share, model, vmin, vmax, vlow))
+        rows.append((element, na, nb, vbase, share, model, vmin, vmax, vlow, *params))
     return rows
 
 
 def _table(rows, ground: int) -> LoadTable:
-    cols = list(zip(*rows, strict=True)) if rows else [()] * 9
+    cols = list(zip(*rows, strict=True)) if rows else [()] * 13
     as_int = lambda c: np.asarray(c, dtype=np.int64)  # noqa: E731
     as_f = lambda c: np.asarray(c, dtype=float)  # noqa: E731
     node_b = as_int(cols[2])
@@ -92,7 +142,42 @@ def _table(rows, ground: int) -> LoadTable:
         vminpu=as_f(cols[6]),
         vmaxpu=as_f(cols[7]),
         vlowpu=as_f(cols[8]),
+        cvr_watts=as_f(cols[9]),
+        cvr_vars=as_f(cols[10]),
+        zipv=np.asarray(cols[11], dtype=float).reshape(-1, 7),
+        qscale=as_f(cols[12]),
     )
+
+
+def _model_params(dss, full: str, model: int, mult: float):
+    """(CVRwatts, CVRvars, ZIPV, qscale) of the active load."""
+    cvr_w, cvr_v = float(dss.Loads.CVRwatts()), float(dss.Loads.CVRvars())
+    zipv = _NO_ZIPV
+    if model == 8:
+        zipv = tuple(float(x) for x in dss.Loads.ZipV())  # checked by check_loads
+    qscale = 1.0
+    if model in (6, 7):
+        if mult == 0.0:
+            raise UnsupportedElementError(
+                f"{full}: load model {model} with a load multiplier of 0 (its fixed Q stays "
+                "while its kW input is scaled to zero); set LoadMult or status=fixed"
+            )
+        qscale = 1.0 / mult
+    return cvr_w, cvr_v, zipv, qscale
+
+
+def check_loads(dss, loads) -> None:
+    """Refuse, before any solve, the loads OpenDSS itself cannot solve (a model 8 load
+    without its ZIPV coefficients aborts OpenDSS's solution)."""
+    for lname in loads:
+        dss.Loads.Name(lname)
+        zipv = list(dss.Loads.ZipV())
+        # OpenDSS reads an unset ZIPV as seven zeros
+        if int(dss.Loads.Model()) == 8 and (len(zipv) != 7 or not any(zipv)):
+            raise UnsupportedElementError(
+                f"Load.{lname}: load model 8 needs its seven ZIPV coefficients (zipv=[...]); "
+                "without them OpenDSS aborts the solution"
+            )
 
 
 def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
@@ -104,9 +189,9 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
     for name in pc:
         cls = name.split(".", 1)[0]
         if cls not in ("load", "generator"):
+            why = _UNSUPPORTED_CLASS.get(cls, f"{cls} elements are not modelled")
             raise UnsupportedElementError(
-                f"{name}: {cls} elements are not supported (loads of models 1/2/5 and "
-                "constant-PQ generators are)"
+                f"{name}: {why} (loads of models 1-8 and constant-PQ generators are)"
             )
     load_set = {f"load.{n.lower()}" for n in loads}
     for name in pc:
@@ -118,9 +203,9 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         full = f"Load.{lname}"
         dss.Loads.Name(lname)
         model = int(dss.Loads.Model())
-        if model not in (1, 2, 5):
+        if model not in LOAD_MODELS:
             raise UnsupportedElementError(
-                f"{full}: load model {model} is not supported (models 1, 2, 5 are)"
+                f"{full}: load model {model} is not an OpenDSS load model (1-8 are)"
             )
         phases = int(dss.CktElement.NumPhases())
         status = int(dss.Loads.Status())  # 0 variable, 1 fixed, 2 exempt
@@ -129,7 +214,6 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         vlow = float(dss.Text.Result())
         cond = conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
-            dss,
             cond,
             element=li,
             conn_delta=bool(dss.Loads.IsDelta()),
@@ -141,6 +225,7 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
             vmax=float(dss.Loads.Vmaxpu()),
             vlow=vlow,
             name=full,
+            params=_model_params(dss, full, model, mult),
         )
     load_table = _table(rows, ground)
     gen_names = [f"generator.{p.lower()}" for p in pvs]
@@ -158,7 +243,9 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         model = int(dss.Generators.Model())
         if model != 1:
             raise UnsupportedElementError(
-                f"{full}: generator model {model} is not supported (model 1, constant PQ, is)"
+                f"{full}: generator model {model} "
+                f"({_GENERATOR_MODELS.get(model, 'unknown')}) is not supported; model 1 "
+                "(constant kW and kvar) is"
             )
         if dss.Generators.IsDelta():
             raise UnsupportedElementError(f"{full}: delta-connected generators are not supported")
@@ -169,7 +256,6 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         phases = int(dss.CktElement.NumPhases())
         cond = conductor_nodes(dss, bus_index, full)
         rows += _load_rows(
-            dss,
             cond,
             element=gi,
             conn_delta=False,

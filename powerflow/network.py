@@ -26,7 +26,7 @@ from flax import struct
 from powerflow.dense import build_dense
 from powerflow.elements import UnsupportedElementError
 from powerflow.extract import FeederArrays
-from powerflow.loads import MODEL_GENERATOR
+from powerflow.load_models import MODEL_GENERATOR, LoadFeatures, regime_table
 from powerflow.plan import (
     Block,
     IdealStage,
@@ -61,15 +61,20 @@ class Network:
       lag_y: [n, 3, 3] lagged shunt admittances (S).
       shunt_y: [s, 3, 3] shunt-element admittances (S), for the loss accounting.
       base: [NR] line-to-neutral base voltage (V) per row (1 where no node).
-      row_share, row_vbase, row_vmin, row_vmax, row_vlow: [R] injection-row constants.
-      row_model: [R] int 1 (PQ), 2 (Z), 5 (|I|), 11 (generator PQ).
+      row_share: [R] each injection row's share of its element's power.
+      row_table: [R, K] the rows' load-model table (:mod:`powerflow.load_models`: regime
+        thresholds, base voltage, sign, per-regime factors).
+      row_model: [R] int OpenDSS load model 1-8, 11 (generator PQ).
       row_element: [R] int index into ``[loads, PV units, fixed generators]``.
-      row_sign: [R] +1 draws (loads), -1 injects (generators).
       gen_fixed_kw, gen_fixed_kvar: [F] output of generators that are not PV units.
       tap_ratio0, cap_on0: [R], [C] the compiled controls (defaults).
+
+    Static: ``plan`` (:class:`Plan`) and ``load_features``
+    (:class:`powerflow.load_models.LoadFeatures`, the optional load-model terms the rows use).
     """
 
     plan: Plan = struct.field(pytree_node=False)
+    load_features: LoadFeatures = struct.field(pytree_node=False)
     stage_params: tuple
     dense_params: tuple
     root_e: jnp.ndarray
@@ -82,13 +87,9 @@ class Network:
     shunt_y: jnp.ndarray
     base: jnp.ndarray
     row_share: jnp.ndarray
-    row_vbase: jnp.ndarray
-    row_vmin: jnp.ndarray
-    row_vmax: jnp.ndarray
-    row_vlow: jnp.ndarray
+    row_table: jnp.ndarray
     row_model: jnp.ndarray
     row_element: jnp.ndarray
-    row_sign: jnp.ndarray
     gen_fixed_kw: jnp.ndarray
     gen_fixed_kvar: jnp.ndarray
     tap_ratio0: jnp.ndarray
@@ -208,6 +209,25 @@ def _injection_rows(fa: FeederArrays, feeder_row, ground: int) -> _InjectionRows
         model=np.r_[loads.model, np.full(gens.model.size, MODEL_GENERATOR)],
         element=np.r_[loads.element, gens.element + len(fa.load_names)],
         sign=np.r_[np.ones(loads.model.size), -np.ones(gens.model.size)],
+    )
+
+
+def _row_table(fa: FeederArrays, injection: _InjectionRows):
+    """The injection rows' load-model table [R, K] and its features (loads, then
+    generators)."""
+    loads, gens = fa.loads, fa.gens
+    cat = lambda field: np.concatenate([getattr(loads, field), getattr(gens, field)])  # noqa: E731
+    return regime_table(
+        model=injection.model,
+        vbase=cat("vbase"),
+        vmin=cat("vminpu"),
+        vmax=cat("vmaxpu"),
+        vlow=cat("vlowpu"),
+        sign=injection.sign,
+        cvr_watts=cat("cvr_watts"),
+        cvr_vars=cat("cvr_vars"),
+        zipv=np.concatenate([loads.zipv, gens.zipv]).reshape(-1, 7),
+        qscale=cat("qscale"),
     )
 
 
@@ -376,8 +396,10 @@ def from_arrays(
     )
     f = jnp.dtype(dtype)
     loads, gens = fa.loads, fa.gens
+    table, features = _row_table(fa, injection)
     return Network(
         plan=plan,
+        load_features=features,
         stage_params=jax.tree_util.tree_map(lambda m: jnp.asarray(m, dtype=cdt), stage_blocks),
         dense_params=dense_params,
         root_e=jnp.asarray(root.thevenin_e, dtype=cdt),
@@ -390,13 +412,9 @@ def from_arrays(
         shunt_y=jnp.asarray(np.asarray(shunts.y, dtype=complex), dtype=cdt),
         base=jnp.asarray(base, dtype=f),
         row_share=jnp.asarray(np.r_[loads.share, gens.share], dtype=f),
-        row_vbase=jnp.asarray(np.r_[loads.vbase, gens.vbase], dtype=f),
-        row_vmin=jnp.asarray(np.r_[loads.vminpu, gens.vminpu], dtype=f),
-        row_vmax=jnp.asarray(np.r_[loads.vmaxpu, gens.vmaxpu], dtype=f),
-        row_vlow=jnp.asarray(np.r_[loads.vlowpu, gens.vlowpu], dtype=f),
+        row_table=jnp.asarray(table, dtype=f),
         row_model=jnp.asarray(injection.model, dtype=jnp.int32),
         row_element=jnp.asarray(injection.element, dtype=jnp.int32),
-        row_sign=jnp.asarray(injection.sign, dtype=f),
         gen_fixed_kw=jnp.asarray(fa.gen_fixed_kw, dtype=f),
         gen_fixed_kvar=jnp.asarray(fa.gen_fixed_kvar, dtype=f),
         tap_ratio0=jnp.asarray(tap_ratio0, dtype=f),

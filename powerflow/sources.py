@@ -15,6 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from powerflow.load_models import lag_table
 from powerflow.loads import row_currents
 from powerflow.network import Network
 from powerflow.types import Controls, Injections
@@ -25,6 +26,7 @@ __all__ = [
     "injection_powers",
     "injection_voltages",
     "lag_scale",
+    "local_constants",
     "node_sources",
     "row_constants",
     "sweep_sources",
@@ -58,22 +60,23 @@ def injection_voltages(net: Network, x):
 
 
 def row_constants(net: Network) -> tuple:
-    """The load model's row constants ``(vbase, vmin, vmax, vlow, model, sign)``, [R] each,
-    in the order :func:`powerflow.loads.row_currents` takes them."""
-    return (
-        net.row_vbase,
-        net.row_vmin,
-        net.row_vmax,
-        net.row_vlow,
-        net.row_model,
-        net.row_sign,
-    )
+    """The load model's row constants ``(table [R, K], features)``, as
+    :func:`powerflow.loads.row_currents` takes them after the powers."""
+    return net.row_table, net.load_features
+
+
+def local_constants(net: Network, rows, n_lag: int) -> tuple:
+    """:func:`row_constants` of the injection rows ``rows`` followed by ``n_lag`` constant-Z
+    entries with ``z = 1`` (the dense kernel's lagged shunts, whose admittance is in its
+    matrices)."""
+    lag = jnp.asarray(lag_table(n_lag), net.row_table.dtype)
+    return jnp.concatenate([net.row_table[rows], lag]), net.load_features
 
 
 def injection_currents(net: Network, v_rows, p, q):
     """[R, B] complex current drawn through each injection row at the row voltages
     ``v_rows`` [R, B] and nominal powers ``p``, ``q`` [R, B] (W, var)."""
-    return row_currents(v_rows, p, q, *(c[:, None] for c in row_constants(net)))
+    return row_currents(v_rows, p, q, *row_constants(net))
 
 
 def lag_scale(net: Network, cap_on):

@@ -79,23 +79,36 @@ def _orient(y: np.ndarray, flip: bool) -> np.ndarray:
     return y[np.ix_(p, p)]
 
 
-def _split_regulator(y0, terms, name):
+def _split_regulator(y0, terms, name, where):
     """Split Y0 + sum(Y1/t + Y2/t^2) into (shared y, side, per-slot groups, lagged shunt)."""
     scale = max(np.abs(y0).max(), *(max(np.abs(a).max(), np.abs(b).max()) for _, a, b, _ in terms))
     tol = _STRUCT_RTOL * scale
     y1 = sum(a for _, a, _, _ in terms)
     y2 = sum(b for _, _, b, _ in terms)
     uu, ud, du, dd = np.s_[:3, :3], np.s_[:3, 3:], np.s_[3:, :3], np.s_[3:, 3:]
+    regs = ", ".join(t[3] for t in terms)
     if np.abs(y0[ud]).max() > tol or np.abs(y0[du]).max() > tol:
         raise UnsupportedElementError(
-            f"{name}: a regulator in parallel with other elements between the same buses"
+            f"{name} ({where}): tap-controlled regulator(s) {regs} in parallel with other "
+            "elements (a jumper or switch beside an open-delta pair, a bypass): the solver "
+            "applies a tap as an ideal transformer on each phase node of the regulated bus, "
+            "which such a branch is not. Leave these regulators out of the case's regulator "
+            "groups (their compiled taps are then held and the branch is solved exactly), or "
+            "model the bank as line-to-ground units"
         )
     if np.abs(y1[uu]).max() > tol or np.abs(y1[dd]).max() > tol:
-        raise UnsupportedElementError(f"{name}: tap terms of an unexpected structure")
+        raise UnsupportedElementError(
+            f"{name} ({where}): tap terms of {regs} are not those of a line-to-ground "
+            "regulator (a line-to-line or open-delta unit?); leave it out of the case's "
+            "regulator groups to hold its tap"
+        )
     down = np.abs(y2[dd]).max() > tol
     up = np.abs(y2[uu]).max() > tol
     if down == up or np.abs(y2[ud]).max() > tol:
-        raise UnsupportedElementError(f"{name}: tap terms of an unexpected structure")
+        raise UnsupportedElementError(
+            f"{name} ({where}): tap terms of {regs} are not those of one regulated side; "
+            "leave it out of the case's regulator groups to hold its tap"
+        )
     side = slice(3, 6) if down else slice(0, 3)
     groups = np.full(3, -1, dtype=np.int64)
     for g, _, b, element in terms:
@@ -103,7 +116,9 @@ def _split_regulator(y0, terms, name):
             if abs(b[side, side][s, s]) > tol:
                 if groups[s] >= 0:
                     raise UnsupportedElementError(
-                        f"{element}: two regulators on one phase between the same buses"
+                        f"{element}: two tap-controlled regulators on one phase between the "
+                        "same buses (an open-delta or line-to-line bank?); leave them out of "
+                        "the case's regulator groups to hold their taps"
                     )
                 groups[s] = g
     shared = np.zeros((6, 6), dtype=complex)
@@ -178,7 +193,12 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
             ys.append(y)
             continue
         terms = [(t.group, _orient(t.y1, flip), _orient(t.y2, flip), t.element) for t in tk]
-        shared, down, groups, lag_y = _split_regulator(y, terms, ", ".join(elem))
+        shared, down, groups, lag_y = _split_regulator(
+            y,
+            terms,
+            ", ".join(elem),
+            f"between buses {fa.bus_names[parent[d]]!r} and {fa.bus_names[d]!r}",
+        )
         m = nbus + len(extra)
         if down and np.any(fa.bus_slots[d] & (groups < 0)):
             raise UnsupportedElementError(

@@ -80,7 +80,7 @@ def _tiny(tmp_path, body):
     ("body", "names"),
     [
         ("New PVSystem.pv1 bus1=b1 phases=3 kV=12.47 kVA=100 Pmpp=100", "pvsystem.pv1"),
-        ("New Load.motor bus1=b1 phases=3 kV=12.47 kW=100 kvar=30 model=3", "Load.motor"),
+        ("New Load.zip bus1=b1 phases=3 kV=12.47 kW=100 kvar=30 model=8", "Load.zip: load model 8"),
         (
             "New Line.l2 bus1=b1 bus2=b2 phases=3 r1=0.1 x1=0.3 length=1 units=km\n"
             "New Line.l3 bus1=b2 bus2=src phases=3 r1=0.1 x1=0.3 length=1 units=km",

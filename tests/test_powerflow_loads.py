@@ -7,13 +7,30 @@ from tolerances import KAPPA_CONTINUITY_RTOL, REGIME_LOSS_RTOL, REGIME_PU, REGIM
 
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
-from powerflow.loads import MODEL_GENERATOR, kappa
+from powerflow.load_models import MODEL_GENERATOR, regime_table
+from powerflow.loads import factors
 
 VB, VMIN, VMAX, VLOW = 240.0, 0.95, 1.05, 0.5
 
 
 def _k(vpu, model, vmin=VMIN):
-    return np.asarray(kappa(np.asarray(vpu) * VB, VB, vmin, VMAX, VLOW, model))
+    """The factor kappa (P and Q alike for these models) of one row at ``vpu``."""
+    one = np.ones(1)
+    table, features = regime_table(
+        model=np.array([model]),
+        vbase=VB * one,
+        vmin=vmin * one,
+        vmax=VMAX * one,
+        vlow=VLOW * one,
+        sign=one,
+        cvr_watts=one,
+        cvr_vars=2 * one,
+        zipv=np.zeros((1, 7)),
+        qscale=one,
+    )
+    assert not features.split
+    kp, _ = factors(np.asarray([vpu * VB]), table, features)
+    return float(kp[0])
 
 
 @pytest.mark.parametrize("model", [1, 2, 5, MODEL_GENERATOR])

@@ -134,6 +134,9 @@ FD_RTOL = 1e-5
 FD_ATOL = 1e-9
 #: The load-model factor kappa just below and just above a regime edge (1e-12 apart).
 KAPPA_CONTINUITY_RTOL = 1e-9
+#: A load model's current against Load.pas's formulas written out: the same float64 products
+#: in another order (a few ulps).
+LOAD_MODEL_RTOL = 1e-12
 #: The JAX power flow at tol=1e-12 against OpenDSS in every load-model regime: voltages.
 REGIME_PU = 1e-8
 #: The same: loss, relative.

@@ -72,12 +72,20 @@ class Feeder:
         return "built-in IEEE 13-node table" if self.master is None else str(self.master)
 
     def commands(self) -> tuple[str, ...]:
-        """DSS commands that define the circuit in a fresh engine (``Clear`` first)."""
+        """DSS commands that define the circuit in a fresh engine (``Clear`` first).
+
+        A master file is read with ``Redirect``, not ``Compile``: both resolve the file's own
+        includes against its folder, but ``Compile`` also makes that folder OpenDSS's output
+        folder for the rest of the session, where a feeder's own output files (a
+        ``RegControl`` with ``debugtrace=yes``) would be written. ``Redirect`` keeps the
+        output folder the engine chose (:func:`jaxvvo.grid.opendss.new_engine`: a temporary
+        one of its own).
+        """
         if self.master is None:
             from jaxvvo.grid.ieee13 import dss_commands
 
             return ("Clear", *dss_commands())
-        return ("Clear", f'Compile "{self.master}"')
+        return ("Clear", f'Redirect "{self.master}"')
 
 
 def feeders_folder() -> Path | None:

@@ -23,6 +23,9 @@ kvar, per-unit on each bus's line-to-neutral base. Node order: ``Circuit.AllNode
 from __future__ import annotations
 
 import math
+import shutil
+import tempfile
+import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -94,9 +97,15 @@ class ControlledResult(NamedTuple):
 
 
 def new_engine() -> opendssdirect.OpenDSSDirect:
-    """A fresh DSS engine context that never changes the process's working directory."""
+    """A fresh DSS engine context that never changes the process's working directory and
+    writes whatever files a feeder asks for (trace files, exports) into a temporary folder of
+    its own, removed with the context: feeder folders may be read-only, and two engines
+    compiling one feeder must not open the same file."""
     dss = opendssdirect.NewContext()
     dss.Basic.AllowChangeDir(False)
+    folder = tempfile.mkdtemp(prefix="jaxvvo-dss-")
+    weakref.finalize(dss, shutil.rmtree, folder, ignore_errors=True)
+    dss.Basic.DataPath(folder)
     return dss
 
 
