@@ -13,7 +13,8 @@ differentiation. The package knows no VVO case: ``jaxvvo.grid.powerflow_network`
 compiled case into a network and ``jaxvvo.grid.powerflow_inputs`` a scenario into the solver's
 inputs.
 Modules: :mod:`.elements`, :mod:`.extract`, :mod:`.injections` (reading OpenDSS);
-:mod:`.topology`, :mod:`.plan`, :mod:`.dense`, :mod:`.network` (the network); :mod:`.loads`,
+:mod:`.topology`, :mod:`.plan`, :mod:`.dense`, :mod:`.network` (the network); :mod:`.load_models`
+(the load models as a table), :mod:`.loads`,
 :mod:`.sources`, :mod:`.sweep`, :mod:`.anderson`, :mod:`.fixed_point`, :mod:`.dense_kernel`,
 :mod:`.kernels` (the iteration); :mod:`.implicit`, :mod:`.solver` (the solve);
 :mod:`.types` (inputs, outputs, settings).
