@@ -168,7 +168,10 @@ def gradients(models):
     return f, jac, inj
 
 
-@pytest.mark.parametrize("pu", [0.7, 1.0, 1.2])
+@pytest.mark.parametrize(
+    "pu",
+    [pytest.param(0.7, marks=pytest.mark.slow), 1.0, pytest.param(1.2, marks=pytest.mark.slow)],
+)
 def test_gradients_match_finite_differences(gradients, pu):
     """d(loss, sum vpu) / d(every load's kW and kvar, the source voltage), in the regime
     each source voltage puts the loads in."""
