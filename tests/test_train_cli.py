@@ -44,15 +44,19 @@ def test_default_construction_and_runs_from_before_the_constructions(stubbed, tm
     assert calls == [{}]  # setup functions without the option keep working
     run = json.loads((tmp_path / "run.json").read_text())
     assert run["loads"] == load_construction(DEFAULT_LOADS).as_dict()
-    # a run.json that names only the normalisation resumes and evaluates as single-mean/peak
+    assert run["train_forecasts"] == "rolling"
+    del run["train_forecasts"]
+    # a run.json that names only the normalisation (and so had leave-one-out training
+    # forecasts) resumes and evaluates as single-mean/peak with "loo"
     for legacy, name in (({}, "single-mean"), ({"load_normalization": "peak"}, "single-peak")):
         old = {k: v for k, v in run.items() if k != "loads"} | legacy
         (tmp_path / "run.json").write_text(json.dumps(old))
-        _train(tmp_path, lambda *a, **k: setup(*a, **k, stop=False), loads=name)
+        resume = lambda *a, **k: setup(*a, **k, stop=False)  # noqa: E731
+        _train(tmp_path, resume, loads=name, train_forecasts="loo")
         assert json.loads((tmp_path / "run.json").read_text()) == old
         with pytest.raises(Stop):
             tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
-        assert calls[-1] == {"loads": load_construction(name)}
+        assert calls[-1] == {"loads": load_construction(name), "train_forecasts": "loo"}
     with pytest.raises(ValueError, match="unknown load construction 'max'"):
         _train(tmp_path, setup, loads="max")
 
@@ -63,6 +67,9 @@ def test_cli_flags():
         ["train", "ieee13", "--out", "x", "--loads", "single-peak", "--kw-per-customer", "3"]
     )
     assert load_options(args) == load_construction("single-peak", kw_per_customer=3.0)
+    assert args.train_forecasts == "rolling"
+    args = parser.parse_args(["dataset", "ieee13", "--train-forecasts", "loo"])
+    assert args.train_forecasts == "loo"
     assert parser.parse_args(["train", "ieee13", "--out", "x"]).loads == DEFAULT_LOADS
     assert parser.parse_args(["dataset", "ieee13"]).loads == DEFAULT_LOADS
     with pytest.raises(SystemExit):

@@ -2,7 +2,8 @@
 series: a plain CSV or a London smart-meter file), ``--pv-profiles FILE`` (PV series; default
 SimBench's) and ``--time-column NAME`` (:func:`jaxvvo.data.user_profiles`); and the load
 construction of ``train`` and ``dataset``, ``--loads NAME`` and ``--kw-per-customer KW``
-(:mod:`jaxvvo.data.construction`).
+(:mod:`jaxvvo.data.construction`), and ``--train-forecasts rolling|loo`` (what the training rows'
+forecasts are, :func:`jaxvvo.data.build_series`).
 
 The options travel as a JSON-able dict ``{"profiles", "pv_profiles", "time_column"}`` with
 absolute paths (what ``train`` stores in ``run.json`` under ``data``), or ``None`` for the
@@ -17,6 +18,7 @@ from pathlib import Path
 from jaxvvo.data import (
     DEFAULT_LOADS,
     LOAD_PRESETS,
+    TRAIN_FORECASTS,
     LoadConstruction,
     Profiles,
     load_construction,
@@ -29,6 +31,7 @@ __all__ = [
     "data_options",
     "load_options",
     "read_data",
+    "run_forecasts",
     "run_loads",
 ]
 
@@ -88,7 +91,14 @@ def read_data(options: dict | None) -> Profiles | None:
 
 
 def add_load_arguments(p: argparse.ArgumentParser) -> None:
-    """Add ``--loads`` and ``--kw-per-customer`` to a parser."""
+    """Add ``--loads``, ``--kw-per-customer`` and ``--train-forecasts`` to a parser."""
+    p.add_argument(
+        "--train-forecasts",
+        choices=TRAIN_FORECASTS,
+        default="rolling",
+        help="forecasts on the training rows: rolling (default; online, of models fitted on the "
+        "history alone, as the test's) or loo (leave-one-out, of models that saw them)",
+    )
     p.add_argument(
         "--loads",
         choices=list(LOAD_PRESETS),
@@ -117,3 +127,9 @@ def run_loads(run: dict) -> LoadConstruction:
     if "loads" in run:
         return load_construction(run["loads"])
     return load_construction(_LEGACY[run.get("load_normalization", "mean")])
+
+
+def run_forecasts(run: dict) -> str:
+    """The training rows' forecasts a ``run.json`` records (``"loo"`` in a file from before the
+    option)."""
+    return run.get("train_forecasts", "loo")

@@ -32,7 +32,13 @@ __all__ = ["register"]
 def _run(args) -> int:
     engine = OpenDSSCase(args.case)
     profiles = read_data(data_options(args))
-    data = build_case_series(engine, profiles, loads=load_options(args), progress=not args.quiet)
+    data = build_case_series(
+        engine,
+        profiles,
+        loads=load_options(args),
+        train_forecasts=args.train_forecasts,
+        progress=not args.quiet,
+    )
     rows = split_rows(data, args.split)
     out = Path(args.out or f"{engine.case.name}-history.parquet")
     start = time.perf_counter()

@@ -59,6 +59,7 @@ from jaxvvo.cli.data_options import (
     data_options,
     load_options,
     read_data,
+    run_forecasts,
     run_loads,
 )
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
@@ -84,7 +85,7 @@ class Setup(NamedTuple):
     ``info_voltages=True`` (the metrics are computed from every step's node voltages). A setup
     function is called as ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
     ``loads=...`` (a :class:`~jaxvvo.data.LoadConstruction`) when that is not the default
-    construction and ``profiles=...`` (a
+    construction, ``train_forecasts="loo"`` when so, and ``profiles=...`` (a
     :class:`~jaxvvo.data.Profiles`) for user data. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
@@ -106,12 +107,16 @@ def build_setup(
     progress: bool = True,
     loads: LoadConstruction | None = None,
     profiles: Profiles | None = None,
+    train_forecasts: str = "rolling",
 ) -> Setup:
     """The default setup: the case's profiles (:mod:`jaxvvo.data`: ``profiles``, default
     SimBench's; loads built by ``loads``, default :data:`~jaxvvo.data.DEFAULT_LOADS`), the JAX
-    power flow, the historical controllers' transitions; costs with Table II's reward scale."""
+    power flow, the historical controllers' transitions; costs with Table II's reward scale.
+    ``train_forecasts``: the training rows' forecasts (:func:`jaxvvo.data.build_series`)."""
     engine = OpenDSSCase(case)
-    data = build_case_series(engine, profiles, loads=loads, progress=progress)
+    data = build_case_series(
+        engine, profiles, loads=loads, train_forecasts=train_forecasts, progress=progress
+    )
     net = powerflow_network(engine)  # one network for the training and the test splits
     env = make_env(engine, robust=uses_robust_obs(algo))
     cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
@@ -170,9 +175,11 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
-def _setup_kwargs(loads: LoadConstruction, data: dict | None = None) -> dict:
+def _setup_kwargs(loads: LoadConstruction, forecasts: str, data: dict | None = None) -> dict:
     # defaults are not passed, so setup functions without the options keep working
     out = {} if loads == load_construction() else {"loads": loads}
+    if forecasts != "rolling":
+        out["train_forecasts"] = forecasts
     if data is not None:
         out["profiles"] = read_data(data)
     return out
@@ -197,12 +204,14 @@ def train_run(
     setup_fn: Callable[..., Setup] = build_setup,
     max_chunks: int | None = None,
     loads: str | LoadConstruction | dict | None = None,
+    train_forecasts: str = "rolling",
     data: dict | None = None,
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict.
 
     ``loads``: the load construction (:func:`jaxvvo.data.load_construction`; default
-    :data:`~jaxvvo.data.DEFAULT_LOADS`), its fields stored in ``run.json``. ``data``: user-data
+    :data:`~jaxvvo.data.DEFAULT_LOADS`), its fields stored in ``run.json``, as is
+    ``train_forecasts`` (the training rows' forecasts). ``data``: user-data
     options (:func:`jaxvvo.cli.data_options.data_options`), stored in ``run.json``; ``None``
     for SimBench's profiles.
     """
@@ -211,11 +220,14 @@ def train_run(
     loads = load_construction(loads)
     old = Path(out) / "run.json"
     old_run = load_json(old) if old.exists() else None
+    # a run from before an option resumes with its run.json as it was
     if old_run is not None and "loads" not in old_run and run_loads(old_run) == loads:
-        loads_info = {"load_normalization": old_run.get("load_normalization")}
+        data_info = {"load_normalization": old_run.get("load_normalization")}
     else:
-        loads_info = {"loads": loads.as_dict()}
-    extra = _setup_kwargs(loads, data)
+        data_info = {"loads": loads.as_dict()}
+    if old_run is None or "train_forecasts" in old_run or train_forecasts != "loo":
+        data_info["train_forecasts"] = train_forecasts
+    extra = _setup_kwargs(loads, train_forecasts, data)
     setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
     trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
     history_batch = setup.history if pretrain else None
@@ -228,8 +240,7 @@ def train_run(
         "pretrain": pretrain,
         "agent_config": asdict(cfg),
         "obs_dim": setup.env.obs_dim,
-        # a run from before the load constructions resumes with its run.json as it was
-        **{k: v for k, v in loads_info.items() if v is not None},
+        **{k: v for k, v in data_info.items() if v is not None},
     }
     if data is not None:
         run_info["data"] = data
@@ -272,7 +283,7 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = _setup_kwargs(run_loads(run), data or run.get("data"))
+    extra = _setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"))
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )
@@ -352,6 +363,7 @@ def _run_train(args: argparse.Namespace) -> int:
         pretrain=not args.no_pretrain,
         progress=not args.quiet,
         loads=load_options(args),
+        train_forecasts=args.train_forecasts,
         data=data_options(args),
     )
     print(json.dumps(summary))
