@@ -8,7 +8,9 @@ generators) and its regime limits. Wye rows return through the element's last co
 (ground, or the node a 1-phase wye load is connected across); delta rows go from phase ``i``
 to ``i + 1`` (wrapping for 3-phase, through the extra conductor for 1- and 2-phase delta).
 Loads of every OpenDSS model (1-8, with model 4's CVR exponents and model 8's seven ZIPV
-coefficients) and constant-PQ (model 1) wye generators are supported; anything else raises
+coefficients), wye generators of models 1 (constant PQ) and 2 (constant admittance), and
+PVSystem and Storage elements (rows of constant-PQ generators at the output
+:mod:`powerflow.inverters` computes from their inputs) are supported; anything else raises
 :class:`powerflow.elements.UnsupportedElementError` naming the element and why.
 """
 
@@ -20,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from powerflow.elements import UnsupportedElementError, conductor_nodes
-from powerflow.load_models import LOAD_MODELS
+from powerflow.inverters import CONTROLLERS, inverter_output
+from powerflow.load_models import LOAD_MODELS, MODEL_GENERATOR
 
 __all__ = ["LoadTable", "check_loads", "read_injections"]
 
@@ -35,11 +38,13 @@ class LoadTable:
 
     Attributes:
       element: [K] index into the element list (loads: ``engine.loads``; generators: PV units
-        first, then other generators).
+        first, then other generators, then PVSystem and Storage elements).
       node_a, node_b: [K] padded node indices.
       vbase: [K] the model's base voltage (V): kV/sqrt(3) for 2- and 3-phase wye, kV otherwise.
       share: [K] per-phase share of the element's power.
-      model: [K] OpenDSS load model (1-8, see :mod:`powerflow.load_models`); generators 1.
+      model: [K] OpenDSS load model (1-8, see :mod:`powerflow.load_models`); generators
+        :data:`~powerflow.load_models.MODEL_GENERATOR` (constant PQ: generator model 1,
+        PVSystem, Storage) or 2 (generator model 2, constant admittance).
       vminpu, vmaxpu, vlowpu: [K] regime limits (per unit of ``vbase``).
       cvr_watts, cvr_vars: [K] model 4's exponents (``CVRwatts``, ``CVRvars``).
       zipv: [K, 7] model 8's coefficients (zeros for other models).
@@ -64,17 +69,11 @@ class LoadTable:
 
 #: Why a power-conversion class is refused, per OpenDSS class name.
 _UNSUPPORTED_CLASS = {
-    "pvsystem": "PVSystem elements are not modelled (neither their inverter, irradiance and "
-    "kVA limits nor an InvControl); declare the unit as a Generator (model=1) at the power "
-    "it should inject, or disable it",
-    "storage": "Storage elements are not modelled (neither their dispatch nor a "
-    "StorageController); declare the unit as a Generator (model=1) or a Load at its "
-    "dispatched power, or disable it",
     "isource": "current sources (Isource) are not modelled",
     "vsource": "a second Vsource is not modelled (one source feeds a radial feeder)",
 }
 
-#: OpenDSS's generator models, for the error that refuses them.
+#: OpenDSS's generator models, for the error that refuses them (1 and 2 are supported).
 _GENERATOR_MODELS = {
     1: "constant kW and kvar",
     2: "constant admittance",
@@ -180,19 +179,42 @@ def check_loads(dss, loads) -> None:
             )
 
 
+def _prop_float(dss, full: str, name: str) -> float:
+    dss.Text.Command(f"? {full}.{name}")
+    return float(dss.Text.Result())
+
+
+def _check_controllers(dss) -> None:
+    """Refuse enabled controls that would change an inverter's output: the power flow solves
+    PVSystem and Storage elements at their own set-points."""
+    for name in dss.Circuit.AllElementNames():
+        cls = name.split(".", 1)[0].lower()
+        if cls not in CONTROLLERS:
+            continue
+        dss.Circuit.SetActiveElement(name)
+        if dss.CktElement.Enabled():
+            raise UnsupportedElementError(
+                f"{name}: {name.split('.', 1)[0]} is not run by the power flow; disable it "
+                f"(edit {name} enabled=no) to solve the inverters at their own set-points"
+            )
+
+
 def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
     """The load and generator tables of a compiled circuit.
 
     Returns (loads :class:`LoadTable`, generators :class:`LoadTable`, fixed generators' kW [F],
-    their kvar [F], generator names: the PV units then the others).
+    their kvar [F], generator names: the PV units, the other generators, then the PVSystem
+    and Storage elements as ``"class.name"``).
     """
     for name in pc:
         cls = name.split(".", 1)[0]
-        if cls not in ("load", "generator"):
+        if cls not in ("load", "generator", "pvsystem", "storage"):
             why = _UNSUPPORTED_CLASS.get(cls, f"{cls} elements are not modelled")
             raise UnsupportedElementError(
-                f"{name}: {why} (loads of models 1-8 and constant-PQ generators are)"
+                f"{name}: {why} (loads of models 1-8, generators of models 1 and 2, PVSystem "
+                "and Storage elements are)"
             )
+    _check_controllers(dss)
     load_set = {f"load.{n.lower()}" for n in loads}
     for name in pc:
         if name.startswith("load.") and name not in load_set:
@@ -241,11 +263,11 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         gname = full.split(".", 1)[1]
         dss.Generators.Name(gname)
         model = int(dss.Generators.Model())
-        if model != 1:
+        if model not in (1, 2):
             raise UnsupportedElementError(
                 f"{full}: generator model {model} "
-                f"({_GENERATOR_MODELS.get(model, 'unknown')}) is not supported; model 1 "
-                "(constant kW and kvar) is"
+                f"({_GENERATOR_MODELS.get(model, 'unknown')}) is not supported; models 1 "
+                "(constant kW and kvar) and 2 (constant admittance) are"
             )
         if dss.Generators.IsDelta():
             raise UnsupportedElementError(f"{full}: delta-connected generators are not supported")
@@ -262,9 +284,31 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
             phases=phases,
             kv=float(dss.Generators.kV()),
             share=gen_mult / phases,
-            model=1,
+            model=MODEL_GENERATOR if model == 1 else 2,
             vmin=float(dss.Generators.Vminpu()),
             vmax=float(dss.Generators.Vmaxpu()),
+            vlow=0.0,
+            name=full,
+        )
+    # PVSystem and Storage: fixed injections at their own output (GenMult does not scale them)
+    inverters = [n for n in pc if n.split(".", 1)[0] in ("pvsystem", "storage")]
+    for k, full in enumerate(inverters):
+        kw, kvar = inverter_output(dss, full)
+        fixed_kw.append(kw)
+        fixed_kvar.append(kvar)
+        dss.Circuit.SetActiveElement(full)
+        phases = int(dss.CktElement.NumPhases())
+        dss.Text.Command(f"? {full}.conn")
+        rows += _load_rows(
+            conductor_nodes(dss, bus_index, full),
+            element=len(gen_names) + k,
+            conn_delta=dss.Text.Result().strip().lower().startswith("d"),
+            phases=phases,
+            kv=_prop_float(dss, full, "kV"),
+            share=1.0 / phases,
+            model=MODEL_GENERATOR,
+            vmin=_prop_float(dss, full, "VMinpu"),
+            vmax=_prop_float(dss, full, "VMaxpu"),
             vlow=0.0,
             name=full,
         )
@@ -274,5 +318,5 @@ def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):
         gen_table,
         np.asarray(fixed_kw, dtype=float),
         np.asarray(fixed_kvar, dtype=float),
-        tuple(n.split(".", 1)[1] for n in gen_names),
+        tuple(n.split(".", 1)[1] for n in gen_names) + tuple(inverters),
     )

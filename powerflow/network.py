@@ -206,7 +206,7 @@ def _injection_rows(fa: FeederArrays, feeder_row, ground: int) -> _InjectionRows
         k_rows=k_rows,
         row_a=np.asarray([k_index.get(r, len(k_rows)) for r in state_a], dtype=np.int64),
         row_b=np.asarray([k_index.get(r, len(k_rows)) for r in state_b], dtype=np.int64),
-        model=np.r_[loads.model, np.full(gens.model.size, MODEL_GENERATOR)],
+        model=np.r_[loads.model, gens.model],
         element=np.r_[loads.element, gens.element + len(fa.load_names)],
         sign=np.r_[np.ones(loads.model.size), -np.ones(gens.model.size)],
     )
