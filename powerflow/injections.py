@@ -185,18 +185,22 @@ def _prop_float(dss, full: str, name: str) -> float:
 
 
 def _check_controllers(dss) -> None:
-    """Refuse enabled controls that would change an inverter's output: the power flow solves
-    PVSystem and Storage elements at their own set-points."""
+    """Refuse enabled controls that would change an inverter's output (the power flow solves
+    PVSystem and Storage elements at their own set-points) and current sources (which OpenDSS
+    keeps off its list of power-conversion elements)."""
     for name in dss.Circuit.AllElementNames():
         cls = name.split(".", 1)[0].lower()
-        if cls not in CONTROLLERS:
+        if cls not in CONTROLLERS and cls != "isource":
             continue
         dss.Circuit.SetActiveElement(name)
-        if dss.CktElement.Enabled():
-            raise UnsupportedElementError(
-                f"{name}: {name.split('.', 1)[0]} is not run by the power flow; disable it "
-                f"(edit {name} enabled=no) to solve the inverters at their own set-points"
-            )
+        if not dss.CktElement.Enabled():
+            continue
+        if cls == "isource":
+            raise UnsupportedElementError(f"{name}: {_UNSUPPORTED_CLASS['isource']}")
+        raise UnsupportedElementError(
+            f"{name}: {name.split('.', 1)[0]} is not run by the power flow; disable it "
+            f"(edit {name} enabled=no) to solve the inverters at their own set-points"
+        )
 
 
 def read_injections(dss, bus_index, ground, *, loads, pvs, pc, label):

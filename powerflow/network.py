@@ -26,7 +26,7 @@ from flax import struct
 from powerflow.dense import build_dense
 from powerflow.elements import UnsupportedElementError
 from powerflow.extract import FeederArrays
-from powerflow.load_models import MODEL_GENERATOR, LoadFeatures, regime_table
+from powerflow.load_models import LoadFeatures, regime_table
 from powerflow.plan import (
     Block,
     IdealStage,
@@ -64,7 +64,8 @@ class Network:
       row_share: [R] each injection row's share of its element's power.
       row_table: [R, K] the rows' load-model table (:mod:`powerflow.load_models`: regime
         thresholds, base voltage, sign, per-regime factors).
-      row_model: [R] int OpenDSS load model 1-8, 11 (generator PQ).
+      row_model: [R] int OpenDSS load model 1-8, 11 (constant-PQ generator rows), 2 for
+        constant-admittance generators.
       row_element: [R] int index into ``[loads, PV units, fixed generators]``.
       gen_fixed_kw, gen_fixed_kvar: [F] output of generators that are not PV units.
       tap_ratio0, cap_on0: [R], [C] the compiled controls (defaults).

@@ -85,10 +85,11 @@ def test_feeder_that_writes_files_compiles_twice(tmp_path):
     ("element", "why"),
     [
         (
-            "New PVSystem.pv1 phases=3 bus1=u kV=12.47 kVA=500 Pmpp=400 irradiance=0.8",
-            "PVSystem.*not modelled",
+            "New Storage.st1 phases=3 bus1=u kV=12.47 kWrated=200 kWhrated=800\n"
+            "New StorageController.sc1 element=Line.l0 elementlist=[st1]",
+            "StorageController.sc1.*not run",
         ),
-        ("New Storage.st1 phases=3 bus1=u kV=12.47 kWrated=200 kWhrated=800", "Storage"),
+        ("New Isource.i1 bus1=u phases=3 amps=5", "Isource"),
         ("New Generator.g2 phases=3 bus1=u kV=12.47 kW=200 model=3", "generator model 3"),
     ],
 )

@@ -79,7 +79,11 @@ def _tiny(tmp_path, body):
 @pytest.mark.parametrize(
     ("body", "names"),
     [
-        ("New PVSystem.pv1 bus1=b1 phases=3 kV=12.47 kVA=100 Pmpp=100", "pvsystem.pv1"),
+        (
+            "New PVSystem.pv1 bus1=b1 phases=3 kV=12.47 kVA=100 Pmpp=100\n"
+            "New InvControl.ic1 mode=voltvar",
+            "InvControl.ic1",
+        ),
         ("New Load.zip bus1=b1 phases=3 kV=12.47 kW=100 kvar=30 model=8", "Load.zip: load model 8"),
         (
             "New Line.l2 bus1=b1 bus2=b2 phases=3 r1=0.1 x1=0.3 length=1 units=km\n"
