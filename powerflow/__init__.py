@@ -12,7 +12,7 @@ OpenDSS's models; Anderson mixing accelerates the fixed point; gradients come fr
 differentiation. The package knows no VVO case: ``jaxvvo.grid.powerflow_network`` reads a
 compiled case into a network and ``jaxvvo.grid.powerflow_inputs`` a scenario into the solver's
 inputs.
-Modules: :mod:`.elements`, :mod:`.extract`, :mod:`.injections` (reading OpenDSS);
+Modules: :mod:`.elements`, :mod:`.extract`, :mod:`.injections`, :mod:`.inverters` (reading OpenDSS);
 :mod:`.topology`, :mod:`.plan`, :mod:`.dense`, :mod:`.network` (the network); :mod:`.load_models`
 (the load models as a table), :mod:`.loads`,
 :mod:`.sources`, :mod:`.sweep`, :mod:`.anderson`, :mod:`.fixed_point`, :mod:`.dense_kernel`,
