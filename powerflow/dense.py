@@ -74,12 +74,15 @@ class DensePlan:
         bus.
       n_y: size of the state.
       y_base: [n_y] line-to-neutral base voltage (V) of each entry, for the per-unit test.
+      y_rows: [n_y, 2] the network rows whose voltages give each entry, ``v[a] - v[b]``
+        (ground where a side is absent): the state of given node voltages (a warm start).
     """
 
     regions: tuple
     edges: tuple
     n_y: int
     y_base: np.ndarray
+    y_rows: np.ndarray | None = None
 
 
 class RegionMatrices(NamedTuple):
@@ -361,8 +364,15 @@ def build_dense(
     edge_of_top = {c: k for k, (c, _, _) in enumerate(ideal_edges)}
     cdt = complex_dtype(dtype)
     infos, params = [], []
+    y_rows = np.full((layout.y_base.size, 2), n_rows - 1, dtype=np.int64)
     for r in reversed(regions.top_down):  # bottom-up
         terms = _region_terms(tree, slots, regions, r, row_nodes, lag_buses, ideal_edges)
+        for i, combination in enumerate(terms):
+            for (b, s), sign in combination:
+                if b in rows_of and s in slots[b]:
+                    y_rows[layout.start[r] + i, 0 if sign > 0 else 1] = rows_of[b][
+                        slots[b].index(s)
+                    ]
         buses = [b for b in range(tree.parent.size) if regions.of_bus[b] == r]
         out_nodes = [(b, s) for b in buses if b in rows_of for s in slots[b]]
         matrices = _region_matrices(
@@ -391,5 +401,6 @@ def build_dense(
         edges=_edge_table(tree, slots, regions, layout, ideal_edges),
         n_y=layout.y_base.size,
         y_base=np.where(layout.y_base > 0, layout.y_base, 1.0),
+        y_rows=y_rows,
     )
     return plan, tuple(params)

@@ -289,21 +289,40 @@ def _read_out(system: DenseSystem, net: Network, x):
     return v_rows, jax.lax.complex(jr[:3], jr[3:])
 
 
-def dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
+def _warm_state(system: DenseSystem, v0, y1):
+    """[2 n_y, B] the state of the row voltages ``v0`` [NR, B]; the no-load state ``y1``
+    where a scenario's ``v0`` is all zero (what the first iteration from zero gives), and
+    whether it was (``[B]`` bool)."""
+    rows = system.plan.y_rows
+    y = v0[rows[:, 0]] - v0[rows[:, 1]]  # ground rows are zero
+    cold = ~jnp.any(v0 != 0, axis=0)
+    y = jnp.concatenate([jnp.real(y), jnp.imag(y)], axis=0).astype(system.dtype)
+    return jnp.where(cold[None, :], y1, y), cold
+
+
+def dense_kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions, v0=None):
     """Solve with the dense row-space region matrices (small feeders, :mod:`.dense`);
     batch-last, as :func:`powerflow.kernels.kernel` returns: ``(V [NR, B], the current drawn
-    from the source [3, B], iterations, converged, residual [B])``. Plain-first runs on the
-    compact state, before the readout."""
+    from the source [3, B], iterations, converged, residual [B])``; ``v0`` as there.
+    Plain-first runs on the compact state, before the readout."""
     system = _dense_system(net, inj, ctrl)
     n_y, b = system.plan.n_y, system.batch
     # the no-load solution (zero voltages draw nothing): the first iteration, without products
     y1, _ = _new_state(system, _bottom_up(system, None)[1])
+    y1 = jnp.broadcast_to(y1, (2, n_y, b)).reshape(2 * n_y, b)
     weight = jnp.broadcast_to(system.weight, (2, n_y, 1)).reshape(2 * n_y, 1)
     step = functools.partial(_step, system)
+    if v0 is None:
+        x0, it0, extra = y1, 1, 0
+    else:
+        # a warm start's first iteration is a product; a cold scenario among them has had its
+        # first (the no-load state) for free, and is counted so
+        x0, cold = _warm_state(system, v0, y1)
+        it0, extra = 0, cold.astype(jnp.int32)
 
     def run(o: SolverOptions) -> FixedPoint:
-        return iterate(step, y1.reshape(2 * n_y, b), weight, tol, o, it0=1)
+        return iterate(step, x0, weight, tol, o, it0=it0)
 
     fp = with_plain_first(run, opts)
     v_rows, jr = _read_out(system, net, fp.state)
-    return v_rows, jr, fp.iterations, fp.converged, fp.residual
+    return v_rows, jr, fp.iterations + extra, fp.converged, fp.residual

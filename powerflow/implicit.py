@@ -31,20 +31,21 @@ def _to_complex(r, n):
 
 
 def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxiter: int = 20):
-    """Wrap ``core(net, inj, ctrl, tol) -> (V*, aux, stats)`` with the implicit-function VJP
-    of ``V*`` (``aux``, the outputs the kernel computed, gets no cotangent: the solver takes
-    their derivative from ``V*``)."""
+    """Wrap ``core(net, inj, ctrl, tol, v0) -> (V*, aux, stats)`` with the implicit-function
+    VJP of ``V*`` (``aux``, the outputs the kernel computed, gets no cotangent: the solver
+    takes their derivative from ``V*``; nor does the start ``v0``, which moves the iterates,
+    not the fixed point)."""
 
     @jax.custom_vjp
-    def fixed_point(net, inj, ctrl, tol):
-        return core(net, inj, ctrl, tol)
+    def fixed_point(net, inj, ctrl, tol, v0):
+        return core(net, inj, ctrl, tol, v0)
 
-    def fwd(net, inj, ctrl, tol):
-        v, aux, stats = core(net, inj, ctrl, tol)
-        return (v, aux, stats), (net, inj, ctrl, tol, v)
+    def fwd(net, inj, ctrl, tol, v0):
+        v, aux, stats = core(net, inj, ctrl, tol, v0)
+        return (v, aux, stats), (net, inj, ctrl, tol, v0, v)
 
     def bwd(res, cot):
-        net, inj, ctrl, tol, v = res
+        net, inj, ctrl, tol, v0, v = res
         g = cot[0]
         n = v.shape[0]
         _, vjp_v = jax.vjp(lambda vv: iteration_map(net, inj, ctrl, vv), v)
@@ -66,7 +67,7 @@ def attach_vjp(core, opts, *, gmres_tol: float = 1e-12, restart: int = 30, maxit
         )
         w = _to_complex(r, n).astype(v.dtype)
         _, vjp_t = jax.vjp(lambda a, b_, c: iteration_map(a, b_, c, v), net, inj, ctrl)
-        return (*vjp_t(w), jnp.zeros_like(tol))
+        return (*vjp_t(w), jnp.zeros_like(tol), jax.tree_util.tree_map(jnp.zeros_like, v0))
 
     fixed_point.defvjp(fwd, bwd)
     return fixed_point

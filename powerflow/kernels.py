@@ -45,21 +45,22 @@ def _sweep(net: Network, j, v, ratio):
     return sweep.forward(net, j, v, ratio), jr
 
 
-def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
-    """Batch-last solve. ``inj``/``ctrl`` leaves [*, B], ``tol`` scalar or [B]; returns
-    V [NR, B], the current drawn from the source [3, B] (root rows) and stats [B]
-    (iterations, converged, residual)."""
+def kernel(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions, v0=None):
+    """Batch-last solve. ``inj``/``ctrl`` leaves [*, B], ``tol`` scalar or [B], ``v0``
+    ``None`` (start from no load) or [NR, B] row voltages to start from (a scenario whose
+    rows are all zero starts from no load); returns V [NR, B], the current drawn from the
+    source [3, B] (root rows) and stats [B] (iterations, converged, residual)."""
     if opts.method != "sweep" and net.plan.dense is not None:
-        return dense_kernel(net, inj, ctrl, tol, opts)
+        return dense_kernel(net, inj, ctrl, tol, opts, v0)
     if opts.method == "dense":
         raise ValueError(f"network {net.plan.name!r} has no dense kernel (dense_max too small)")
-    fp = with_plain_first(lambda o: _sweep_iteration(net, inj, ctrl, tol, o), opts)
+    fp = with_plain_first(lambda o: _sweep_iteration(net, inj, ctrl, tol, o, v0), opts)
     v, jr = fp.aux
     return v, jr, fp.iterations, fp.converged, fp.residual
 
 
 def _sweep_iteration(
-    net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions
+    net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions, v0=None
 ) -> FixedPoint:
     """The backward/forward sweep kernel's iteration: Anderson mixing of the injection-node
     voltages; its ``aux`` the node voltages [NR, B] and the source current [3, B] of the last
@@ -90,9 +91,11 @@ def _sweep_iteration(
         )
         return g, err, (v, jr)
 
-    # Zero voltages draw no load current, so the first iteration is the no-load sweep.
-    aux0 = (jnp.zeros((plan.n_rows, b), cdt), jnp.zeros((3, b), cdt))
-    fp = iterate(step, jnp.zeros((k_rows.size, b), cdt), weight, tol, opts, aux0=aux0)
+    # Zero voltages draw no load current, so the first iteration is the no-load sweep; a
+    # warm start reads the injection nodes' and the lagged shunts' voltages off ``v0``.
+    v_start = jnp.zeros((plan.n_rows, b), cdt) if v0 is None else v0.astype(cdt)
+    aux0 = (v_start, jnp.zeros((3, b), cdt))
+    fp = iterate(step, v_start[k_rows], weight, tol, opts, aux0=aux0)
     # the node voltages hold the injection nodes' too: a plain-first retry selects only them
     return fp._replace(state=())
 

@@ -33,8 +33,14 @@ import numpy as np
 
 from powerflow.implicit import attach_vjp
 from powerflow.kernels import kernel, root_current
-from powerflow.network import Network
-from powerflow.sources import injection_currents, injection_powers, injection_voltages
+from powerflow.network import IdealStage, Network
+from powerflow.sources import (
+    batch_controls,
+    injection_currents,
+    injection_powers,
+    injection_voltages,
+)
+from powerflow.sweep import tap_scales
 from powerflow.types import Controls, Injections, PowerFlowResult, SolverOptions
 
 __all__ = [
@@ -142,36 +148,37 @@ def _results_fast_jvp(primals, tangents):
     return outs, t
 
 
-def _solve_chunk(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions):
+def _solve_chunk(net: Network, inj: Injections, ctrl: Controls, tol, opts: SolverOptions, v0=None):
     """The batch-last kernel and its outputs: ``(V [NR, B], outputs, iterations, converged,
-    residual)``."""
-    v, jr, it, conv, res = kernel(net, inj, ctrl, tol, opts)
+    residual)``; ``v0`` ``None`` or the [N, B] node voltages to start from."""
+    if v0 is not None:
+        v0 = _start_rows(net, ctrl, v0)
+    v, jr, it, conv, res = kernel(net, inj, ctrl, tol, opts, v0)
     return v, _outputs(net, inj, ctrl, v, jr), it, conv, res
 
 
 # --------------------------------------------------------------------------- public API
 @cache
 def _fixed_point(opts: SolverOptions):
-    """``(net, inj, ctrl, tol) -> (V* [NR], outputs, (iterations, converged, residual))``
-    for one scenario, batch-last under vmap; ``V*`` implicitly differentiated (the outputs
-    carry no gradient here: :func:`_results_fast` gives their derivative)."""
+    """``(net, inj, ctrl, tol, v0) -> (V* [NR], outputs, (iterations, converged,
+    residual))`` for one scenario, batch-last under vmap; ``v0`` ``None`` or the [N] node
+    voltages to start from; ``V*`` implicitly differentiated (the outputs carry no gradient
+    here: :func:`_results_fast` gives their derivative; the start gets none)."""
 
     @jax.custom_batching.custom_vmap
-    def core(net, inj, ctrl, tol):
-        return _single(net, inj, ctrl, tol, opts)
+    def core(net, inj, ctrl, tol, v0):
+        return _single(net, inj, ctrl, tol, opts, v0)
 
     @core.def_vmap
-    def _core_vmap(axis_size, in_batched, net, inj, ctrl, tol):
-        net_b, inj_b, ctrl_b, tol_b = in_batched
+    def _core_vmap(axis_size, in_batched, net, inj, ctrl, tol, v0):
+        net_b, inj_b, ctrl_b, tol_b, v0_b = in_batched
         if any(jax.tree_util.tree_leaves(net_b)):
             # Perturbed feeders: per-scenario two-ports under generic batching (slower, but
             # general); the dense matrices derive from the two-ports, so this takes the sweep.
             sweep_opts = opts._replace(method="sweep")
-            out = jax.vmap(lambda n, i, c, t: _single(n, i, c, t, sweep_opts))(
-                *[
-                    _bcast(t, flag, axis_size)
-                    for t, flag in ((net, net_b), (inj, inj_b), (ctrl, ctrl_b), (tol, tol_b))
-                ]
+            pairs = ((net, net_b), (inj, inj_b), (ctrl, ctrl_b), (tol, tol_b), (v0, v0_b))
+            out = jax.vmap(lambda n, i, c, t, w: _single(n, i, c, t, sweep_opts, w))(
+                *[_bcast(t, flag, axis_size) for t, flag in pairs]
             )
             return out, jax.tree_util.tree_map(lambda _: True, out)
         last = lambda a, flag: (  # noqa: E731
@@ -182,7 +189,8 @@ def _fixed_point(opts: SolverOptions):
         inj_l = jax.tree_util.tree_map(last, inj, inj_b)
         ctrl_l = jax.tree_util.tree_map(last, ctrl, ctrl_b)
         tol_l = tol if tol_b else jnp.broadcast_to(tol, (axis_size,))
-        v, outs, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size)
+        v0_l = jax.tree_util.tree_map(last, v0, v0_b)
+        v, outs, it, conv, res = _chunked(net, inj_l, ctrl_l, tol_l, opts, axis_size, v0_l)
         first = lambda a: jnp.moveaxis(a, -1, 0)  # noqa: E731
         out = (first(v), tuple(first(o) for o in outs), (it, conv, res))
         return out, jax.tree_util.tree_map(lambda _: True, out)
@@ -207,11 +215,11 @@ def chunk_size(net: Network, opts: SolverOptions) -> int:
     return max(1, min(1024, (1 << 20) // max(per, 1)))
 
 
-def _chunked(net, inj, ctrl, tol, opts, b):
+def _chunked(net, inj, ctrl, tol, opts, b, v0=None):
     """The batch-last kernel over a batch of ``b``, one cache-sized chunk after another."""
     c = chunk_size(net, opts)
     if b <= c:
-        return _solve_chunk(net, inj, ctrl, tol, opts)
+        return _solve_chunk(net, inj, ctrl, tol, opts, v0)
     n = -(-b // c)
     c = -(-b // n)  # balanced chunks: at most n - 1 padded scenarios, not up to c - 1
     pad = n * c - b
@@ -224,16 +232,15 @@ def _chunked(net, inj, ctrl, tol, opts, b):
         a = jnp.moveaxis(a, 0, -2)
         return a.reshape(*a.shape[:-2], n * c)[..., :b]
 
-    xs = jax.tree_util.tree_map(split, (inj, ctrl, tol))
-    out = jax.lax.map(lambda x: _solve_chunk(net, *x, opts), xs)
+    xs = jax.tree_util.tree_map(split, (inj, ctrl, tol, v0))
+    out = jax.lax.map(lambda x: _solve_chunk(net, *x[:4], opts, x[4]), xs)
     return jax.tree_util.tree_map(merge, out)
 
 
-def _single(net, inj, ctrl, tol, opts):
+def _single(net, inj, ctrl, tol, opts, v0=None):
     add = lambda a: a[..., None]  # noqa: E731
-    v, outs, it, conv, res = _solve_chunk(
-        net, jax.tree_util.tree_map(add, inj), jax.tree_util.tree_map(add, ctrl), tol, opts
-    )
+    inj, ctrl, v0 = jax.tree_util.tree_map(add, (inj, ctrl, v0))
+    v, outs, it, conv, res = _solve_chunk(net, inj, ctrl, tol, opts, v0)
     return v[:, 0], tuple(o[..., 0] for o in outs), (it[0], conv[0], res[0])
 
 
@@ -278,6 +285,7 @@ def solve(
     method: str = "auto",
     chunk: int = 0,
     plain_first: int | None = None,
+    v0=None,
 ) -> PowerFlowResult:
     """Solve one scenario (vmap it for a batch).
 
@@ -297,6 +305,10 @@ def solve(
       plain_first: try this many plain sweeps before mixing (see :class:`SolverOptions`):
         on feeders where plain sweeps converge (13-, 123-node at normal load) this is faster.
         ``None``: :data:`PLAIN_FIRST` on the dense kernel (small feeders), 0 on the sweep.
+      v0: [N] complex node voltages to start from (V, line-to-neutral, the order of
+        ``PowerFlowResult.voltages``, i.e. ``OpenDSSCase.nodes``), e.g. the previous
+        half-hour's solution: a warm start. ``None`` (or all zeros): from no load. It changes
+        the iterates, not the fixed point nor its gradient (``v0`` gets none).
 
     Returns:
       :class:`PowerFlowResult`; differentiable in ``injections``, ``controls`` and the
@@ -316,6 +328,7 @@ def solve(
         method=method,
         chunk=int(chunk),
         plain_first=int(_plain_first(network, method, plain_first)),
+        v0=v0,
     )
 
 
@@ -329,7 +342,9 @@ def _plain_first(network: Network, method: str, plain_first: int | None) -> int:
 @functools.partial(
     jax.jit, static_argnames=("max_iter", "memory", "method", "chunk", "plain_first")
 )
-def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, chunk, plain_first):
+def _solve_jit(
+    network, injections, controls, *, tol, max_iter, memory, method, chunk, plain_first, v0
+):
     if controls is None:
         controls = default_controls(network)
     _check_shapes(network, injections, controls)
@@ -337,9 +352,51 @@ def _solve_jit(network, injections, controls, *, tol, max_iter, memory, method, 
     if tol is None:
         tol = DEFAULT_TOL["float64" if network.dtype == jnp.float64 else "float32"]
     tol = jnp.asarray(tol, dtype=network.dtype)
-    v, outs, (iters, conv, res) = _fixed_point(opts)(network, injections, controls, tol)
+    if v0 is not None:
+        _check_start(network, v0)
+        v0 = jax.lax.stop_gradient(jnp.asarray(v0).astype(network.root_e.dtype))
+    v, outs, (iters, conv, res) = _fixed_point(opts)(network, injections, controls, tol, v0)
     outs = _results_fast(network, injections, controls, v, jax.lax.stop_gradient(outs))
     return PowerFlowResult(*outs, converged=conv, iterations=iters, residual=res)
+
+
+def _check_start(network: Network, v0) -> None:
+    """``v0``'s per-scenario shape, at trace time; a ``ValueError`` names it."""
+    n = network.plan.out_rows.size
+    chex.assert_shape(
+        v0,
+        (n,),
+        custom_message=(
+            f"network {network.plan.name!r}: v0 has shape {jnp.shape(v0)} per scenario, "
+            f"expected ({n},), one voltage per node"
+        ),
+        exception_type=ValueError,
+    )
+
+
+def _start_rows(net: Network, ctrl: Controls, v0):
+    """[NR, B] row voltages of the node voltages ``v0`` [N, B], batch-last (a node eliminated
+    from the rows is left out; ground stays zero); a regulator's internal primary rows, which
+    are no node, from its secondary through the tap (the dense kernel's state holds them)."""
+    plan = net.plan
+    n = plan.out_rows.size
+    keep = plan.out_rows != plan.ground
+    src = np.full(plan.n_rows, n)  # the appended zero
+    src[plan.out_rows[keep]] = np.flatnonzero(keep)
+    v0 = v0.astype(net.root_e.dtype)
+    rows = jnp.concatenate([v0, jnp.zeros_like(v0[:1])])[src]
+    covered = src < n
+    b = v0.shape[-1]
+    ratio = None
+    for stage in plan.stages:
+        if isinstance(stage, IdealStage):
+            fill = ~covered[stage.parent] & covered[stage.child] & (stage.parent != plan.ground)
+            if fill.any():
+                if ratio is None:
+                    ratio = batch_controls(net, ctrl, b)[0]
+                scale = tap_scales(stage, ratio)[fill]
+                rows = rows.at[stage.parent[fill]].set(rows[stage.child[fill]] / scale)
+    return rows
 
 
 def solve_batch(

@@ -123,6 +123,14 @@ KERNELS_PU = 1e-6
 KERNELS_LOSS_RTOL = 1e-10
 #: One scenario solved alone against the same scenario inside a vmapped or chunked batch.
 SURROGATE_VMAP_PU = 1e-9
+#: A warm-started solve against the cold one at tol=1e-12: the two stop at different iterates
+#: of the same fixed point, each within the tolerance of it (times the contraction's factor).
+WARM_START_PU = 1e-9
+#: Their relative loss difference, for the same reason.
+WARM_START_LOSS_RTOL = 1e-8
+#: The implicit gradient of a warm-started solve against the cold one's (tol=1e-12): both are
+#: the fixed point's, taken at voltages a tolerance apart.
+WARM_START_GRAD_RTOL = 1e-6
 #: OpenDSS against the test's sparse-LU reference, which itself sits at ~1e-9 on the stiff
 #: 13-bus source.
 REFERENCE_LU_PU = 5e-8
