@@ -1,18 +1,24 @@
 """Environment steps per second: the vmapped JAX environment against its OpenDSS twin.
 
 For each feeder, the OpenDSS twin (:class:`jaxvvo.env.twin.OpenDSSVVOEnv`: the same pre- and
-post-physics code, OpenDSS at Tolerance=1e-10 as the physics) steps random actions one at a
-time; the functional environment (:class:`jaxvvo.env.VVOEnv`, the JAX power flow) steps the
-same kind of actions for 1 to 4096 environments at once, ``--steps`` steps inside one jitted
-``lax.scan`` (dispatch amortised, as in training). Bare OpenDSS solves (controls off, at the
-engine's default Tolerance=1e-4, loads set per element: what PowerGym-style environments pay)
-are timed too, for reference. Ratios are steps per second over the twin's, measured in the same
-run. Load and PV are :func:`jaxvvo.data.synthetic_series` (speed does not depend on the
-data). Batches stop growing once one call takes longer than ``--budget`` seconds.
+post-physics code, OpenDSS as the physics, starting each solve from its previous solution)
+steps random actions one at a time; the functional environment (:class:`jaxvvo.env.VVOEnv`,
+the JAX power flow, warm-started from the previous half-hour's voltages) steps the same kind
+of actions for 1 to 4096 environments at once, ``--steps`` steps inside one jitted
+``lax.scan`` (dispatch amortised, as in training). The twin runs at equal accuracy: the
+loosest OpenDSS tolerance of a 1-2-5 grid whose worst voltage error (against OpenDSS at
+1e-12, over random actions on the series' half-hours) is at most the surrogate's
+(``--twin-tol`` to fix it). Bare OpenDSS solves (controls off, Tolerance=1e-4, loads set per
+element: what PowerGym-style environments pay) are timed too, for reference. Ratios are steps
+per second over the twin's, measured in the same run. Load and PV are
+:func:`jaxvvo.data.synthetic_series` (speed does not depend on the data). Batches stop growing
+once one call takes longer than ``--budget`` seconds.
 
     python benchmarks/env.py --feeders ieee13 ieee123 ieee8500 --json
+    python benchmarks/env.py --quick --json      # a run under two minutes, the same JSON
 
-``--json`` ends the output with one line ``{feeder: {"best_ratio": r, "steps_per_s": x, ...}}``.
+``--json`` ends the output with one line ``{feeder: {"best_ratio": r, "steps_per_s": x,
+"twin_tolerance": t, "surrogate_err_pu": e, ...}}``.
 """
 
 from __future__ import annotations
@@ -31,9 +37,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout und
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import VVOAction, make_env, make_params
+from jaxvvo.env.core import pre_physics
 from jaxvvo.env.twin import OpenDSSVVOEnv
 from jaxvvo.grid import powerflow_network
-from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.grid.opendss import OpenDSSCase, Scenario
+
+#: OpenDSS tolerances tried for the twin, loosest first (benchmarks/powerflow.py's grid).
+TOLERANCES = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 1e-9)
+#: --quick: per feeder (batches, twin steps), and the rollout length.
+QUICK = {"ieee13": ([1, 64, 1024], 40), "ieee123": ([1, 16, 256], 20), "ieee8500": ([1, 4], 4)}
+QUICK_STEPS = 8
 
 
 def _time(fn, repeat: int) -> float:
@@ -45,8 +58,59 @@ def _time(fn, repeat: int) -> float:
     return best
 
 
-def time_twin(engine, data, n_steps: int) -> dict:
-    twin = OpenDSSVVOEnv(engine, data, split="all", observe="actual")
+def _random_actions(spec, rng, n):
+    return VVOAction(
+        taps=jnp.asarray(rng.integers(0, 33, (n, spec.n_regulators)), jnp.int32),
+        caps=jnp.asarray(rng.integers(0, 2, (n, spec.n_capacitors)), jnp.int32),
+        q=jnp.asarray(rng.uniform(-1, 1, (n, spec.n_inverters)), jnp.float32),
+    )
+
+
+def _host(x):
+    x = np.asarray(x)
+    return x.astype(np.float64) if x.dtype.kind == "f" else x
+
+
+def equal_accuracy(engine, data, n: int) -> dict:
+    """The surrogate environment's worst voltage error (pu) on ``n`` consecutive half-hours
+    with random actions, each solve warm-started from the one before, against OpenDSS at
+    1e-12; and the loosest twin tolerance of :data:`TOLERANCES` whose error is at most that."""
+    env = make_env(engine)
+    net = powerflow_network(engine)
+    params = make_params(env, engine, data, split="all", observe="actual", network=net)
+    _, state = env.reset(jax.random.key(0), params)
+    acts = _random_actions(env.spec, np.random.default_rng(7), n)
+    step = jax.jit(env.step)
+    pre = jax.jit(lambda st, a: pre_physics(env, params, st, a))
+    scenarios, vpu = [], []
+    for k in range(n):
+        a = jax.tree_util.tree_map(lambda x, k=k: x[k], acts)
+        sc = pre(state, a)
+        scenarios.append(Scenario(*(_host(x) for x in sc)))
+        physics = env.physics(net, sc, state.voltages)
+        vpu.append(np.asarray(physics.vpu, np.float64))
+        _, state, *_ = step(jax.random.key(k), state, a, params)
+    old = engine.tolerance
+    engine.dss.Text.Command("Set Tolerance=1e-12")
+    refs = [engine.solve(s).vpu for s in scenarios]
+    err = max(float(np.max(np.abs(v - r))) for v, r in zip(vpu, refs, strict=True))
+    pick, pick_err = TOLERANCES[-1], None
+    for tol in TOLERANCES:
+        engine.dss.Text.Command(f"Set Tolerance={tol:g}")
+        e = max(
+            float(np.max(np.abs(engine.solve(s).vpu - r)))
+            for s, r in zip(scenarios, refs, strict=True)
+        )
+        pick, pick_err = tol, e
+        if e <= err:
+            break
+    engine.dss.Text.Command(f"Set Tolerance={old:g}")
+    return {"surrogate_err_pu": err, "twin_tolerance": pick, "twin_err_pu": pick_err}
+
+
+def time_twin(engine, data, n_steps: int, tolerance: float) -> dict:
+    old = engine.tolerance
+    twin = OpenDSSVVOEnv(engine, data, split="all", observe="actual", tolerance=tolerance)
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (n_steps + 5, twin.action_space.shape[0])).astype(np.float32)
     twin.reset(seed=0)
@@ -71,7 +135,8 @@ def time_twin(engine, data, n_steps: int) -> dict:
         ]
         bare = _time(lambda: [engine.solve(s) for s in scenarios], 2) / solves
     finally:
-        engine.dss.Text.Command(f"Set Tolerance={engine.tolerance}")
+        engine.dss.Text.Command(f"Set Tolerance={old:g}")
+        engine.tolerance = old
     return {"twin_steps_per_s": n_steps / seconds, "opendss_ms_per_solve": 1e3 * bare}
 
 
@@ -135,6 +200,15 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
     parser.add_argument("--twin-only", action="store_true", help="time the OpenDSS side only")
     parser.add_argument("--x64", action="store_true", help="run JAX in float64")
+    parser.add_argument(
+        "--twin-tol",
+        type=float,
+        default=0.0,
+        help="the twin's OpenDSS tolerance (0: equal accuracy)",
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="a run under two minutes (fewer batches and steps)"
+    )
     args = parser.parse_args(argv)
     if args.x64:
         jax.config.update("jax_enable_x64", True)  # before any array: none is made at import
@@ -144,15 +218,30 @@ def main(argv=None) -> int:
     summary = {}
     for feeder in args.feeders:
         engine = OpenDSSCase(feeder)
-        data = synthetic_series(engine, days=4)
-        twin_steps = args.twin_steps if len(engine.nodes) < 2000 else max(args.twin_steps // 10, 10)
-        twin = time_twin(engine, data, twin_steps)
-        print(f"{feeder}: OpenDSS twin {twin['twin_steps_per_s']:.0f} steps/s "
+        data = synthetic_series(engine, days=4 if not args.quick else 2)
+        big = len(engine.nodes) >= 2000
+        twin_steps = args.twin_steps if not big else max(args.twin_steps // 10, 10)
+        batches, steps, budget = args.batches, args.steps, args.budget
+        if args.quick:
+            batches, twin_steps = QUICK.get(feeder, ([1, 16], 10))
+            steps, budget = QUICK_STEPS, min(budget, 5.0)
+        acc = (
+            {"surrogate_err_pu": None, "twin_tolerance": args.twin_tol, "twin_err_pu": None}
+            if args.twin_tol
+            else equal_accuracy(engine, data, 4 if big or args.quick else 12)
+        )
+        twin = time_twin(engine, data, twin_steps, acc["twin_tolerance"])
+        err = "" if acc["surrogate_err_pu"] is None else (
+            f" (surrogate's error {acc['surrogate_err_pu']:.1e} pu, the twin's "
+            f"{acc['twin_err_pu']:.1e} pu)"
+        )  # fmt: skip
+        print(f"{feeder}: OpenDSS twin at Tolerance={acc['twin_tolerance']:g}{err}: "
+              f"{twin['twin_steps_per_s']:.0f} steps/s "
               f"({1e3 / twin['twin_steps_per_s']:.2f} ms/step); bare OpenDSS solve "
               f"{twin['opendss_ms_per_solve']:.2f} ms", flush=True)  # fmt: skip
-        entry = {**twin}
+        entry = {**twin, **acc}
         if not args.twin_only:
-            sur = time_surrogate(engine, data, args.batches, args.steps, args.budget)
+            sur = time_surrogate(engine, data, batches, steps, budget)
             best_b = max(sur, key=lambda b: sur[b]["steps_per_s"])
             entry.update(
                 best_ratio=sur[best_b]["steps_per_s"] / twin["twin_steps_per_s"],

@@ -96,7 +96,8 @@ class SolverOptions(NamedTuple):
         ``"dense"`` or ``"sweep"``.
       chunk: scenarios per kernel call under vmap; larger batches run chunk after chunk
         (``lax.map``), so each chunk's state stays in cache. 0: as many as keep it within
-        about 1 MB (8500-node: 1, 123-node: about 30, 13-node: a few hundred).
+        about 1 MB on the dense kernel (13-node: a few hundred) and 4 MB on the sweep
+        (float64: 123-node about 100, 8500-node 4; float32 twice as many).
       plain_first: with ``memory > 0``, first try up to this many plain sweeps (cheaper per
         iteration than mixing) and run the mixed iteration from the start only where they
         have not converged (0: mix from the first iteration); both count towards

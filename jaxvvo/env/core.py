@@ -12,7 +12,9 @@ A step is ``pre_physics -> physics -> transition -> auto_reset``:
 * :func:`auto_reset`: where the episode ended, a fresh start at a random day of the split.
 
 The surrogate and the OpenDSS twin run exactly these functions; only the physics differs. The
-state holds no physics (the observation needs none), so a reset needs no power flow.
+observation needs no physics, so a reset needs no power flow; the state carries the last
+step's node voltages only as the next solve's starting point (a warm start, zeros at the start
+of an episode: from no load).
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ class PhysicsResult(NamedTuple):
       converged: bool.
       iterations: int32 solver iterations.
       residual: the solver's final mismatch (0 where it reports none).
+      voltages: [N] complex node voltages (V), the case's node order, which the next step's
+        solve starts from; ``None`` where the physics needs no start (OpenDSS keeps its own).
     """
 
     vpu: jax.Array
@@ -59,6 +63,7 @@ class PhysicsResult(NamedTuple):
     converged: jax.Array
     iterations: jax.Array
     residual: jax.Array
+    voltages: jax.Array | None = None
 
 
 class EnvParams(NamedTuple):
@@ -87,6 +92,9 @@ class EnvState(NamedTuple):
       taps: [R] int32 taps in force (set at t-1).
       caps: [C] int32 capacitor states in force.
       pv_kvar: [G] inverter kvar applied at t-1 (0 at the start of an episode).
+      voltages: [N] complex node voltages (V) of the solve at t-1, where the next solve starts
+        (zeros at the start of an episode: the solve starts from no load); ``None`` in states
+        built without physics.
     """
 
     t: jax.Array
@@ -94,6 +102,7 @@ class EnvState(NamedTuple):
     taps: jax.Array
     caps: jax.Array
     pv_kvar: jax.Array
+    voltages: jax.Array | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,9 +176,11 @@ def transition_from_summary(
     summary: VoltageSummary,
     iterations=0,
     residual=0.0,
+    voltages=None,
 ):
     """Reward, ``info`` and next state of a step whose physics is already reduced to a
-    :class:`~jaxvvo.env.reward.VoltageSummary` (no reset).
+    :class:`~jaxvvo.env.reward.VoltageSummary` (no reset); ``voltages`` [N] the solve's node
+    voltages, carried to the next state where the state carries them.
 
     Returns:
       ``(final_obs, next_state, reward, terminated, truncated, info)``: ``final_obs`` is the
@@ -184,6 +195,11 @@ def transition_from_summary(
         taps=jnp.asarray(scenario.taps, jnp.int32),
         caps=jnp.asarray(scenario.caps, jnp.int32),
         pv_kvar=jnp.asarray(scenario.pv_kvar, state.pv_kvar.dtype),
+        voltages=(
+            state.voltages
+            if voltages is None or state.voltages is None
+            else jnp.asarray(voltages, state.voltages.dtype)
+        ),
     )
     final_obs = observation(static, params, next_state)
     truncated = next_state.step >= static.episode_length
@@ -226,7 +242,14 @@ def transition(
         params.costs.v_max,
     )
     out = transition_from_summary(
-        static, params, state, scenario, summary, physics.iterations, physics.residual
+        static,
+        params,
+        state,
+        scenario,
+        summary,
+        physics.iterations,
+        physics.residual,
+        physics.voltages,
     )
     if static.info_voltages:
         out[5]["vpu"] = physics.vpu
@@ -234,7 +257,8 @@ def transition(
 
 
 def reset_state(static: EnvStatic, key, params: EnvParams, start=None) -> EnvState:
-    """A fresh episode at a random valid start row of the split (or at row ``start``)."""
+    """A fresh episode at a random valid start row of the split (or at row ``start``); its
+    voltages zero (the first solve starts from no load), complex of the series' dtype."""
     s = params.series
     if start is None:
         k = jax.random.randint(key, (), 0, s.n_starts)
@@ -247,6 +271,10 @@ def reset_state(static: EnvStatic, key, params: EnvParams, start=None) -> EnvSta
         taps=s.taps_prev[t],
         caps=s.caps_prev[t],
         pv_kvar=jnp.zeros(s.pv_kw.shape[1:], s.pv_kw.dtype),
+        voltages=jnp.zeros(
+            static.monitored.shape,
+            jnp.complex128 if s.pv_kw.dtype == jnp.float64 else jnp.complex64,
+        ),
     )
 
 

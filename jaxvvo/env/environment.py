@@ -82,9 +82,13 @@ class VVOEnv(EnvStatic):
       physics: ``physics(network, scenario) -> PhysicsResult``, jittable and vmappable; the
         network is ``params.network`` (given to :func:`make_params`). :func:`make_env` puts the
         JAX power flow here.
+      warm_start: call ``physics(network, scenario, v0)`` with ``v0`` the state's voltages
+        (the previous half-hour's solution; zeros at the start of an episode), and carry the
+        result's ``voltages`` to the next state.
     """
 
     physics: Physics | None = None
+    warm_start: bool = False
 
     @property
     def action_spec(self) -> ActionSpec:
@@ -102,7 +106,10 @@ class VVOEnv(EnvStatic):
         if params.network is None:
             raise ValueError(_NO_NETWORK)
         scenario = pre_physics(self, params, state, action)
-        result = self.physics(params.network, scenario)
+        if self.warm_start:
+            result = self.physics(params.network, scenario, state.voltages)
+        else:
+            result = self.physics(params.network, scenario)
         final_obs, next_state, reward, terminated, truncated, info = transition(
             self, params, state, scenario, result
         )
@@ -115,8 +122,10 @@ class VVOEnv(EnvStatic):
 def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any]:
     """The JAX power flow of a compiled case: ``(physics, network)``.
 
-    ``physics(network, scenario)`` solves one :class:`~jaxvvo.grid.opendss.Scenario` with
-    :func:`powerflow.solve` (tap ratios from the case's :class:`~jaxvvo.grid.cases.TapRange`),
+    ``physics(network, scenario, v0=None)`` solves one :class:`~jaxvvo.grid.opendss.Scenario`
+    with :func:`powerflow.solve` (tap ratios from the case's
+    :class:`~jaxvvo.grid.cases.TapRange`), from the node voltages ``v0`` where given (a warm
+    start: the environment passes the previous half-hour's, zeros at an episode's start),
     trying :data:`powerflow.PLAIN_FIRST` plain sweeps before Anderson mixing on every kernel
     (the solver's default does so only on the dense one): on the 13-node feeder they converge
     in 6-8 iterations at the environment's tolerance and cost less per iteration, which makes
@@ -132,7 +141,7 @@ def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any
 
 
 def _surrogate(taps, tol) -> Physics:
-    def physics(net, scenario) -> PhysicsResult:
+    def physics(net, scenario, v0=None) -> PhysicsResult:
         dtype = jnp.asarray(scenario.load_kw).dtype
         injections = powerflow.Injections(
             load_kw=scenario.load_kw,
@@ -151,7 +160,7 @@ def _surrogate(taps, tol) -> Physics:
         else:
             solve_tol = SURROGATE_TOL_FLOAT32
         r = powerflow.solve(
-            net, injections, controls, tol=solve_tol, plain_first=powerflow.PLAIN_FIRST
+            net, injections, controls, tol=solve_tol, plain_first=powerflow.PLAIN_FIRST, v0=v0
         )
         return PhysicsResult(
             vpu=r.vpu,
@@ -159,6 +168,7 @@ def _surrogate(taps, tol) -> Physics:
             converged=r.converged,
             iterations=r.iterations,
             residual=r.residual,
+            voltages=r.voltages,
         )
 
     return physics
@@ -181,6 +191,7 @@ def make_env(
     obs_dtype=jnp.float32,
     pf_tol: float | None = None,
     info_voltages: bool = False,
+    warm_start: bool | None = None,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
@@ -195,9 +206,14 @@ def make_env(
       obs_dtype: dtype of observations and rewards (float32 for the agents).
       pf_tol: the surrogate's convergence tolerance (see :func:`surrogate_physics`).
       info_voltages: ``info["vpu"]``, every node's voltage (pu), beside the scalars.
+      warm_start: start each solve from the previous half-hour's voltages (see
+        :class:`VVOEnv`); ``None``: on for the surrogate, off for a given callable (which then
+        takes ``(network, scenario)`` only).
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+    if warm_start is None:
+        warm_start = physics == "surrogate"
     if physics == "surrogate":
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
@@ -209,6 +225,7 @@ def make_env(
         obs_dtype=obs_dtype,
         info_voltages=info_voltages,
         physics=physics,
+        warm_start=bool(warm_start) and physics is not None,
     )
 
 

@@ -49,6 +49,9 @@ class OpenDSSVVOEnv(gymnasium.Env):
       params: ready :class:`~jaxvvo.env.core.EnvParams` (its ``network`` is ignored).
       split, observe, costs, taps_prev, caps_prev: as :func:`jaxvvo.env.make_params`.
       robust, episode_length, terminate_on_failure, obs_dtype: as :func:`jaxvvo.env.make_env`.
+      tolerance: OpenDSS's convergence tolerance (``max |dV| / Vbase``, pu) for the twin's
+        solves, set on ``engine`` (which keeps it); ``None``: the engine's own (1e-10 for a
+        case compiled here).
     """
 
     metadata = {"render_modes": []}  # noqa: RUF012 (gymnasium's class attribute)
@@ -68,8 +71,12 @@ class OpenDSSVVOEnv(gymnasium.Env):
         episode_length: int = 48,
         terminate_on_failure: bool = False,
         obs_dtype=np.float32,
+        tolerance: float | None = None,
     ):
         self.engine = engine if isinstance(engine, OpenDSSCase) else OpenDSSCase(engine)
+        if tolerance is not None:
+            self.engine.dss.Text.Command(f"Set Tolerance={tolerance:g}")
+            self.engine.tolerance = float(tolerance)
         self.env = make_env(
             self.engine,
             robust=robust,
