@@ -218,7 +218,7 @@ def main(argv=None) -> int:
     summary = {}
     for feeder in args.feeders:
         engine = OpenDSSCase(feeder)
-        data = synthetic_series(engine, days=4 if not args.quick else 2)
+        data = synthetic_series(engine, days=4 if not args.quick else 3)
         big = len(engine.nodes) >= 2000
         twin_steps = args.twin_steps if not big else max(args.twin_steps // 10, 10)
         batches, steps, budget = args.batches, args.steps, args.budget

@@ -404,6 +404,7 @@ def _start_rows(net: Network, ctrl: Controls, v0):
                 if ratio is None:
                     ratio = batch_controls(net, ctrl, b)[0]
                 scale = tap_scales(stage, ratio)[fill]
+                scale = scale.astype(rows.real.dtype)
                 rows = rows.at[stage.parent[fill]].set(rows[stage.child[fill]] / scale)
     return rows
 

@@ -131,6 +131,11 @@ WARM_START_LOSS_RTOL = 1e-8
 #: The implicit gradient of a warm-started solve against the cold one's (tol=1e-12): both are
 #: the fixed point's, taken at voltages a tolerance apart.
 WARM_START_GRAD_RTOL = 1e-6
+#: The float32 environment warm-started against the same steps from no load (tol=1e-5 pu):
+#: rewards, relative; both solves stop within the tolerance of the same fixed point.
+WARM_START_ENV_REWARD_RTOL = 1e-4
+#: Their monitored voltages (pu): the surrogate's float32 tolerance, twice.
+WARM_START_ENV_PU = 2e-5
 #: OpenDSS against the test's sparse-LU reference, which itself sits at ~1e-9 on the stiff
 #: 13-bus source.
 REFERENCE_LU_PU = 5e-8
