@@ -45,7 +45,7 @@ from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 #: OpenDSS tolerances tried for the twin, loosest first (benchmarks/powerflow.py's grid).
 TOLERANCES = (1e-4, 5e-5, 2e-5, 1e-5, 5e-6, 2e-6, 1e-6, 5e-7, 2e-7, 1e-7, 5e-8, 2e-8, 1e-8, 1e-9)
 #: --quick: per feeder (batches, twin steps), and the rollout length.
-QUICK = {"ieee13": ([1, 64, 1024], 40), "ieee123": ([1, 16, 256], 20), "ieee8500": ([1, 4], 4)}
+QUICK = {"ieee13": ([64, 1024], 40), "ieee123": ([16, 256], 20), "ieee8500": ([4], 4)}
 QUICK_STEPS = 8
 
 
@@ -80,7 +80,6 @@ def equal_accuracy(engine, data, n: int) -> dict:
     params = make_params(env, engine, data, split="all", observe="actual", network=net)
     _, state = env.reset(jax.random.key(0), params)
     acts = _random_actions(env.spec, np.random.default_rng(7), n)
-    step = jax.jit(env.step)
     pre = jax.jit(lambda st, a: pre_physics(env, params, st, a))
     scenarios, vpu = [], []
     for k in range(n):
@@ -89,7 +88,8 @@ def equal_accuracy(engine, data, n: int) -> dict:
         scenarios.append(Scenario(*(_host(x) for x in sc)))
         physics = env.physics(net, sc, state.voltages)
         vpu.append(np.asarray(physics.vpu, np.float64))
-        _, state, *_ = step(jax.random.key(k), state, a, params)
+        # the next half-hour, from this one's voltages (all the physics reads of the state)
+        state = state._replace(t=state.t + 1, voltages=physics.voltages)
     old = engine.tolerance
     engine.dss.Text.Command("Set Tolerance=1e-12")
     refs = [engine.solve(s).vpu for s in scenarios]
