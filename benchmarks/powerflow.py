@@ -13,13 +13,17 @@ Tolerance=1e-12), then
   OpenDSS need not rebuild Y;
 * the surrogate at the loosest tolerance of the same grid whose worst error is at most 1e-6
   pu (or ``--tol``), solves per second at batch sizes 1 ... 4096, and the peak memory XLA
-  plans for each batch (compiled memory analysis).
+  plans for each batch (compiled memory analysis);
+* consecutive half-hours of the profiles with the compiled taps and capacitors held
+  (:func:`bench_warm`): OpenDSS in order, each solve from its previous solution (its own warm
+  start, no Y rebuild), against the surrogate warm-started from the previous half-hour
+  (``solve(..., v0=...)``) and cold, all at equal accuracy (``warm_ratio``).
 
 The process pins itself to one core before JAX starts. The table gives ratios (surrogate
 solves per second over OpenDSS's); with ``--json`` the last line is
 ``{feeder: {"best_ratio", "best_batch", "surrogate_solves_per_s", "opendss_solves_per_s",
-"equal_accuracy"}}`` (``equal_accuracy`` false where no surrogate tolerance reaches 1e-6 pu,
-as float32 on the 8500-node feeder).
+"equal_accuracy", "warm_ratio"}}`` (``equal_accuracy`` false where no surrogate tolerance
+reaches 1e-6 pu, as float32 on the 8500-node feeder).
 Times are CPU time of this process (``time.process_time``, all threads, one core), the best
 of a few repeats, so that other work on a shared machine inflates neither side; the load
 average is printed beside them.
@@ -182,6 +186,112 @@ def bench_feeder(name, *, batches, n_dss, tol, repeats, quick, float32=False):
     )
 
 
+def bench_warm(name, *, n_seq, n_steps, repeats):
+    """Consecutive half-hours of the profiles (:func:`jaxvvo.data.synthetic_series`), the
+    compiled taps and capacitors held: ``n_seq`` runs of ``n_steps`` half-hours each. OpenDSS
+    solves them in order, each from its previous solution (its own warm start, no Y rebuild);
+    the surrogate solves the runs side by side (batch ``n_seq``), a ``lax.scan`` over the
+    half-hours, each warm-started from the one before, and cold (from no load) for comparison.
+    Both at equal accuracy (the loosest tolerance of :data:`TOLERANCES` within 1e-6 pu of
+    OpenDSS at 1e-12). Returns per-solve seconds and tolerances."""
+    import jax
+    import jax.numpy as jnp
+
+    import powerflow as pf
+    from jaxvvo.data import synthetic_series
+    from jaxvvo.grid.opendss import OpenDSSCase, Scenario
+    from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
+
+    engine = OpenDSSCase(name, tolerance=1e-12, max_iterations=500)
+    net = powerflow_network(engine)
+    days = max(3, -(-n_seq * n_steps // 48) + 1)
+    data = synthetic_series(engine, days=days)
+    s0 = engine.default_scenario()
+    rows = np.arange(n_seq * n_steps).reshape(n_seq, n_steps)
+    scen = [
+        [
+            s0._replace(
+                load_kw=np.asarray(data.load_kw[r], float),
+                load_kvar=np.asarray(data.load_kvar[r], float),
+                pv_kw=np.asarray(data.pv_kw[r], float),
+            )
+            for r in seq
+        ]
+        for seq in rows
+    ]
+    flat = [s for seq in scen for s in seq]
+    refs = [engine.solve(s).voltages for s in flat]
+    base = np.asarray(net.out_base, dtype=float)
+    dss = engine.dss
+    engine.set_controls(s0.taps, s0.caps)
+    dss_best = None
+    for tol in TOLERANCES:
+        dss.Text.Command(f"Set Tolerance={tol:g}")
+        times, err = [], 0.0
+        for _ in range(repeats):
+            t = 0.0
+            for s, ref in zip(flat, refs, strict=True):
+                engine.set_injections(s)
+                t0 = time.process_time()
+                dss.Solution.Solve()
+                t += time.process_time() - t0
+                v = np.asarray(dss.Circuit.AllBusVolts())
+                err = max(err, float(np.max(np.abs(v[0::2] + 1j * v[1::2] - ref) / base)))
+            times.append(t / len(flat))
+        dss_best = (tol, err, min(times))
+        if err <= ACCURACY_PU:
+            break
+    dss.Text.Command("Set Tolerance=1e-10")
+
+    stacked = Scenario(*(np.stack(c) for c in zip(*flat, strict=True)))
+    inj, ctrl = powerflow_inputs(stacked, engine.case)
+    # [n_steps, n_seq, ...]: the scan runs over the half-hours, the batch over the runs
+    inj, ctrl = jax.tree_util.tree_map(
+        lambda a: jnp.swapaxes(a.reshape(n_seq, n_steps, *a.shape[1:]), 0, 1), (inj, ctrl)
+    )
+    vsolve = jax.vmap(lambda i, c, t, v: pf.solve(net, i, c, tol=t, v0=v), (0, 0, None, 0))
+
+    def run(inj, ctrl, tol, warm):
+        v0 = jnp.zeros((n_seq, len(engine.nodes)), jnp.complex128)
+
+        def body(v, x):
+            r = vsolve(*x, tol, v)
+            return (r.voltages if warm else v), (r.voltages, r.iterations)
+
+        return jax.lax.scan(body, v0, (inj, ctrl))[1]
+
+    out = {"dss": dss_best}
+    ref = np.stack(refs).reshape(n_seq, n_steps, -1).swapaxes(0, 1)
+    for warm in (True, False):
+        f = jax.jit(lambda i, c, t, warm=warm: run(i, c, t, warm))
+        for tol in TOLERANCES:
+            v, it = jax.block_until_ready(f(inj, ctrl, tol))
+            err = float(np.max(np.abs(np.asarray(v) - ref) / base))
+            if err <= ACCURACY_PU:
+                break
+        ts = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            jax.block_until_ready(f(inj, ctrl, tol))
+            ts.append(time.process_time() - t0)
+        out["warm" if warm else "cold"] = (tol, err, min(ts) / len(flat), float(np.mean(it)))
+    return out
+
+
+def report_warm(name, w) -> None:
+    d = w["dss"]
+    print(
+        f"  consecutive half-hours, compiled taps/caps: OpenDSS warm Tolerance={d[0]:g} (max err "
+        f"{d[1]:.1e} pu) {d[2] * 1e3:.3f} ms/solve"
+    )
+    for k in ("warm", "cold"):
+        tol, err, sec, it = w[k]
+        print(
+            f"    surrogate {k}: tol={tol:g} (max err {err:.1e} pu) {sec * 1e6:.2f} us/solve, "
+            f"{it:.1f} iterations, {d[2] / sec:.2f}x OpenDSS warm"
+        )
+
+
 def report(res) -> None:
     d, df = res["dss"], res["dss_fixed"]
     print(
@@ -260,6 +370,12 @@ def main(argv=None) -> int:
             float32=args.float32,
         )
         report(res)
+        n_seq, n_steps = (16, 4) if args.quick else (64, 12)
+        if name == "ieee8500":
+            n_seq, n_steps = (4, 4) if args.quick else (16, 6)
+        warm = bench_warm(name, n_seq=n_seq, n_steps=n_steps, repeats=2 if args.quick else 3)
+        report_warm(name, warm)
+        res["warm_ratio"] = warm["dss"][2] / warm["warm"][2]
         out[name] = {
             k: res[k]
             for k in (
@@ -268,6 +384,7 @@ def main(argv=None) -> int:
                 "surrogate_solves_per_s",
                 "opendss_solves_per_s",
                 "equal_accuracy",
+                "warm_ratio",
             )
         }
     print(
