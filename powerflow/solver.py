@@ -12,7 +12,8 @@ subtree behind each regulator, which scales with the tap) from the previous volt
 linear network solved exactly, by a backward/forward sweep (:mod:`powerflow.sweep`) or, on
 small feeders, by dense region matrices (:mod:`powerflow.dense`); then Anderson mixing of ``x``
 (:mod:`powerflow.anderson`), after plain sweeps first on the dense kernel by default. Starting
-from zero voltages, the first iteration is the no-load solution. The outputs (node voltages,
+from zero voltages, the first iteration is the no-load solution; ``v0`` (a warm start) starts
+from given node voltages instead (zeros per scenario: from no load). The outputs (node voltages,
 losses, source power) are computed batch-last beside the kernel and carry the derivative of the
 same formulas on the implicitly differentiated fixed point (:func:`_results_fast`). A
 scenario has converged when ``max |dV| / Vbase <= tol`` between two iterations (OpenDSS's
