@@ -75,7 +75,7 @@ def equal_accuracy(engine, data, n: int) -> dict:
     """The surrogate environment's worst voltage error (pu) on ``n`` consecutive half-hours
     with random actions, each solve warm-started from the one before, against OpenDSS at
     1e-12; and the loosest twin tolerance of :data:`TOLERANCES` whose error is at most that."""
-    env = make_env(engine)
+    env = make_env(engine, warm_start=True)
     net = powerflow_network(engine)
     params = make_params(env, engine, data, split="all", observe="actual", network=net)
     _, state = env.reset(jax.random.key(0), params)
@@ -174,7 +174,7 @@ def _time_batch(env, params, b: int, n_steps: int) -> dict:
 
 
 def time_surrogate(engine, data, batches, n_steps: int, budget: float) -> dict:
-    env = make_env(engine)
+    env = make_env(engine, warm_start=True)
     net = powerflow_network(engine)
     params = make_params(env, engine, data, split="all", observe="actual", network=net)
     out = {}

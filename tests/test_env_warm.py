@@ -33,8 +33,8 @@ def test_state_carries_voltages_and_the_warm_start_matches_the_cold(feeders):
     engine = OpenDSSCase("ieee13")
     data = synthetic_series(engine, days=3)
     net = powerflow_network(engine, dtype=jnp.float32)
-    warm = make_env(engine, info_voltages=True, episode_length=48)
-    cold = make_env(engine, info_voltages=True, episode_length=48, warm_start=False)
+    warm = make_env(engine, info_voltages=True, episode_length=48, warm_start=True)
+    cold = make_env(engine, info_voltages=True, episode_length=48)
     assert warm.warm_start and not cold.warm_start
     params = make_params(
         warm, engine, data, split="all", observe="actual", network=net, dtype=jnp.float32

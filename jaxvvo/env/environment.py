@@ -191,7 +191,7 @@ def make_env(
     obs_dtype=jnp.float32,
     pf_tol: float | None = None,
     info_voltages: bool = False,
-    warm_start: bool | None = None,
+    warm_start: bool = False,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
@@ -207,13 +207,12 @@ def make_env(
       pf_tol: the surrogate's convergence tolerance (see :func:`surrogate_physics`).
       info_voltages: ``info["vpu"]``, every node's voltage (pu), beside the scalars.
       warm_start: start each solve from the previous half-hour's voltages (see
-        :class:`VVOEnv`); ``None``: on for the surrogate, off for a given callable (which then
-        takes ``(network, scenario)`` only).
+        :class:`VVOEnv`; a given callable then takes ``(network, scenario, v0)``). Off by
+        default: it saves a fifth of the iterations, but its float32 results differ from the
+        cold start's within the solver's tolerance, which training amplifies.
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
-    if warm_start is None:
-        warm_start = physics == "surrogate"
     if physics == "surrogate":
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
