@@ -128,7 +128,10 @@ def test_case_series_is_a_pytree_for_jit(built):
 
 def test_results_come_from_the_cache(built, monkeypatch):
     prof, kw0, kvar0, cache, cs = built
-    assert len(list(cache.glob("enbpi-*.npz"))) == len(cs.profile_names) + len(cs.pv_profile_names)
+    # two fits per series: on history + training, and on the history alone (rolling origin)
+    assert cs.train_forecasts == "rolling"
+    n_series = len(cs.profile_names) + len(cs.pv_profile_names)
+    assert len(list(cache.glob("enbpi-*.npz"))) == 2 * n_series
     import jaxvvo.data.build as sc
 
     def boom(*a, **k):

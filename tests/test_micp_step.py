@@ -102,13 +102,17 @@ def test_corrections_shift_the_model_onto_the_exact_voltages(ieee13):
     assert np.nanmax(biased(res.decision)[net.monitored, 1]) <= 1.05**2
 
 
-def test_inexact_hard_relaxation_tries_the_violation_model(ieee13, ieee13_series):
-    """Half-hour 12700 of the 13-node profiles (1.04x the snapshot load, 224 kW of PV): the
-    hard-limit relaxation meets v_min only with "fake" current (cone gap 0.90, 171 kW, measured);
-    the violation model, which relaxes it, is exact there and cheaper, so it is kept."""
+def test_inexact_hard_relaxation_tries_the_violation_model(ieee13):
+    """Half-hour 12700 of the 13-node ``single-mean`` loads (1.04x the snapshot load, 224 kW of
+    PV): the hard-limit relaxation meets v_min only with "fake" current (cone gap 0.90, 171 kW,
+    measured); the violation model, which relaxes it, is exact there and cheaper, so it is
+    kept."""
+    from jaxvvo.data import build_case_series
+
     engine, net, lin = ieee13
     t = 12700
-    cs = ieee13_series
+    # the actual loads do not depend on the training forecasts; "loo" needs one fit per series
+    cs = build_case_series("builtin:ieee13", loads="single-mean", train_forecasts="loo")
     step = StepInput(*(np.asarray(a[t]) for a in (cs.load_kw, cs.load_kvar, cs.pv_kw)))
     opts = dict(method="rrf", corrections=0)
     inexact = solve_step(net, lin, step, options=SolverOptions(**opts, cone_tol=np.inf))
