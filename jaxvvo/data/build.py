@@ -92,6 +92,24 @@ def _pools(profiles: Profiles) -> dict[str, list[str]]:
     return pools
 
 
+def _draw_classes(n_loads: int, profiles: Profiles, rng, mix):
+    """``(kinds, drawn, pools)``: the classes of ``mix`` that have series (else the user's kind
+    ``load``), each load's index into them drawn by weight, and the pools of every kind."""
+    pools = _pools(profiles)
+    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
+    if not classes:
+        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
+    if not classes:
+        raise DataError(
+            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
+            f"{list(_LOAD_KINDS)})"
+        )
+    kinds = [k for k, _ in classes]
+    weights = np.array([w for _, w in classes], dtype=float)
+    drawn = rng.choice(len(kinds), size=n_loads, p=weights / weights.sum())
+    return kinds, drawn, pools
+
+
 def assign_profiles(
     n_loads: int,
     profiles: Profiles,
@@ -104,19 +122,8 @@ def assign_profiles(
     Classes of ``mix`` with no series in ``profiles`` are dropped; if none is left, every
     non-PV column of kind ``load`` (user data) is one pool.
     """
-    pools = _pools(profiles)
-    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
-    if not classes:
-        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
-    if not classes:
-        raise DataError(
-            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
-            f"{list(_LOAD_KINDS)})"
-        )
     rng = np.random.default_rng(seed)
-    kinds = [k for k, _ in classes]
-    weights = np.array([w for _, w in classes], dtype=float)
-    drawn = rng.choice(len(kinds), size=n_loads, p=weights / weights.sum())
+    kinds, drawn, pools = _draw_classes(n_loads, profiles, rng, mix)
     out = [""] * n_loads
     for ci, kind in enumerate(kinds):
         members = np.flatnonzero(drawn == ci)
@@ -136,19 +143,9 @@ def assign_classes(
 ) -> list[str]:
     """Seeded customer class of each of ``n_loads`` aggregate loads, drawn from ``mix`` (classes
     with no series in ``profiles`` dropped; if none is left, the user's kind ``load``)."""
-    pools = _pools(profiles)
-    classes = [(k, w) for k, w in mix if w > 0 and pools.get(k)]
-    if not classes:
-        classes = [(k, 1.0) for k in _LOAD_KINDS if pools.get(k)]
-    if not classes:
-        raise DataError(
-            f"{profiles.source}: no load series (kinds {sorted(pools)}; need one of "
-            f"{list(_LOAD_KINDS)})"
-        )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 3]))
-    weights = np.array([w for _, w in classes], dtype=float)
-    drawn = rng.choice(len(classes), size=n_loads, p=weights / weights.sum())
-    return [classes[i][0] for i in drawn]
+    kinds, drawn, _ = _draw_classes(n_loads, profiles, rng, mix)
+    return [kinds[i] for i in drawn]
 
 
 def assign_pv(n_units: int, profiles: Profiles, *, seed: int = 0) -> list[str]:
