@@ -32,6 +32,7 @@ from powerflow.types import Controls, Injections, SolverOptions
 
 __all__ = ["dense_kernel"]
 
+
 class RegionOperators(NamedTuple):
     """One region's real matrices and load constants for one batch (``m`` state entries,
     ``o`` node rows; each matrix ``[outputs, inputs]`` over real and imaginary parts).

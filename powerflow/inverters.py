@@ -142,9 +142,18 @@ def _pvsystem(dss, full: str) -> tuple[float, float, float, float]:
     if on:
         eff = _curve(dss, full, "EffCurve", panel / kva)
         kw = min(panel * eff, pmpp * _num(dss, full, "%Pmpp") / 100.0)
+    kw, kvar = _element_reactive(dss, full, kw, kva)
+    if not on and _yes(dss, full, "VarFollowInverter"):
+        kvar = 0.0
+    dss.PVsystems.Name(full.split(".", 1)[1])
+    return kw, kvar, float(dss.PVsystems.kW()), float(dss.PVsystems.kvar())
+
+
+def _element_reactive(dss, full: str, kw: float, kva: float) -> tuple[float, float]:
+    """:func:`_reactive` with the element's own PF, kvar, kvarMax, kvarMaxAbs, WattPriority."""
     pf = _num(dss, full, "PF")
     kvar_set = _num(dss, full, "kvar")
-    kw, kvar = _reactive(
+    return _reactive(
         kw=kw,
         kvar_set=kvar_set,
         pf=pf,
@@ -154,10 +163,6 @@ def _pvsystem(dss, full: str) -> tuple[float, float, float, float]:
         kva=kva,
         watt_priority=_yes(dss, full, "WattPriority"),
     )
-    if not on and _yes(dss, full, "VarFollowInverter"):
-        kvar = 0.0
-    dss.PVsystems.Name(full.split(".", 1)[1])
-    return kw, kvar, float(dss.PVsystems.kW()), float(dss.PVsystems.kvar())
 
 
 def _storage(dss, full: str) -> tuple[float, float, float, float]:
@@ -174,18 +179,7 @@ def _storage(dss, full: str) -> tuple[float, float, float, float]:
         raise UnsupportedElementError(f"{full}: State={state!r} is not supported")
     kw = rated * _num(dss, full, pct[state]) / 100.0
     kw = kw if state == "discharging" else -kw
-    pf = _num(dss, full, "PF")
-    kvar_set = _num(dss, full, "kvar")
-    kw, kvar = _reactive(
-        kw=kw,
-        kvar_set=kvar_set,
-        pf=pf,
-        pf_mode=pf != 1.0 or kvar_set == 0.0,
-        kvar_max=_num(dss, full, "kvarMax"),
-        kvar_max_abs=_num(dss, full, "kvarMaxAbs"),
-        kva=_num(dss, full, "kVA"),
-        watt_priority=_yes(dss, full, "WattPriority"),
-    )
+    kw, kvar = _element_reactive(dss, full, kw, _num(dss, full, "kVA"))
     return kw, kvar, _num(dss, full, "kW"), _num(dss, full, "kvar")
 
 
