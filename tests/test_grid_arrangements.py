@@ -5,6 +5,7 @@ flow refuses by name."""
 
 import numpy as np
 import pytest
+from dss_circuits import write_circuit
 from tolerances import REGIME_LOSS_RTOL, REGIME_PU
 
 import powerflow as pf
@@ -25,15 +26,10 @@ New Line.l1 bus1=d bus2=e phases=3 r1=0.2 x1=0.4 r0=0.6 x0=1.2 c1=0 c0=0 length=
 New Load.ld bus1=e phases=3 conn=delta kV=12.47 kW=1500 kvar=600 model=1
 New Load.ly bus1=e.1 phases=1 conn=wye kV=7.2 kW=300 kvar=100 model=4
 """
-TAIL = """Set VoltageBases=[12.47]
-CalcVoltageBases
-"""
 
 
 def _write(tmp_path, name, *parts):
-    path = tmp_path / f"{name}.dss"
-    path.write_text(HEAD.format(name=name) + "".join(parts) + TAIL)
-    return str(path)
+    return write_circuit(tmp_path, name, HEAD, *parts)
 
 
 def test_open_delta_with_held_taps_matches_opendss(tmp_path):

@@ -4,6 +4,7 @@ their terminals below Vminpu and above Vmaxpu; the options they refuse are named
 
 import numpy as np
 import pytest
+from dss_circuits import write_circuit
 from tolerances import REGIME_LOSS_RTOL, REGIME_PU
 
 import powerflow as pf
@@ -32,15 +33,10 @@ New Storage.si bus1=u phases=3 kV=12.47 kWrated=200 kWhrated=400 state=idling %i
 ~ vminpu=0.99 vmaxpu=1.02
 New Generator.gz bus1=e phases=3 kV=12.47 kW=100 kvar=20 model=2
 """
-TAIL = """Set VoltageBases=[12.47]
-CalcVoltageBases
-"""
 
 
 def _write(tmp_path, name, *parts):
-    path = tmp_path / f"{name}.dss"
-    path.write_text(HEAD.format(name=name) + "".join(parts) + TAIL)
-    return str(path)
+    return write_circuit(tmp_path, name, HEAD, *parts)
 
 
 def test_inverters_match_opendss_in_every_regime(tmp_path):

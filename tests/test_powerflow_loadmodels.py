@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from dss_circuits import source_sweep
 from load_model_cases import LOAD_MODELS_FEEDER, load_pas_current
 from tolerances import (
     FD_ATOL,
@@ -18,8 +19,7 @@ from tolerances import (
 )
 
 import powerflow as pf
-from jaxvvo.grid.opendss import OpenDSSCase
-from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
+from jaxvvo.grid.surrogate import powerflow_inputs
 from powerflow.load_models import regime_table
 from powerflow.loads import row_currents
 
@@ -84,16 +84,7 @@ def test_currents_match_load_pas():
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     """The circuit at several source voltages (one network, one compile)."""
-    folder = tmp_path_factory.mktemp("loadmodels")
-
-    def engine(pu):
-        path = folder / f"loadmodels_{pu}.dss"
-        path.write_text(LOAD_MODELS_FEEDER.format(pu=pu))
-        return OpenDSSCase(str(path))
-
-    net = powerflow_network(engine(1.0))
-    solve = jax.jit(lambda n, i, c: pf.solve(n, i, c, tol=1e-12, max_iter=300))
-    return engine, net, solve
+    return source_sweep(tmp_path_factory.mktemp("loadmodels"), "loadmodels", LOAD_MODELS_FEEDER)
 
 
 def _phase_pu(dss):

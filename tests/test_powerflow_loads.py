@@ -3,10 +3,10 @@ push every model through every regime."""
 
 import numpy as np
 import pytest
+from dss_circuits import source_sweep
 from tolerances import KAPPA_CONTINUITY_RTOL, REGIME_LOSS_RTOL, REGIME_PU, REGIME_SOURCE_RTOL
 
-from jaxvvo.grid.opendss import OpenDSSCase
-from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
+from jaxvvo.grid.surrogate import powerflow_inputs
 from powerflow.load_models import MODEL_GENERATOR, regime_table
 from powerflow.loads import factors
 
@@ -85,20 +85,7 @@ CalcVoltageBases
 @pytest.fixture(scope="module")
 def regimes(tmp_path_factory):
     """One network (one compile); the source's per-unit voltage is a numeric leaf."""
-    import jax
-
-    import powerflow as pf
-
-    folder = tmp_path_factory.mktemp("regimes")
-
-    def engine(pu):
-        path = folder / f"regimes_{pu}.dss"
-        path.write_text(FEEDER.format(pu=pu))
-        return OpenDSSCase(str(path))
-
-    net = powerflow_network(engine(1.0))
-    solve = jax.jit(lambda n, i, c: pf.solve(n, i, c, tol=1e-12, max_iter=300))
-    return engine, net, solve
+    return source_sweep(tmp_path_factory.mktemp("regimes"), "regimes", FEEDER)
 
 
 @pytest.mark.parametrize("pu", [0.45, 0.7, 0.9, 1.0, 1.09])
