@@ -7,15 +7,18 @@ Each algorithm is a factory ``make_<algo>(spec, obs_dim, config) -> Agent`` of p
 the paper's Table II (:mod:`agents.config`).
 """
 
-from agents.base import Agent, Transition
+from agents.base import ACTOR_OBJECTIVES, Agent, Transition
 from agents.buffer import BufferState, buffer_add, buffer_add_many, buffer_init, buffer_sample
 from agents.checkpoint import CheckpointError, restore_pytree, save_pytree
 from agents.config import (
     ALGORITHMS,
+    ALL_ALGORITHMS,
+    PAPER_ALGORITHMS,
     TABLE_COLUMNS,
     DDPGConfig,
     DQNConfig,
     SACConfig,
+    base_algorithm,
     get_config,
     table_column,
 )
@@ -26,10 +29,13 @@ from agents.registry import make_agent, uses_robust_obs
 from agents.run import FitResult, fit, load_logs, logs_to_frame, restore_state, vmapped_trainer
 from agents.sac import SACState, make_sac
 from agents.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
-from agents.train import TrainConfig, Trainer, TrainState, make_trainer
+from agents.train import TrainConfig, Trainer, TrainState, make_trainer, reward_scale
 
 __all__ = [
+    "ACTOR_OBJECTIVES",
     "ALGORITHMS",
+    "ALL_ALGORITHMS",
+    "PAPER_ALGORITHMS",
     "TABLE_COLUMNS",
     "ActionSpec",
     "Agent",
@@ -49,6 +55,7 @@ __all__ = [
     "VVOAction",
     "action_from_unit",
     "action_to_unit",
+    "base_algorithm",
     "buffer_add",
     "buffer_add_many",
     "buffer_init",
@@ -66,6 +73,7 @@ __all__ = [
     "make_trainer",
     "restore_pytree",
     "restore_state",
+    "reward_scale",
     "rollout",
     "save_pytree",
     "table_column",

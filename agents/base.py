@@ -7,8 +7,12 @@ three pure functions over an explicit state pytree:
 - ``act(key, state, obs[obs_dim], *, step=0, explore=True) -> VVOAction``: one decision for one
   observation (vmap it for many); ``step`` is the number of environment interactions so far, for
   exploration schedules (DQN's epsilon); ``explore`` is static (False: the deterministic policy).
-- ``update(key, state, batch: Transition[B]) -> (state, metrics)``: one gradient step on a
-  minibatch; ``metrics`` is a dict of scalars (losses, mean Q).
+- ``update(key, state, batch: Transition[B], *, actor_objective="q") -> (state, metrics)``: one
+  gradient step on a minibatch; ``metrics`` is a dict of scalars (losses, mean Q). An actor
+  follows ``actor_objective`` (static, one of :data:`ACTOR_OBJECTIVES`): ``"q"`` its algorithm's
+  own loss through the critic, ``"bc"`` behaviour cloning of the batch's actions (pre-training
+  on the historical controllers' transitions), ``"none"`` no change (critic-only pre-training);
+  an agent without an actor ignores it.
 - ``q(state, obs, action) -> Q``: the learned action value of an executed action (DDPG's critic,
   SAC's smaller twin, DQN's mean over device heads), for inspection and the known-value tests.
 
@@ -26,7 +30,17 @@ import jax
 
 from agents.spaces import VVOAction
 
-__all__ = ["Agent", "Transition", "check_batch"]
+__all__ = ["ACTOR_OBJECTIVES", "Agent", "Transition", "check_actor_objective", "check_batch"]
+
+#: What an actor's update can follow (``update``'s ``actor_objective``).
+ACTOR_OBJECTIVES: tuple[str, ...] = ("q", "bc", "none")
+
+
+def check_actor_objective(name: str) -> str:
+    """``name`` if it is one of :data:`ACTOR_OBJECTIVES`; a ValueError naming them otherwise."""
+    if name not in ACTOR_OBJECTIVES:
+        raise ValueError(f"actor objective {name!r}: choose one of {', '.join(ACTOR_OBJECTIVES)}")
+    return name
 
 
 class Transition(NamedTuple):

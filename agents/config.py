@@ -15,19 +15,36 @@ How the table is read where it is terse:
 - *DDPG noise {0.07, 0.05, 0.1}*: the standard deviation of Gaussian noise added to the actor's
   output in its own range (sigmoid heads in [0, 1], tanh heads in [-1, 1]), then clipped back.
 - *DQN batch size*: Table II lists it for SAC and DDPG only; DQN uses the same 64.
+
+**This project's reading of what the paper leaves open** (every learner; ``docs/agents.md`` says
+why each was needed): the learner divides the rewards it learns from by a scale fixed before its
+first update (``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so
+that its values have the same size on every feeder; episodes start from settings the historical
+controllers used at that time of day (``episode_starts``); DDPG queries its critic at the
+rounded actions the feeder would execute (``straight_through``, ``rounded_target``). The
+learners exactly as the paper's text reads, without these, are the ``_paper`` names
+(:data:`PAPER_ALGORITHMS`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from agents.base import check_actor_objective
+from jaxvvo.env.starts import EPISODE_STARTS
+
 __all__ = [
     "ALGORITHMS",
+    "ALL_ALGORITHMS",
+    "EPISODE_STARTS",
+    "PAPER_ALGORITHMS",
     "TABLE_COLUMNS",
     "DDPGConfig",
     "DQNConfig",
     "SACConfig",
+    "base_algorithm",
     "get_config",
+    "parse_overrides",
     "table_column",
 ]
 
@@ -35,6 +52,11 @@ __all__ = [
 TABLE_COLUMNS: tuple[str, ...] = ("ieee13", "ieee123", "ieee8500")
 #: Algorithm names as the CLI spells them.
 ALGORITHMS: tuple[str, ...] = ("robust_ddpg", "ddpg", "sac", "dqn")
+#: The same learners as the paper's text reads, without this project's readings of what it
+#: leaves open (see the module docstring).
+PAPER_ALGORITHMS: tuple[str, ...] = tuple(f"{a}_paper" for a in ALGORITHMS)
+#: Every name :func:`get_config` and the CLI accept.
+ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS
 
 _HIDDEN = ((30, 40, 80), (40, 60, 80), (120, 120))
 _GAMMA = (0.95, 0.95, 0.99)
@@ -54,12 +76,29 @@ class _Shared:
     batch_size: int = 64
     #: Network parameter dtype; float64 only for exact-arithmetic checks (not in Table II).
     param_dtype: str = "float32"
+    #: Divide the rewards the learner sees by their mean magnitude, fixed before the first
+    #: update (:mod:`agents.train`); False: learn from the environment's rewards as they are.
+    normalize_rewards: bool = True
+    #: Where training episodes start: ``history`` (settings the historical controllers used at
+    #: that time of day), ``compiled`` (the case's compiled settings) or ``random`` (uniform
+    #: taps and capacitor states). Read by the setup that builds the training split.
+    episode_starts: str = "history"
+    #: The actor's objective in pre-training (:data:`~agents.base.ACTOR_OBJECTIVES`): ``q``
+    #: (its own loss through the critic, as in interaction), ``bc`` (behaviour cloning of the
+    #: historical controllers' actions), ``none`` (critic only, the actor stays at init).
+    pretrain_actor: str = "q"
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):
             raise ValueError(
                 f"{type(self).__name__}: {len(self.hidden)} hidden layers need as many "
                 f"activations, got {self.activations}"
+            )
+        check_actor_objective(self.pretrain_actor)
+        if self.episode_starts not in EPISODE_STARTS:
+            raise ValueError(
+                f"{type(self).__name__}: episode_starts {self.episode_starts!r} is not one of "
+                f"{', '.join(EPISODE_STARTS)}"
             )
 
     @property
@@ -79,6 +118,23 @@ class DDPGConfig(_Shared):
     noise: float
     robust: bool = False
     confidence: float = 0.95
+    #: The actor's loss queries the critic at the rounded action (taps on the grid, capacitors
+    #: 0/1) with the identity gradient through the rounding (straight-through).
+    straight_through: bool = True
+    #: The Eq. (17) target evaluates the target critic at the rounded target action.
+    rounded_target: bool = True
+    #: Two critics, the smaller one in the target (clipped double Q, TD3).
+    twin_critics: bool = False
+    #: Critic updates per actor and target update (TD3: 2).
+    policy_delay: int = 1
+    #: Standard deviation of the clipped Gaussian noise on the target action (TD3: 0.2).
+    target_noise: float = 0.0
+    target_noise_clip: float = 0.5
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.policy_delay < 1:
+            raise ValueError(f"DDPGConfig: policy_delay must be >= 1, got {self.policy_delay}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -129,19 +185,82 @@ def table_column(feeder: str, n_devices: int | None = None) -> int:
     return min(range(3), key=lambda i: abs(sizes[i] - n_devices))
 
 
-def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = None, **overrides):
-    """The Table II config of ``algo`` (one of :data:`ALGORITHMS`) for ``feeder``.
+def base_algorithm(algo: str) -> str:
+    """The learner behind an algorithm name: ``ddpg_paper`` -> ``ddpg``.
 
+    Raises:
+      ValueError: for a name not in :data:`ALL_ALGORITHMS`.
+    """
+    if algo not in ALL_ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALL_ALGORITHMS)}")
+    return algo.removesuffix("_paper")
+
+
+def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = None, **overrides):
+    """The Table II config of ``algo`` (one of :data:`ALL_ALGORITHMS`) for ``feeder``.
+
+    A ``_paper`` name turns off this project's readings (module docstring): rewards as they are,
+    episodes from the compiled settings, DDPG's critic at the unrounded actor output.
     Keyword ``overrides`` replace fields (e.g. ``batch_size=32`` in a test); unknown names raise.
     """
+    base = base_algorithm(algo)
     col = table_column(feeder, n_devices)
     common = {"hidden": _HIDDEN[col], "gamma": _GAMMA[col]}
-    if algo in ("ddpg", "robust_ddpg"):
-        cfg = DDPGConfig(**common, noise=_NOISE[col], robust=algo == "robust_ddpg")
-    elif algo == "sac":
+    if algo != base:
+        common |= {"normalize_rewards": False, "episode_starts": "compiled"}
+    if base in ("ddpg", "robust_ddpg"):
+        if algo != base:
+            common |= {"straight_through": False, "rounded_target": False}
+        cfg = DDPGConfig(**common, noise=_NOISE[col], robust=base == "robust_ddpg")
+    elif base == "sac":
         cfg = SACConfig(**common)
-    elif algo == "dqn":
-        cfg = DQNConfig(**common)
     else:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGORITHMS)}")
+        cfg = DQNConfig(**common)
     return replace(cfg, **overrides) if overrides else cfg
+
+
+def _parse_value(text: str, default, where: str):
+    if isinstance(default, bool):
+        if text.lower() in ("true", "1", "yes", "on"):
+            return True
+        if text.lower() in ("false", "0", "no", "off"):
+            return False
+        raise ValueError(f"{where}: {text!r} is not a boolean (true/false)")
+    if isinstance(default, tuple):
+        items = [t for t in text.replace(" ", "").split(",") if t]
+        kind = type(default[0]) if default else str
+        try:
+            return tuple(kind(t) for t in items)
+        except ValueError:
+            raise ValueError(f"{where}: {text!r} is not a comma-separated list") from None
+    try:
+        return type(default)(text)
+    except ValueError:
+        raise ValueError(f"{where}: {text!r} is not a {type(default).__name__}") from None
+
+
+def parse_overrides(algo: str, pairs, feeder: str = "ieee13") -> dict:
+    """``["field=value", ...]`` to keyword overrides of :func:`get_config` for ``algo``, each
+    value converted to the field's type (booleans ``true``/``false``, tuples comma-separated).
+
+    Raises:
+      ValueError: naming the pair that is malformed, names no field of the algorithm's config,
+        or has a value of the wrong type.
+    """
+    cfg = get_config(algo, feeder, n_devices=6)
+    out = {}
+    for pair in pairs or ():
+        name, sep, text = pair.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or not name:
+            raise ValueError(f"config override {pair!r}: write it as field=value")
+        if name not in cfg.__dataclass_fields__:
+            fields = ", ".join(sorted(cfg.__dataclass_fields__))
+            raise ValueError(
+                f"config override {pair!r}: {type(cfg).__name__} has no field "
+                f"{name!r} (fields: {fields})"
+            )
+        out[name] = _parse_value(text.strip(), getattr(cfg, name), f"config override {pair!r}")
+    if out:
+        replace(cfg, **out)  # the config's own checks (episode starts, objectives, delays)
+    return out

@@ -29,7 +29,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from agents.base import Agent, Transition, check_batch
+from agents.base import Agent, Transition, check_actor_objective, check_batch
 from agents.config import DQNConfig
 from agents.losses import gradient_step, hard_update, huber, td_target
 from agents.networks import MLP, Branches
@@ -91,8 +91,9 @@ def make_dqn(spec: ActionSpec, obs_dim: int, config: DQNConfig) -> Agent:
             choice = jnp.where(coin[..., None], random, choice)
         return to_action(choice, qs.dtype)
 
-    def update(key, state: DQNState, batch: Transition):
+    def update(key, state: DQNState, batch: Transition, *, actor_objective: str = "q"):
         del key
+        check_actor_objective(actor_objective)  # no actor: the Q heads are the policy
         check_batch(batch, obs_dim)
         choice = to_choice(batch.action)
         next_q = jnp.max(q_heads(state.target, batch.next_obs), axis=-1)

@@ -22,6 +22,9 @@ decoupled from devices, scaling linearly with the number of devices rather than 
   estimate unbiased and lowers its variance.
 - **Table II**: Adam 5e-4 for actor and critics, ``alpha`` 0.2 fixed (no automatic tuning),
   smoothing ``rho`` 0.99 read as ``target <- rho target + (1 - rho) online`` (``tau`` 0.01).
+- **Pre-training** (``actor_objective``): ``"bc"`` maximises the likelihood of the historical
+  actions (behaviour cloning) while the critics learn their values; ``"none"`` updates the
+  critics only.
 - **Acting**: ``explore=True`` samples the policy; ``explore=False`` takes each categorical's mode
   and ``tanh(mean)``.
 """
@@ -35,7 +38,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from agents.base import Agent, Transition, check_batch
+from agents.base import Agent, Transition, check_actor_objective, check_batch
 from agents.config import SACConfig
 from agents.losses import gradient_step, mse, soft_update, squashed_gaussian, td_target
 from agents.networks import MLP, Branches, apply_twin, critic_input, init_twin
@@ -110,6 +113,20 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
         """``[2, ...]``: both critics."""
         return apply_twin(critic, params, critic_input(obs, one_hot, q))[..., 0]
 
+    def log_likelihood(params, obs, action: VVOAction):
+        """``log pi(a | s)`` of an executed action ``[...]`` (behaviour cloning): the categorical
+        log-probabilities of its taps and capacitor states plus the squashed Gaussian density
+        of its ``q``."""
+        log_probs, mean, log_std = distribution(params, obs)
+        choice = jnp.concatenate([action.taps, action.caps], axis=-1).astype(jnp.int32)
+        hot = jax.nn.one_hot(choice, heads.width, dtype=log_probs.dtype)
+        discrete = jnp.sum(jnp.where(hot > 0, log_probs, 0.0), axis=(-2, -1))
+        q = jnp.clip(action.q.astype(mean.dtype), -1.0 + 1e-6, 1.0 - 1e-6)
+        u = jnp.arctanh(q)
+        eps = (u - mean) * jnp.exp(-log_std)
+        log_normal = -0.5 * jnp.square(eps) - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
+        return discrete + jnp.sum(log_normal - jnp.log1p(-jnp.square(q)), axis=-1)
+
     def encode(action: VVOAction, dtype):
         choice = jnp.concatenate([action.taps, action.caps], axis=-1).astype(jnp.int32)
         return heads.one_hot(choice, dtype), action.q.astype(dtype)
@@ -140,8 +157,9 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
         choice = choice.astype(jnp.int32)
         return VVOAction(taps=choice[..., :r], caps=choice[..., r:], q=q)
 
-    def update(key, state: SACState, batch: Transition):
+    def update(key, state: SACState, batch: Transition, *, actor_objective: str = "q"):
         check_batch(batch, obs_dim)
+        check_actor_objective(actor_objective)
         k_next, k_pi = jax.random.split(key)
         dtype = batch.obs.dtype
         next_oh, _, next_q, next_logp, next_h = sample(k_next, state.actor, batch.next_obs)
@@ -159,13 +177,22 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
         )
 
         def actor_loss(params):
+            if actor_objective == "bc":
+                return -jnp.mean(log_likelihood(params, batch.obs, batch.action)), jnp.zeros(())
             oh, _, q, logp, h = sample(k_pi, params, batch.obs, straight_through=True)
             q_min = jnp.min(q_values(critic_params, batch.obs, oh, q), axis=0)
             return jnp.mean(alpha * (logp - h) - q_min), jnp.mean(h - logp)
 
-        (a_loss, ent), actor_params, actor_opt = gradient_step(
-            actor_tx, actor_loss, state.actor, state.actor_opt
-        )
+        if actor_objective != "none":
+            (a_loss, ent), actor_params, actor_opt = gradient_step(
+                actor_tx, actor_loss, state.actor, state.actor_opt
+            )
+        else:
+            (a_loss, ent), actor_params, actor_opt = (
+                actor_loss(state.actor),
+                state.actor,
+                state.actor_opt,
+            )
 
         new = SACState(
             actor=actor_params,

@@ -21,6 +21,14 @@
   bit for bit: XLA rounds batched and unbatched matmuls differently, and training amplifies
   that (about tenfold per 100 steps) until a tap rounds the other way and the runs part.
 
+Reward normalisation (where the agent config's ``normalize_rewards`` is set): every minibatch's
+rewards are divided by ``TrainState.reward_scale``, fixed in ``init`` before any update: the mean
+absolute reward of the historical transitions, or, without a history, of a short exploratory
+rollout of the initial policy (``learning_starts`` steps, discarded). On a feeder with hundreds
+of monitored phases the rewards reach -1,000 per step, and a critic whose output starts near 0
+then chases targets of -20,000 at Adam's step size; normalised, the values have the same size
+on every feeder. The logged rewards are the environment's.
+
 :func:`agents.run.fit` drives these chunk by chunk (vmapped over seeds) with progress, logs and
 checkpoints. Every step's randomness comes from the state's key, split once per step, so a run
 is a deterministic function of its seed and a resumed run repeats exactly.
@@ -52,6 +60,7 @@ __all__ = [
     "Trainer",
     "make_trainer",
     "offline_updates",
+    "reward_scale",
     "scalar_info",
 ]
 
@@ -95,7 +104,8 @@ class TrainConfig:
 
 @struct.dataclass
 class TrainState:
-    """One seed's run: agent, replay buffer, environment, current observation, key, step count."""
+    """One seed's run: agent, replay buffer, environment, current observation, key, step count,
+    and the scale the learner's rewards are divided by (1 without normalisation)."""
 
     agent: Any
     buffer: BufferState
@@ -103,6 +113,7 @@ class TrainState:
     obs: jax.Array
     key: jax.Array
     step: jax.Array
+    reward_scale: jax.Array
 
 
 class Trainer(NamedTuple):
@@ -118,6 +129,12 @@ class Trainer(NamedTuple):
 def scalar_info(info: dict) -> dict:
     """The scalar entries of an environment ``info`` dict (what the per-step logs keep)."""
     return {k: v for k, v in info.items() if jnp.ndim(v) == 0}
+
+
+def reward_scale(rewards: jax.Array) -> jax.Array:
+    """The normalising scale of ``rewards[H]``: their mean magnitude (1 where that is 0)."""
+    m = jnp.mean(jnp.abs(rewards))
+    return jnp.where(m > 0, m, jnp.ones_like(m))
 
 
 def offline_updates(agent: Agent, state, data: Transition, key, n_updates: int, batch_size: int):
@@ -159,6 +176,8 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
     if cfg.chunk_steps < 1 or cfg.total_steps < 1:
         raise ValueError(f"TrainConfig: steps must be >= 1, got {cfg}")
     batch_size = cfg.batch_size
+    normalize = bool(getattr(agent_config, "normalize_rewards", False))
+    pretrain_actor = getattr(agent_config, "pretrain_actor", "q")
 
     def example_transition(obs, key):
         action = jax.eval_shape(lambda o: agent.act(key, agent.init(key), o), obs)
@@ -167,34 +186,61 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
             obs=obs, action=zeros, reward=jnp.zeros((), obs.dtype), next_obs=obs, done=jnp.bool_(0)
         )
 
+    def probe_rewards(key, agent_state, env_params):
+        """Rewards of ``learning_starts`` exploratory steps of the initial policy."""
+        obs, env_state = env.reset(key, env_params)
+
+        def body(carry, k):
+            obs, env_state = carry
+            k_act, k_env = jax.random.split(k)
+            action = agent.act(k_act, agent_state, obs, step=0, explore=True)
+            obs, env_state, reward, *_ = env.step(k_env, env_state, action, env_params)
+            return (obs, env_state), reward
+
+        keys = jax.random.split(key, max(cfg.learning_starts, 1))
+        return jax.lax.scan(body, (obs, env_state), keys)[1]
+
     def init(key, env_params, history=None) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
         obs, env_state = env.reset(k_env, env_params)
         buffer = buffer_init(_pack(example_transition(obs, k_agent)), cfg.buffer_size)
+        agent_state = agent.init(k_agent)
         if history is not None:
             buffer = buffer_add_many(buffer, jax.vmap(_pack)(history))
+        if not normalize:
+            scale = jnp.ones((), obs.dtype)
+        elif history is not None:
+            scale = reward_scale(history.reward).astype(obs.dtype)
+        else:
+            # its own key: the run's stream of keys is the same with and without normalisation
+            k_probe = jax.random.fold_in(k_env, 1)
+            scale = reward_scale(probe_rewards(k_probe, agent_state, env_params)).astype(obs.dtype)
         return TrainState(
-            agent=agent.init(k_agent),
+            agent=agent_state,
             buffer=buffer,
             env_state=env_state,
             obs=obs,
             key=k_run,
             step=jnp.int32(0),
+            reward_scale=scale,
         )
+
+    def normalized(batch: Transition, scale) -> Transition:
+        return batch._replace(reward=batch.reward / scale.astype(batch.reward.dtype))
 
     def sample(key, buffer, obs):
         unravel = _unravel_for(example_transition(obs, key))
         return jax.vmap(unravel)(buffer_sample(buffer, key, batch_size))
 
-    def learn(key, agent_state, buffer, obs):
-        k_sample, k_update = jax.random.split(key)
-        return agent.update(k_update, agent_state, sample(k_sample, buffer, obs))
-
     def pretrain(state: TrainState):
         def body(carry, _):
             agent_state, key = carry
             key, k = jax.random.split(key)
-            agent_state, metrics = learn(k, agent_state, state.buffer, state.obs)
+            k_sample, k_update = jax.random.split(k)
+            batch = normalized(sample(k_sample, state.buffer, state.obs), state.reward_scale)
+            agent_state, metrics = agent.update(
+                k_update, agent_state, batch, actor_objective=pretrain_actor
+            )
             return (agent_state, key), metrics
 
         if cfg.pretrain_steps == 0:
@@ -211,7 +257,7 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
         # updated policy, so XLA writes the buffer in place instead of copying it every step.
         key, k_act, k_env, k_learn = jax.random.split(state.key, 4)
         k_sample, k_update = jax.random.split(k_learn)
-        batch = sample(k_sample, state.buffer, state.obs)
+        batch = normalized(sample(k_sample, state.buffer, state.obs), state.reward_scale)
         metric_shapes = jax.eval_shape(agent.update, k_update, state.agent, batch)[1]
         no_metrics = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         warm = (state.buffer.size >= cfg.learning_starts) & active
@@ -253,6 +299,7 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
             obs=keep(obs, state.obs),
             key=keep(key, state.key),
             step=state.step + active.astype(state.step.dtype),
+            reward_scale=state.reward_scale,
         )
         return new, logs
 

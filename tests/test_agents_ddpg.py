@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from tolerances import FLOAT32_ACCUM_RTOL, FLOAT32_ATOL, FLOAT32_RTOL
 
@@ -26,44 +27,78 @@ AGENT = make_ddpg(TwoStep().action_spec, 2, CFG)
 INIT = jax.jit(AGENT.init)
 
 
-def test_one_update_is_eqs_16_to_21():
+def _on_grid_by_hand(x, n_reg):
+    # taps to the nearest of the 33 positions, capacitors to 0/1, as the environment executes them
+    return jnp.concatenate([jnp.round(32 * x[:, :n_reg]) / 32, (x[:, n_reg:] > 0.5) * 1.0], 1)
+
+
+@pytest.mark.parametrize(
+    "name,overrides",
+    [("ddpg_paper", {}), ("ddpg", {}), ("ddpg", {"twin_critics": True})],
+    ids=["paper", "rounded", "twin"],
+)
+def test_one_update_is_eqs_16_to_21(name, overrides):
     env = TwoStep()
-    spec, nd = env.action_spec, env.action_spec.n_discrete
-    state = INIT(jax.random.PRNGKey(0))
+    spec, nd, nr = env.action_spec, env.action_spec.n_discrete, env.action_spec.n_regulators
+    cfg = get_config(name, "ieee13", **overrides)
+    agent = AGENT if (name, overrides) == ("ddpg", {}) else make_ddpg(spec, 2, cfg)
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     data = random_transitions(env, jax.random.PRNGKey(1), 3000)  # the same compile as below
-    batch = jax.tree_util.tree_map(lambda x: x[: CFG.batch_size], data)
-    new, metrics = jax.jit(AGENT.update)(jax.random.PRNGKey(2), state, batch)
+    batch = jax.tree_util.tree_map(lambda x: x[: cfg.batch_size], data)
+    new, metrics = jax.jit(agent.update)(jax.random.PRNGKey(2), state, batch)
 
-    actor = MLP(CFG.hidden, CFG.hidden_activations, spec.n_devices)
-    critic = MLP(CFG.hidden, CFG.hidden_activations, 1)
+    actor = MLP(cfg.hidden, cfg.hidden_activations, spec.n_devices)
+    critic = MLP(cfg.hidden, cfg.hidden_activations, 1)
 
-    def mu(params, s):
+    def mu(params, s, rounded):
         z = actor.apply(params, s)
-        return jnp.concatenate([jax.nn.sigmoid(z[:, :nd]), jnp.tanh(z[:, nd:])], axis=1)
+        d = jax.nn.sigmoid(z[:, :nd])
+        if rounded:  # straight-through: the rounded value forward, the identity backward
+            d = d + jax.lax.stop_gradient(_on_grid_by_hand(d, nr) - d)
+        return jnp.concatenate([d, jnp.tanh(z[:, nd:])], axis=1)
 
-    def q(params, s, a):
-        return critic.apply(params, jnp.concatenate([s, a], axis=1))[:, 0]
+    def qs(params, s, a):
+        """[n_critics, B]"""
+        one = (
+            [params]
+            if not cfg.twin_critics
+            else [jax.tree_util.tree_map(lambda x, i=i: x[i], params) for i in range(2)]
+        )
+        return jnp.stack([critic.apply(p, jnp.concatenate([s, a], axis=1))[:, 0] for p in one])
 
     @jax.jit
     def by_hand(state, new, batch):
         a = jnp.concatenate(action_to_unit(spec, batch.action), axis=1)
-        y = batch.reward + CFG.gamma * (1 - batch.done) * q(
-            state.critic_target, batch.next_obs, mu(state.actor_target, batch.next_obs)
-        )  # Eq. (17) with the target networks
-        loss = jnp.mean((q(state.critic, batch.obs, a) - y) ** 2)  # Eq. (16)
-        # the actor's objective is evaluated with the updated critic, Eq. (19)
-        actor_obj = -jnp.mean(q(new.critic, batch.obs, mu(state.actor, batch.obs)))
+        next_a = mu(state.actor_target, batch.next_obs, cfg.rounded_target)
+        # Eq. (17) with the target networks (the smaller of two critics, TD3)
+        y = batch.reward + cfg.gamma * (1 - batch.done) * jnp.min(
+            qs(state.critic_target, batch.next_obs, next_a), 0
+        )
+        # Eq. (16), summed over the critics
+        loss = jnp.sum(jnp.mean((qs(state.critic, batch.obs, a) - y[None]) ** 2, axis=1))
+
+        # the actor's objective is evaluated with the updated (first) critic, Eq. (19)
+        def objective(params):
+            return -jnp.mean(
+                qs(new.critic, batch.obs, mu(params, batch.obs, cfg.straight_through))[0]
+            )
+
+        actor_obj, grad = jax.value_and_grad(objective)(state.actor)
+        tx = optax.adam(cfg.actor_lr)
+        step, _ = tx.update(grad, tx.init(state.actor), state.actor)
+        actor = optax.apply_updates(state.actor, step)
         # Eq. (21): targets move by tau towards the new online parameters
         soft = [
-            jax.tree_util.tree_map(lambda o, t: CFG.tau * o + (1 - CFG.tau) * t, on, old)
+            jax.tree_util.tree_map(lambda o, t: cfg.tau * o + (1 - cfg.tau) * t, on, old)
             for on, old in ((new.critic, state.critic_target), (new.actor, state.actor_target))
         ]
-        return loss, actor_obj, soft
+        return loss, actor_obj, soft, actor
 
-    loss, actor_obj, (critic_t, actor_t) = by_hand(state, new, batch)
+    loss, actor_obj, (critic_t, actor_t), actor_new = by_hand(state, new, batch)
     np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=FLOAT32_ACCUM_RTOL)
     np.testing.assert_allclose(metrics["actor_loss"], actor_obj, rtol=FLOAT32_ACCUM_RTOL)
-    for got, want in ((new.critic_target, critic_t), (new.actor_target, actor_t)):
+    pairs = ((new.critic_target, critic_t), (new.actor_target, actor_t), (new.actor, actor_new))
+    for got, want in pairs:
         for g, w in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want)):
             np.testing.assert_allclose(g, w, rtol=FLOAT32_RTOL, atol=FLOAT32_ATOL)
     assert int(new.step) == 1

@@ -134,3 +134,39 @@ def test_seeds_vmapped_killed_and_resumed_give_the_single_seed_result(tmp_path):
 
     with pytest.raises(ValueError, match="other settings"):
         fit(_resume_setup()[0], keys[:1], None, part, history=history, progress=False)
+
+
+def test_normalised_rewards_are_the_rewards_divided_by_their_mean_magnitude():
+    # with normalisation the learner sees r / mean|r_history|: pre-training on a history equals,
+    # leaf for leaf, pre-training without normalisation on that history's rewards divided by it
+    env = TargetAction()
+    history = random_transitions(env, jax.random.PRNGKey(9), 200)
+    scale = float(np.mean(np.abs(np.asarray(history.reward))))
+    config = TrainConfig(total_steps=10, chunk_steps=10, pretrain_steps=30)
+    states = []
+    for normalize, hist in (
+        (True, history),
+        (False, history._replace(reward=history.reward / scale)),
+    ):
+        cfg = get_config("ddpg", "ieee13", param_dtype="float64", normalize_rewards=normalize)
+        agent = make_agent("ddpg", env.action_spec, env.obs_dim, cfg)
+        trainer = make_trainer(env, agent, cfg, config)
+        state = jax.jit(trainer.init)(jax.random.PRNGKey(0), None, hist)
+        states.append(jax.jit(trainer.pretrain)(state)[0])
+    np.testing.assert_allclose(float(states[0].reward_scale), scale, rtol=1e-12)
+    assert float(states[1].reward_scale) == 1.0
+    for a, b in zip(*(jax.tree_util.tree_leaves(s.agent) for s in states), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-9, atol=1e-12)
+
+
+def test_without_a_history_the_scale_comes_from_an_exploratory_rollout():
+    # TargetAction's reward under a near-random initial policy: mean |r| about 2.5 (see probes)
+    env = TargetAction()
+    cfg = get_config("ddpg", "ieee13")
+    agent = make_agent("ddpg", env.action_spec, env.obs_dim, cfg)
+    trainer = make_trainer(env, agent, cfg, TrainConfig(total_steps=10, chunk_steps=10))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), None)
+    assert 0.5 < float(state.reward_scale) < 5.0
+    paper = get_config("ddpg_paper", "ieee13")
+    trainer = make_trainer(env, make_agent("ddpg_paper", env.action_spec, 2, paper), paper)
+    assert float(jax.jit(trainer.init)(jax.random.PRNGKey(0), None).reward_scale) == 1.0

@@ -39,7 +39,7 @@ import numpy as np
 import pandas as pd
 
 from agents import (
-    ALGORITHMS,
+    ALL_ALGORITHMS,
     TrainConfig,
     Transition,
     decision_time_ms,
@@ -52,6 +52,7 @@ from agents import (
     uses_robust_obs,
 )
 from agents.checkpoint import load_json
+from agents.config import parse_overrides
 from jaxvvo.cli import add_command
 from jaxvvo.cli.data_options import (
     add_data_arguments,
@@ -65,7 +66,7 @@ from jaxvvo.cli.data_options import (
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
 from jaxvvo.data import LoadConstruction, Profiles, build_case_series, load_construction
-from jaxvvo.env import make_costs, make_env, make_params, split_rows
+from jaxvvo.env import make_costs, make_env, make_params, split_rows, start_settings
 from jaxvvo.env.core import observation, reset_state
 from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
 from jaxvvo.grid import powerflow_network
@@ -108,27 +109,36 @@ def build_setup(
     loads: LoadConstruction | None = None,
     profiles: Profiles | None = None,
     train_forecasts: str = "rolling",
+    config_overrides: dict | None = None,
 ) -> Setup:
     """The default setup: the case's profiles (:mod:`jaxvvo.data`: ``profiles``, default
     SimBench's; loads built by ``loads``, default :data:`~jaxvvo.data.DEFAULT_LOADS`), the JAX
-    power flow, the historical controllers' transitions; costs with Table II's reward scale.
-    ``train_forecasts``: the training rows' forecasts (:func:`jaxvvo.data.build_series`)."""
+    power flow, the historical controllers' transitions; costs with Table II's reward scale;
+    training episodes start as the algorithm's config says (:mod:`jaxvvo.env.starts`).
+    ``train_forecasts``: the training rows' forecasts (:func:`jaxvvo.data.build_series`);
+    ``config_overrides``: fields of the algorithm's config (:func:`agents.get_config`)."""
     engine = OpenDSSCase(case)
     data = build_case_series(
         engine, profiles, loads=loads, train_forecasts=train_forecasts, progress=progress
     )
     net = powerflow_network(engine)  # one network for the training and the test splits
     env = make_env(engine, robust=uses_robust_obs(algo))
-    cfg = get_config(algo, engine.case.name, n_devices=env.action_spec.n_devices)
+    cfg = get_config(
+        algo, engine.case.name, n_devices=env.action_spec.n_devices, **(config_overrides or {})
+    )
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
     kw = {"costs": costs, "network": net}
-    params = make_params(env, engine, data, split="train", observe="actual", **kw)
     if history_path is not None:
         frame = read_dataset(history_path)
     else:
         frame = historical_dataset(
             engine, data, rows=split_rows(data, "history"), progress=progress
         )
+    taps_prev, caps_prev = start_settings(cfg.episode_starts, engine, data, frame)
+    params = make_params(
+        env, engine, data, split="train", observe="actual", taps_prev=taps_prev,
+        caps_prev=caps_prev, **kw,
+    )  # fmt: skip
     batch, _ = history_transitions(env, engine, data, frame, split="history", costs=costs)
 
     def eval_env(split: str):
@@ -165,9 +175,9 @@ def as_transition(batch):
     return Transition(batch.obs, batch.action, batch.reward, batch.next_obs, batch.done)
 
 
-def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
+def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool, overrides=None):
     spec = setup.env.action_spec
-    cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices)
+    cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices, **(overrides or {}))
     agent = make_agent(algo, spec, setup.env.obs_dim, cfg)
     config = TrainConfig(
         total_steps=steps, chunk_steps=min(chunk, steps), pretrain_steps=None if pretrain else 0
@@ -175,9 +185,13 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool):
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
-def _setup_kwargs(loads: LoadConstruction, forecasts: str, data: dict | None = None) -> dict:
+def _setup_kwargs(
+    loads: LoadConstruction, forecasts: str, data: dict | None = None, overrides=None
+) -> dict:
     # defaults are not passed, so setup functions without the options keep working
     out = {} if loads == load_construction() else {"loads": loads}
+    if overrides:
+        out["config_overrides"] = dict(overrides)
     if forecasts != "rolling":
         out["train_forecasts"] = forecasts
     if data is not None:
@@ -206,8 +220,13 @@ def train_run(
     loads: str | LoadConstruction | dict | None = None,
     train_forecasts: str = "rolling",
     data: dict | None = None,
+    config_overrides: dict | None = None,
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict.
+
+    ``config_overrides``: fields of the algorithm's Table II config to replace
+    (:func:`agents.config.parse_overrides` reads them from ``field=value`` text), stored in
+    ``run.json`` (``config_overrides``, and in ``agent_config``).
 
     ``loads``: the load construction (:func:`jaxvvo.data.load_construction`; default
     :data:`~jaxvvo.data.DEFAULT_LOADS`), its fields stored in ``run.json``, as is
@@ -227,9 +246,9 @@ def train_run(
         data_info = {"loads": loads.as_dict()}
     if old_run is None or "train_forecasts" in old_run or train_forecasts != "loo":
         data_info["train_forecasts"] = train_forecasts
-    extra = _setup_kwargs(loads, train_forecasts, data)
+    extra = _setup_kwargs(loads, train_forecasts, data, config_overrides)
     setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
-    trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain)
+    trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain, config_overrides)
     history_batch = setup.history if pretrain else None
     run_info = {
         "case": case,
@@ -244,6 +263,8 @@ def train_run(
     }
     if data is not None:
         run_info["data"] = data
+    if config_overrides:
+        run_info["config_overrides"] = dict(config_overrides)
     result = fit(
         trainer,
         _keys(seed, seeds),
@@ -283,13 +304,14 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = _setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"))
+    overrides = run.get("config_overrides")
+    extra = _setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )
     tc = run["train_config"]
     trainer, agent, _ = _trainer(
-        setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"]
+        setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"], overrides
     )
     keys = _keys(run["seed"], run["n_seeds"])
     history = setup.history if run["pretrain"] else None
@@ -365,6 +387,7 @@ def _run_train(args: argparse.Namespace) -> int:
         loads=load_options(args),
         train_forecasts=args.train_forecasts,
         data=data_options(args),
+        config_overrides=parse_overrides(args.algo, args.set),
     )
     print(json.dumps(summary))
     return 0
@@ -385,7 +408,13 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = add_command(sub, "train")
     p.add_argument("case", help="case or feeder name (ieee13, ieee123, ieee8500) or a .dss path")
-    p.add_argument("--algo", choices=ALGORITHMS, default="robust_ddpg")
+    p.add_argument(
+        "--algo",
+        choices=ALL_ALGORITHMS,
+        default="robust_ddpg",
+        help="learner (default robust_ddpg); a _paper name is the learner as the paper's text "
+        "reads, without this project's readings of what it leaves open (docs/agents.md)",
+    )
     p.add_argument("--seeds", type=int, default=4, help="independent seeds, vmapped (default 4)")
     p.add_argument(
         "--steps", type=int, default=19354, help="training samples (default 19354, the paper's)"
@@ -395,6 +424,14 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--history", help="historical dataset parquet (jaxvvo dataset CASE)")
     p.add_argument("--no-pretrain", action="store_true", help="skip pre-training on the history")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="replace a field of the algorithm's config (repeatable), e.g. --set "
+        "pretrain_actor=bc --set twin_critics=true; fields: agents/config.py",
+    )
     add_load_arguments(p)
     add_data_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")

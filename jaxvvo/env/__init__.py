@@ -7,7 +7,8 @@
 - :mod:`.spaces`: the hybrid action (taps, capacitors, inverter Q);
 - :mod:`.twin`: :class:`~jaxvvo.env.twin.OpenDSSVVOEnv`, the same environment on OpenDSS
   (a ``gymnasium.Env``; needs the ``gym`` extra, so it is not imported here);
-- :mod:`.history`: the historical dataset (the utility's own controllers) and its transitions.
+- :mod:`.history`: the historical dataset (the utility's own controllers) and its transitions;
+- :mod:`.starts`: the settings training episodes start from.
 """
 
 from jaxvvo.env.core import EnvParams, EnvState, PhysicsResult
@@ -32,8 +33,10 @@ from jaxvvo.env.spaces import (
     action_to_box,
     action_to_unit,
 )
+from jaxvvo.env.starts import EPISODE_STARTS, start_settings
 
 __all__ = [
+    "EPISODE_STARTS",
     "MAX_VOLTAGE_COLUMNS",
     "ActionSpec",
     "Costs",
@@ -58,6 +61,7 @@ __all__ = [
     "read_dataset",
     "settings_before",
     "split_rows",
+    "start_settings",
     "surrogate_physics",
     "write_dataset",
 ]
