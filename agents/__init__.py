@@ -2,9 +2,10 @@
 
 Each algorithm is a factory ``make_<algo>(spec, obs_dim, config) -> Agent`` of pure ``init``,
 ``act`` and ``update`` functions (:mod:`agents.base`); :mod:`agents.train` runs Algorithm 1 in
-``lax.scan`` chunks, :mod:`agents.run` drives them over seeds with logs and checkpoints, and
-:mod:`agents.evaluate` runs a trained policy through an environment split. Hyperparameters are
-the paper's Table II (:mod:`agents.config`).
+``lax.scan`` chunks, :mod:`agents.run` drives them over seeds with logs and checkpoints,
+:mod:`agents.evaluate` runs a trained policy through an environment split, and
+:mod:`agents.diagnostics` measures its critic against the power flow, its units and behaviour.
+Hyperparameters are the paper's Table II (:mod:`agents.config`).
 """
 
 from agents.base import Agent, Transition
@@ -20,6 +21,13 @@ from agents.config import (
     table_column,
 )
 from agents.ddpg import DDPGState, make_ddpg, make_robust_ddpg
+from agents.diagnostics import (
+    TapSweep,
+    critic_tap_sweep,
+    policy_behaviour,
+    sweep_states,
+    sweep_summary,
+)
 from agents.dqn import DQNState, make_dqn
 from agents.evaluate import decision_time_ms, rollout
 from agents.registry import make_agent, uses_robust_obs
@@ -42,6 +50,7 @@ __all__ = [
     "FitResult",
     "SACConfig",
     "SACState",
+    "TapSweep",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -53,6 +62,7 @@ __all__ = [
     "buffer_add_many",
     "buffer_init",
     "buffer_sample",
+    "critic_tap_sweep",
     "decision_time_ms",
     "fit",
     "get_config",
@@ -64,10 +74,13 @@ __all__ = [
     "make_robust_ddpg",
     "make_sac",
     "make_trainer",
+    "policy_behaviour",
     "restore_pytree",
     "restore_state",
     "rollout",
     "save_pytree",
+    "sweep_states",
+    "sweep_summary",
     "table_column",
     "uses_robust_obs",
     "vmapped_trainer",

@@ -224,7 +224,7 @@ def unit_activity(network: MLP, params, obs: jax.Array) -> dict:
             off = high | low
         else:
             off = jnp.all(z <= 0, axis=0)
-        dead.append(jnp.mean(off))
+        dead.append(jnp.mean(off.astype(z.dtype)))
         preact.append(jnp.mean(jnp.abs(z)))
     preact.append(jnp.mean(jnp.abs(outputs)))
     return {"outputs": outputs, "dead": jnp.stack(dead), "preact_abs": jnp.stack(preact)}
@@ -277,7 +277,7 @@ def policy_behaviour(
     days = taps.shape[0] / steps_per_day
 
     def changes(x):
-        return jnp.sum(x[1:] != x[:-1], axis=0).astype(jnp.float32)
+        return jnp.sum(x[1:] != x[:-1], axis=0).astype(float)
 
     tap_changes, cap_changes = changes(taps), changes(caps)
     q = jnp.asarray(q)
@@ -288,9 +288,9 @@ def policy_behaviour(
     return {
         "tap_changes_per_day": tap_changes / days,
         "cap_switches_per_day": cap_changes / days,
-        "q_saturated": jnp.mean(jnp.abs(q) > SATURATION, axis=0),
-        "taps_std": jnp.std(taps.astype(jnp.float32), axis=0),
-        "caps_std": jnp.std(caps.astype(jnp.float32), axis=0),
+        "q_saturated": jnp.mean((jnp.abs(q) > SATURATION).astype(float), axis=0),
+        "taps_std": jnp.std(jnp.asarray(taps).astype(float), axis=0),
+        "caps_std": jnp.std(jnp.asarray(caps).astype(float), axis=0),
         "q_std": jnp.std(q, axis=0),
         "q_pinned": pinned,
         "discrete_changes_per_day": per_day,
@@ -306,14 +306,15 @@ def sweep_states(
     env_state)`` and keep the state before every ``every``-th step.
 
     Returns ``(obs[S, obs_dim], env_states (leaves [S, ...]), record)`` with ``record`` the
-    per-step ``taps[T, R]``, ``caps[T, C]``, ``q[T, G]`` and ``reward[T]`` (``T = S * every``),
-    the same steps :func:`agents.rollout` would take.
+    per-step ``taps[T, R]``, ``caps[T, C]``, ``q[T, G]`` and ``reward[T]`` (``T = S * every``):
+    the steps :func:`agents.rollout` takes with the same ``key`` and ``init``.
     """
 
     def step(carry, k):
         obs, state = carry
-        action = agent.act(k, agent_state, obs, explore=False)
-        next_obs, state, reward, _, _, _ = env.step(k, state, action, env_params)
+        k_act, k_env = jax.random.split(k)  # as agents.rollout splits, so the steps are its own
+        action = agent.act(k_act, agent_state, obs, explore=False)
+        next_obs, state, reward, _, _, _ = env.step(k_env, state, action, env_params)
         return (next_obs, state), {"taps": action.taps, "caps": action.caps, "q": action.q,
                                    "reward": reward}  # fmt: skip
 
@@ -322,7 +323,7 @@ def sweep_states(
         carry, record = jax.lax.scan(step, carry, keys)
         return carry, (obs, state, record)
 
-    keys = jax.random.split(key, n_states * every)
+    keys = jax.random.split(jax.random.split(key)[1], n_states * every)
     keys = keys.reshape(n_states, every, *keys.shape[1:])
     _, (obs, states, record) = jax.lax.scan(block, init, keys)
     record = jax.tree_util.tree_map(lambda x: x.reshape(n_states * every, *x.shape[2:]), record)

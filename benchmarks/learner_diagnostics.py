@@ -39,7 +39,7 @@ import numpy as np
 # the checkout under test, ahead of benchmarks/ (whose conformal.py would shadow the package)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.diagnostics import (  # noqa: E402
+from agents.diagnostics import (
     actor_network,
     actor_params,
     critic_tap_sweep,
@@ -49,8 +49,8 @@ from agents.diagnostics import (  # noqa: E402
     sweep_summary,
     unit_activity,
 )
-from jaxvvo.cli.runs import load_run  # noqa: E402
-from jaxvvo.env.core import observation, reset_state  # noqa: E402
+from jaxvvo.cli.runs import load_run
+from jaxvvo.env.core import observation, reset_state
 
 
 def discounted_returns(reward: np.ndarray, gamma: float) -> np.ndarray:
@@ -136,7 +136,7 @@ def diagnose_seed(loaded, env, params, state, key, *, n_states, regulators, chun
     numbers = {
         "states": n_states,
         "every": every,
-        "steps": int(len(record["reward"])),
+        "steps": len(record["reward"]),
         "mean_reward": float(record["reward"].mean()),
         "critic": critic,
         "q_policy_mean": float(q_policy.mean()),
@@ -177,8 +177,10 @@ def print_tables(name: str, per_seed: list[dict], activations) -> None:
     print(f"{'seed':>4} {'dead per layer':>22} {'mean |pre-act| per layer':>30} "
           f"{'sat. heads':>10} {'always sat.':>11}")  # fmt: skip
     for i, n in enumerate(per_seed):
-        sat = "-" if n["heads_saturated"] is None else f"{n['heads_saturated']:.2f}"
-        always = "-" if n["heads_always_saturated"] is None else f"{n['heads_always_saturated']:.2f}"
+        sat, always = (
+            "-" if n[k] is None else f"{n[k]:.2f}"
+            for k in ("heads_saturated", "heads_always_saturated")
+        )
         print(f"{i:>4} {_fmt(n['dead']):>22} {_fmt(n['preact_abs'], 1):>30} {sat:>10} "
               f"{always:>11}")  # fmt: skip
     print("\n== behaviour over the sweep ==")
@@ -186,7 +188,8 @@ def print_tables(name: str, per_seed: list[dict], activations) -> None:
         b = n["behaviour"]
         print(
             f"seed {i}: acts on the state: {bool(b['acts_on_state'])}; discrete changes/day "
-            f"{b['discrete_changes_per_day']:.2f}; tap changes/day {_fmt(b['tap_changes_per_day'])};"
+            f"{b['discrete_changes_per_day']:.2f}; tap changes/day "
+            f"{_fmt(b['tap_changes_per_day'])};"
             f" cap switches/day {_fmt(b['cap_switches_per_day'])} (rate "
             f"{b['cap_switch_rate']:.3f}/step)\n        |q|>0.99 share {_fmt(b['q_saturated'])};"
             f" q pinned {int(np.sum(b['q_pinned']))}/{len(b['q_pinned'])}; std taps "
