@@ -18,10 +18,12 @@ JAX power flow vmapped over the 33 taps). Printed per seed:
   whether the policy acts on the state.
 
 Writes ``RUN_DIR/diagnostics.json`` (every number) and ``RUN_DIR/diagnostics.png`` (Q and true
-reward over the taps of regulator 0 at a few states, seed 0).
+reward over the taps of the first regulator swept at a few states, a row per seed);
+``--stage pretrained`` diagnoses the learner right after pre-training instead (recomputed from
+the run's keys), into ``diagnostics_pretrained.*``.
 
     JAXVVO_FEEDERS=... python benchmarks/learner_diagnostics.py RUN_DIR [--states N]
-        [--split test] [--regulators 0 1 ...] [--chunk STATES]
+        [--split test] [--regulators 0 1 ...] [--chunk STATES] [--stage final|pretrained]
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ from agents.diagnostics import (
     sweep_summary,
     unit_activity,
 )
-from jaxvvo.cli.runs import load_run
+from jaxvvo.cli.runs import load_run, pretrained_states
 from jaxvvo.env.core import observation, reset_state
 
 
@@ -197,17 +199,21 @@ def print_tables(name: str, per_seed: list[dict], activations) -> None:
         )
 
 
-def plot(path: Path, sweep, title: str, n_panels: int = 4) -> None:
+def plot(path: Path, sweeps, title: str, n_panels: int = 4) -> None:
+    """Q and the true reward over the taps at ``n_panels`` states, one row per seed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    s = len(sweep.q)
+    s = len(sweeps[0].q)
     picks = np.unique(np.linspace(0, s - 1, min(n_panels, s)).astype(int))
-    fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.2), squeeze=False)
-    taps = np.arange(sweep.q.shape[1])
-    for ax, i in zip(axes[0], picks, strict=True):
+    shape = (len(sweeps), len(picks))
+    fig, axes = plt.subplots(*shape, figsize=(4 * shape[1], 3.2 * shape[0]), squeeze=False)
+    panels = [(ax, sw, i, seed) for seed, (row, sw) in enumerate(zip(axes, sweeps, strict=True))
+              for ax, i in zip(row, picks, strict=True)]  # fmt: skip
+    for ax, sweep, i, seed in panels:
+        taps = np.arange(sweep.q.shape[1])
         ax.plot(taps, sweep.q[i], color="tab:blue", label="critic Q")
         ax.set_xlabel("tap position")
         ax.set_ylabel("Q (discounted return)", color="tab:blue")
@@ -217,7 +223,7 @@ def plot(path: Path, sweep, title: str, n_panels: int = 4) -> None:
         ax.axvline(int(sweep.policy_tap[i]), color="k", ls=":", label="policy")
         ax.axvline(int(np.argmax(sweep.q[i])), color="tab:blue", ls="--", lw=0.8)
         tw.axvline(int(np.argmax(sweep.reward[i])), color="tab:red", ls="--", lw=0.8)
-        ax.set_title(f"state {i}")
+        ax.set_title(f"seed {seed}, state {i}")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -231,6 +237,13 @@ def main(argv=None) -> int:
     p.add_argument("--split", default="test", help="split to sweep (default test)")
     p.add_argument("--regulators", type=int, nargs="*", help="regulators to sweep (default all)")
     p.add_argument("--chunk", type=int, default=32, help="states per vmapped tap sweep")
+    p.add_argument(
+        "--stage",
+        choices=("final", "pretrained"),
+        default="final",
+        help="the checkpointed learner (final), or the learner right after pre-training, "
+        "recomputed from the run's keys (pretrained)",
+    )
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     out = Path(args.run_dir)
@@ -241,21 +254,21 @@ def main(argv=None) -> int:
     bad = [r for r in regulators if not 0 <= r < spec.n_regulators]
     if bad:
         raise SystemExit(f"--regulators {bad}: the case has {spec.n_regulators} regulators")
-    per_seed, first = [], None
-    for i, (state, key) in enumerate(zip(loaded.states, loaded.keys, strict=True)):
+    states = loaded.states if args.stage == "final" else pretrained_states(loaded)
+    per_seed, first = [], []
+    for state, key in zip(states, loaded.keys, strict=True):
         numbers, sweeps = diagnose_seed(
             loaded, env, params, state, key,
             n_states=args.states, regulators=regulators, chunk=args.chunk,
         )  # fmt: skip
         per_seed.append(numbers)
-        if i == 0:
-            first = sweeps[regulators[0]]
-    name = f"{loaded.setup.case_name}, {loaded.run['algo']}, {args.split} split"
+        first.append(sweeps[regulators[0]])
+    name = f"{loaded.setup.case_name}, {loaded.run['algo']} ({args.stage}), {args.split} split"
     print_tables(name, per_seed, loaded.config.hidden_activations)
-    (out / "diagnostics.json").write_text(json.dumps({"run": name, "seeds": per_seed}, indent=1))
-    plot(out / "diagnostics.png", first, f"{name}: regulator {regulators[0]}, seed 0")
-    print(f"\n{time.perf_counter() - t0:.0f} s; wrote {out / 'diagnostics.json'}, "
-          f"{out / 'diagnostics.png'}")  # fmt: skip
+    stem = "diagnostics" if args.stage == "final" else "diagnostics_pretrained"
+    (out / f"{stem}.json").write_text(json.dumps({"run": name, "seeds": per_seed}, indent=1))
+    plot(out / f"{stem}.png", first, f"{name}: regulator {regulators[0]}")
+    print(f"\n{time.perf_counter() - t0:.0f} s; wrote {out / stem}.json and .png")
     return 0
 
 

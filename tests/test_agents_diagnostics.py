@@ -132,7 +132,7 @@ def test_actor_network_rebuilds_a_ddpg_actor():
     spec = ActionSpec(n_regulators=1, n_capacitors=2, n_inverters=3)
     config = get_config("ddpg", "ieee13", param_dtype="float64")
     agent = make_ddpg(spec, 5, config)
-    state = agent.init(jax.random.PRNGKey(0))
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     obs = jax.random.normal(jax.random.PRNGKey(1), (8, 5))
     net = actor_network(config, actor_params(state))
     z = jax.jit(lambda p, o: unit_activity(net, p, o)["outputs"])(state.actor, obs)
@@ -209,8 +209,8 @@ def test_ieee13_sweep_reward_is_the_environment_step(ieee13):
     env, params = ieee13
     config = get_config("ddpg", "ieee13", param_dtype="float64")
     agent = make_ddpg(env.action_spec, env.obs_dim, config)
-    state = agent.init(jax.random.PRNGKey(0))
-    obs, env_states = jax.vmap(env.reset, in_axes=(0, None))(
+    state = jax.jit(agent.init)(jax.random.PRNGKey(0))
+    obs, env_states = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
         jax.random.split(jax.random.PRNGKey(1), 2), params
     )
     key = jax.random.PRNGKey(2)
@@ -235,3 +235,17 @@ def test_ieee13_sweep_reward_is_the_environment_step(ieee13):
             np.testing.assert_allclose(sw.reward[s, tap], r, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(sw.q[s, tap], q, rtol=0, atol=FLOAT64_EXACT)
             assert int(sw.policy_tap[s]) == int(policy_tap)
+
+
+def test_run_config_reads_run_json_back():
+    import dataclasses
+    import json
+
+    from jaxvvo.cli.runs import run_config
+
+    cfg = get_config("sac", "ieee123", alpha=0.1)
+    run = {"algo": "sac", "agent_config": json.loads(json.dumps(dataclasses.asdict(cfg)))}
+    assert run_config(run, "ieee123", 17) == cfg  # lists back to tuples
+    run["agent_config"]["twin"] = True
+    with pytest.raises(ValueError, match="twin"):
+        run_config(run, "ieee123", 17)

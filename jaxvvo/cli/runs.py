@@ -17,14 +17,22 @@ from typing import Any, NamedTuple
 
 import jax
 
-from agents import TrainConfig, get_config, make_agent, make_trainer, restore_state
+from agents import (
+    TrainConfig,
+    Trainer,
+    get_config,
+    make_agent,
+    make_trainer,
+    restore_state,
+    vmapped_trainer,
+)
 from agents.base import Agent
 from agents.checkpoint import load_json
 from jaxvvo.cli.data_options import read_data, run_forecasts, run_loads
 from jaxvvo.cli.train import Setup, build_setup
 from jaxvvo.data import load_construction
 
-__all__ = ["LoadedRun", "load_run", "run_config"]
+__all__ = ["LoadedRun", "load_run", "pretrained_states", "run_config"]
 
 
 class LoadedRun(NamedTuple):
@@ -37,6 +45,8 @@ class LoadedRun(NamedTuple):
       agent: the learner's pure functions; ``config`` its config.
       states: one agent state per seed (no seed axis), in seed order.
       keys: ``[S, ...]`` the seeds' keys, as ``evaluate`` uses them.
+      trainer: the :class:`~agents.Trainer` whose state the checkpoint holds.
+      history: the pre-training transitions the run used (``None`` without pre-training).
     """
 
     run: dict
@@ -45,6 +55,8 @@ class LoadedRun(NamedTuple):
     config: Any
     states: list
     keys: jax.Array
+    trainer: Trainer
+    history: Any
 
 
 def run_config(run: dict, case_name: str, n_devices: int):
@@ -106,4 +118,17 @@ def load_run(
     states = [
         jax.tree_util.tree_map(lambda x, i=i: x[i], state.agent) for i in range(run["n_seeds"])
     ]
-    return LoadedRun(run, setup, agent, config, states, keys)
+    return LoadedRun(run, setup, agent, config, states, keys, trainer, history)
+
+
+def pretrained_states(loaded: LoadedRun) -> list:
+    """Each seed's agent state right after pre-training (the run's own ``init`` and
+    ``pretrain`` with its keys, recomputed: the checkpoint keeps only the last state), for
+    seeing what pre-training alone made of the learner. Without pre-training: the initial
+    states."""
+    init, pretrain, _ = vmapped_trainer(loaded.trainer)
+    state = init(loaded.keys, loaded.setup.params, loaded.history)
+    if loaded.history is not None and loaded.trainer.config.pretrain_steps > 0:
+        state, _ = pretrain(state)
+    n = len(loaded.states)
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], state.agent) for i in range(n)]
