@@ -28,9 +28,8 @@ from agents import (
 )
 from agents.base import Agent
 from agents.checkpoint import load_json
-from jaxvvo.cli.data_options import read_data, run_forecasts, run_loads
-from jaxvvo.cli.train import Setup, build_setup
-from jaxvvo.data import load_construction
+from jaxvvo.cli.data_options import run_forecasts, run_loads
+from jaxvvo.cli.train import Setup, build_setup, setup_kwargs
 
 __all__ = ["LoadedRun", "load_run", "pretrained_states", "run_config"]
 
@@ -92,14 +91,9 @@ def load_run(
     if not (out / "run.json").exists() or not (out / "checkpoint.npz").exists():
         raise ValueError(f"{out}: no run.json and checkpoint.npz (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = {}
-    loads = run_loads(run)
-    if loads != load_construction():
-        extra["loads"] = loads
-    if run_forecasts(run) != "rolling":
-        extra["train_forecasts"] = run_forecasts(run)
-    if run.get("data") is not None:
-        extra["profiles"] = read_data(run["data"])
+    extra = setup_kwargs(
+        run_loads(run), run_forecasts(run), run.get("data"), run.get("config_overrides")
+    )
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )

@@ -73,7 +73,15 @@ from jaxvvo.grid import powerflow_network
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.metrics import write_table
 
-__all__ = ["Setup", "as_transition", "build_setup", "evaluate_run", "register", "train_run"]
+__all__ = [
+    "Setup",
+    "as_transition",
+    "build_setup",
+    "evaluate_run",
+    "register",
+    "setup_kwargs",
+    "train_run",
+]
 
 
 class Setup(NamedTuple):
@@ -185,9 +193,11 @@ def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool, ov
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
 
 
-def _setup_kwargs(
+def setup_kwargs(
     loads: LoadConstruction, forecasts: str, data: dict | None = None, overrides=None
 ) -> dict:
+    """The keyword arguments a setup function gets for a run's data options and config
+    overrides; defaults are left out, so setup functions without those options keep working."""
     # defaults are not passed, so setup functions without the options keep working
     out = {} if loads == load_construction() else {"loads": loads}
     if overrides:
@@ -246,7 +256,7 @@ def train_run(
         data_info = {"loads": loads.as_dict()}
     if old_run is None or "train_forecasts" in old_run or train_forecasts != "loo":
         data_info["train_forecasts"] = train_forecasts
-    extra = _setup_kwargs(loads, train_forecasts, data, config_overrides)
+    extra = setup_kwargs(loads, train_forecasts, data, config_overrides)
     setup = setup_fn(case, algo=algo, history_path=history, progress=progress, **extra)
     trainer, _, cfg = _trainer(setup, algo, steps, chunk, pretrain, config_overrides)
     history_batch = setup.history if pretrain else None
@@ -305,7 +315,7 @@ def evaluate_run(
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
     overrides = run.get("config_overrides")
-    extra = _setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
+    extra = setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
     )
