@@ -21,7 +21,8 @@ why each was needed): the learner divides the rewards it learns from by a scale 
 first update (``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so
 that its values have the same size on every feeder; episodes start from settings the historical
 controllers used at that time of day (``episode_starts``); DDPG queries its critic at the
-rounded actions the feeder would execute (``straight_through``, ``rounded_target``). The
+rounded actions the feeder would execute (``straight_through``, ``rounded_target``) and keeps its
+heads out of saturation (``head_penalty``). The
 learners exactly as the paper's text reads, without these, are the ``_paper`` names
 (:data:`PAPER_ALGORITHMS`).
 """
@@ -123,6 +124,9 @@ class DDPGConfig(_Shared):
     straight_through: bool = True
     #: The Eq. (17) target evaluates the target critic at the rounded target action.
     rounded_target: bool = True
+    #: Weight of the penalty on actor pre-activations beyond +-``head_bound`` (0: none).
+    head_penalty: float = 1.0
+    head_bound: float = 5.0
     #: Two critics, the smaller one in the target (clipped double Q, TD3).
     twin_critics: bool = False
     #: Critic updates per actor and target update (TD3: 2).
@@ -210,7 +214,7 @@ def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = Non
         common |= {"normalize_rewards": False, "episode_starts": "compiled"}
     if base in ("ddpg", "robust_ddpg"):
         if algo != base:
-            common |= {"straight_through": False, "rounded_target": False}
+            common |= {"straight_through": False, "rounded_target": False, "head_penalty": 0.0}
         cfg = DDPGConfig(**common, noise=_NOISE[col], robust=base == "robust_ddpg")
     elif base == "sac":
         cfg = SACConfig(**common)
@@ -236,7 +240,7 @@ def _parse_value(text: str, default, where: str):
     try:
         return type(default)(text)
     except ValueError:
-        raise ValueError(f"{where}: {text!r} is not a {type(default).__name__}") from None
+        raise ValueError(f"{where}: {text!r} is not of type {type(default).__name__}") from None
 
 
 def parse_overrides(algo: str, pairs, feeder: str = "ieee13") -> dict:

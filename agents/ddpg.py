@@ -22,6 +22,13 @@ How the paper is read (Sections III.D, IV.C, Algorithm 1, Table II):
   with the target actor and critic (the usual DDPG; Eq. 17 as printed omits the prime), then the
   actor by Eq. (19) through the just-updated critic, then both targets by Eq. (21), ``tau`` 0.005.
   Adam, learning rate 1e-3 for both. Output layers start uniform in +-3e-3 (Lillicrap et al.).
+- **Bounded heads** (``head_penalty``, ``head_bound``; this project's reading): the actor's loss
+  adds ``head_penalty * sum(max(|z| - head_bound, 0)^2)`` over its pre-activations ``z``, zero
+  while every head is inside +-5 (sigmoid 0.0067 to 0.9933: taps 0 to 32 are all reachable).
+  Against a critic that is nearly linear in the action (as it is after pre-training on the
+  historical controllers' few settings), Eq. (19) pushes a sigmoid or tanh head towards its
+  bound for ever; its pre-activation grows without limit, its gradient vanishes, and the
+  policy is stuck at the bound whatever the state.
 - **TD3 options** (Fujimoto et al. 2018; off by default): ``twin_critics`` (two critics, the
   smaller in the target, the actor through the first), ``policy_delay`` (actor and target
   updates every that many critic updates) and ``target_noise`` (clipped Gaussian noise on the
@@ -154,12 +161,16 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
         )
 
         def actor_loss(params):
-            d, c = policy(params, batch.obs)
+            z = actor.apply(params, batch.obs)
+            d, c = jax.nn.sigmoid(z[..., :n_disc]), jnp.tanh(z[..., n_disc:])
+            # zero while every head is inside +-head_bound, so it only stops saturation
+            excess = jnp.maximum(jnp.abs(z) - config.head_bound, 0.0)
+            bound = config.head_penalty * jnp.mean(jnp.sum(jnp.square(excess), axis=-1))
             if actor_objective == "bc":
                 return mse(d, disc) * n_disc + mse(c, cont) * (spec.n_devices - n_disc), None
             if config.straight_through:
                 d = on_grid(d)
-            return -jnp.mean(q_values(critic_params, batch.obs, d, c)[0]), None
+            return -jnp.mean(q_values(critic_params, batch.obs, d, c)[0]) + bound, None
 
         if actor_objective != "none":
             (a_loss, _), actor_params, actor_opt = gradient_step(

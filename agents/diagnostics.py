@@ -33,6 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from agents.base import Agent
+from agents.config import base_algorithm
 from agents.networks import MLP, Branches
 from agents.spaces import ActionSpec, VVOAction
 
@@ -239,6 +240,7 @@ def head_saturation(algo: str, spec: ActionSpec, outputs: jax.Array) -> jax.Arra
     past 0.99 (``H = R + C + G``). ``dqn``: its heads are Q values, not squashed: ``H = 0``.
     """
     n_disc, n_inv = spec.n_discrete, spec.n_inverters
+    algo = base_algorithm(algo)
     if algo in ("ddpg", "robust_ddpg"):
         disc = jax.nn.sigmoid(outputs[..., :n_disc])
         cont = jnp.tanh(outputs[..., n_disc : n_disc + n_inv])
@@ -250,9 +252,7 @@ def head_saturation(algo: str, spec: ActionSpec, outputs: jax.Array) -> jax.Arra
         mean = outputs[..., heads.total : heads.total + n_inv]
         sat = [jnp.max(probs, axis=-1) > SATURATION, jnp.abs(jnp.tanh(mean)) > SATURATION]
         return jnp.concatenate(sat, axis=-1)
-    if algo == "dqn":
-        return jnp.zeros((*outputs.shape[:-1], 0), bool)
-    raise ValueError(f"head_saturation: unknown algorithm {algo!r}")
+    return jnp.zeros((*outputs.shape[:-1], 0), bool)  # dqn
 
 
 def policy_behaviour(

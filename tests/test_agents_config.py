@@ -4,7 +4,18 @@ import dataclasses
 
 import pytest
 
-from agents.config import DDPGConfig, DQNConfig, SACConfig, get_config, table_column
+from agents.config import (
+    ALGORITHMS,
+    ALL_ALGORITHMS,
+    PAPER_ALGORITHMS,
+    DDPGConfig,
+    DQNConfig,
+    SACConfig,
+    base_algorithm,
+    get_config,
+    parse_overrides,
+    table_column,
+)
 
 
 def test_table_two_values_per_feeder():
@@ -43,3 +54,51 @@ def test_config_selection_errors_and_fallback():
         get_config("ddpg", "ieee13", not_a_field=1)
     with pytest.raises(ValueError, match="hidden layers need as many"):
         DDPGConfig(hidden=(8, 8, 8, 8), gamma=0.9, noise=0.1)
+
+
+def test_paper_names_turn_off_the_projects_readings():
+    for algo in ("ddpg", "robust_ddpg", "sac", "dqn"):
+        ours, paper = get_config(algo, "ieee123"), get_config(f"{algo}_paper", "ieee123")
+        assert ours.normalize_rewards and not paper.normalize_rewards
+        assert (ours.episode_starts, paper.episode_starts) == ("history", "compiled")
+        assert base_algorithm(f"{algo}_paper") == algo and base_algorithm(algo) == algo
+        # Table II is the same
+        assert (ours.hidden, ours.gamma, ours.batch_size) == (paper.hidden, paper.gamma, 64)
+    ddpg, paper = get_config("ddpg"), get_config("ddpg_paper")
+    assert ddpg.straight_through and ddpg.rounded_target
+    assert not (paper.straight_through or paper.rounded_target)
+    assert get_config("robust_ddpg_paper").robust
+    assert set(ALL_ALGORITHMS) == set(ALGORITHMS) | set(PAPER_ALGORITHMS)
+    with pytest.raises(ValueError, match="unknown algorithm 'sac_pape'"):
+        base_algorithm("sac_pape")
+
+
+def test_overrides_from_text_take_the_fields_types():
+    got = parse_overrides(
+        "ddpg", ["twin_critics=true", "policy_delay=2", "target-noise=0.2", "hidden=64,64",
+                 "pretrain_actor=bc", "activations=relu,relu"],
+    )  # fmt: skip
+    assert got == {
+        "twin_critics": True,
+        "policy_delay": 2,
+        "target_noise": 0.2,
+        "hidden": (64, 64),
+        "pretrain_actor": "bc",
+        "activations": ("relu", "relu"),
+    }
+    assert get_config("ddpg", "ieee13", **got).hidden == (64, 64)
+    assert parse_overrides("sac", []) == {}
+    with pytest.raises(ValueError, match="write it as field=value"):
+        parse_overrides("ddpg", ["twin_critics"])
+    with pytest.raises(ValueError, match="SACConfig has no field 'noise'"):
+        parse_overrides("sac", ["noise=0.1"])
+    with pytest.raises(ValueError, match="is not a boolean"):
+        parse_overrides("ddpg", ["twin_critics=maybe"])
+    with pytest.raises(ValueError, match="is not of type int"):
+        parse_overrides("ddpg", ["policy_delay=two"])
+    with pytest.raises(ValueError, match="actor objective 'imitate'"):
+        parse_overrides("dqn", ["pretrain_actor=imitate"])
+    with pytest.raises(ValueError, match="episode_starts 'dawn'"):
+        parse_overrides("dqn", ["episode_starts=dawn"])
+    with pytest.raises(ValueError, match="policy_delay must be >= 1"):
+        parse_overrides("ddpg", ["policy_delay=0"])

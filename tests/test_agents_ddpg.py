@@ -34,8 +34,13 @@ def _on_grid_by_hand(x, n_reg):
 
 @pytest.mark.parametrize(
     "name,overrides",
-    [("ddpg_paper", {}), ("ddpg", {}), ("ddpg", {"twin_critics": True})],
-    ids=["paper", "rounded", "twin"],
+    [
+        ("ddpg_paper", {}),
+        ("ddpg", {}),
+        ("ddpg", {"twin_critics": True}),
+        ("ddpg", {"head_bound": 0.0, "head_penalty": 3.0}),
+    ],
+    ids=["paper", "rounded", "twin", "head-penalty"],
 )
 def test_one_update_is_eqs_16_to_21(name, overrides):
     env = TwoStep()
@@ -79,20 +84,22 @@ def test_one_update_is_eqs_16_to_21(name, overrides):
 
         # the actor's objective is evaluated with the updated (first) critic, Eq. (19)
         def objective(params):
-            return -jnp.mean(
-                qs(new.critic, batch.obs, mu(params, batch.obs, cfg.straight_through))[0]
-            )
+            a = mu(params, batch.obs, cfg.straight_through)
+            z = actor.apply(params, batch.obs)
+            excess = jnp.maximum(jnp.abs(z) - cfg.head_bound, 0.0)
+            penalty = cfg.head_penalty * jnp.mean(jnp.sum(excess**2, axis=1))
+            return -jnp.mean(qs(new.critic, batch.obs, a)[0]) + penalty
 
         actor_obj, grad = jax.value_and_grad(objective)(state.actor)
         tx = optax.adam(cfg.actor_lr)
         step, _ = tx.update(grad, tx.init(state.actor), state.actor)
-        actor = optax.apply_updates(state.actor, step)
+        stepped = optax.apply_updates(state.actor, step)
         # Eq. (21): targets move by tau towards the new online parameters
         soft = [
             jax.tree_util.tree_map(lambda o, t: cfg.tau * o + (1 - cfg.tau) * t, on, old)
             for on, old in ((new.critic, state.critic_target), (new.actor, state.actor_target))
         ]
-        return loss, actor_obj, soft, actor
+        return loss, actor_obj, soft, stepped
 
     loss, actor_obj, (critic_t, actor_t), actor_new = by_hand(state, new, batch)
     np.testing.assert_allclose(metrics["critic_loss"], loss, rtol=FLOAT32_ACCUM_RTOL)
@@ -156,3 +163,28 @@ def test_robust_ddpg_is_ddpg_on_the_adversarial_state():
     assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(
         jax.eval_shape(make_ddpg(env.action_spec, 6, robust).init, jax.random.PRNGKey(0))
     )
+
+
+def test_behaviour_cloning_pretraining_fits_the_actor_to_the_batch_actions():
+    # "bc": the actor's loss is the squared distance, summed over heads, of its unit-form output
+    # to the executed action's (Eq.-free: a regression on the history); "none" freezes it
+    env = TwoStep()
+    spec, nd = env.action_spec, env.action_spec.n_discrete
+    state = INIT(jax.random.PRNGKey(0))
+    batch = jax.tree_util.tree_map(
+        lambda x: x[: CFG.batch_size], random_transitions(env, jax.random.PRNGKey(1), 3000)
+    )
+    update = jax.jit(AGENT.update, static_argnames="actor_objective")
+    _, metrics = update(jax.random.PRNGKey(2), state, batch, actor_objective="bc")
+    z = MLP(CFG.hidden, CFG.hidden_activations, spec.n_devices, out_scale=3e-3).apply(
+        state.actor, batch.obs
+    )
+    head = jnp.concatenate([jax.nn.sigmoid(z[:, :nd]), jnp.tanh(z[:, nd:])], axis=1)
+    target = jnp.concatenate(action_to_unit(spec, batch.action), axis=1)
+    by_hand = jnp.mean(jnp.sum((head - target) ** 2, axis=1))
+    np.testing.assert_allclose(metrics["actor_loss"], by_hand, rtol=FLOAT32_ACCUM_RTOL)
+    frozen, _ = update(jax.random.PRNGKey(2), state, batch, actor_objective="none")
+    for a, b in zip(jax.tree.leaves(frozen.actor), jax.tree.leaves(state.actor), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="actor objective 'imitate'"):
+        AGENT.update(jax.random.PRNGKey(2), state, batch, actor_objective="imitate")

@@ -6,6 +6,7 @@ import numpy as np
 from scipy import stats
 from tolerances import LOG_DENSITY_RTOL
 
+from agents.base import Transition
 from agents.config import get_config
 from agents.losses import squashed_gaussian
 from agents.networks import MLP
@@ -17,6 +18,7 @@ from agents.probes import (
     two_step_q,
 )
 from agents.sac import make_sac
+from agents.spaces import VVOAction
 
 CFG = get_config("sac", "ieee13")
 AGENT = make_sac(TwoStep().action_spec, 2, CFG)
@@ -99,3 +101,37 @@ def test_actor_finds_the_best_hybrid_action():
     score = greedy_score(env, AGENT, state)
     assert score["reward"] > -1.0, score
     assert score["cap_accuracy"] > 0.9 and score["q_error"] < 0.15, score
+
+
+def test_behaviour_cloning_loss_is_the_negative_log_likelihood_and_none_freezes_the_actor():
+    # the BC objective at one state and one action, by hand from the heads' logits:
+    # log softmax of the chosen tap and capacitor options + the squashed Gaussian density of q
+    spec = TwoStep().action_spec
+    state = INIT(jax.random.PRNGKey(0))
+    obs = jnp.tile(jnp.array([[0.0, 1.0]], jnp.float32), (4, 1))
+    action = VVOAction(
+        taps=jnp.full((4, 1), 21, jnp.int32),
+        caps=jnp.tile(jnp.array([[1, 0]], jnp.int32), (4, 1)),
+        q=jnp.tile(jnp.array([[0.3, -0.6, 0.0]], jnp.float32), (4, 1)),
+    )
+    batch = Transition(obs, action, jnp.zeros(4), obs, jnp.zeros(4, bool))
+    update = jax.jit(AGENT.update, static_argnames="actor_objective")
+    new, metrics = update(jax.random.PRNGKey(1), state, batch, actor_objective="bc")
+    z = np.asarray(_logits(state, obs[0]), np.float64)
+    n_logits = 33 + 2 + 2
+    tap, c0, c1 = z[:33], z[33:35], z[35:37]
+    mean, log_std = z[n_logits : n_logits + 3], np.clip(z[n_logits + 3 :], -5.0, 2.0)
+    q = np.array([0.3, -0.6, 0.0])
+    loglik = (
+        stats.norm.logpdf(np.arctanh(q), mean, np.exp(log_std)).sum()
+        - np.log(1 - q**2).sum()
+        + (tap - np.log(np.exp(tap).sum()))[21]
+        + (c0 - np.log(np.exp(c0).sum()))[1]
+        + (c1 - np.log(np.exp(c1).sum()))[0]
+    )
+    np.testing.assert_allclose(metrics["actor_loss"], -loglik, rtol=LOG_DENSITY_RTOL)
+    assert spec.n_discrete == 3
+    frozen, _ = update(jax.random.PRNGKey(1), state, batch, actor_objective="none")
+    for a, b in zip(jax.tree.leaves(frozen.actor), jax.tree.leaves(state.actor), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(jax.tree.leaves(new.actor)[0], jax.tree.leaves(state.actor)[0])

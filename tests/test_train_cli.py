@@ -74,3 +74,18 @@ def test_cli_flags():
     assert parser.parse_args(["dataset", "ieee13"]).loads == DEFAULT_LOADS
     with pytest.raises(SystemExit):
         parser.parse_args(["train", "ieee13", "--out", "x", "--loads", "max"])
+
+
+def test_config_overrides_round_trip_through_run_json(stubbed, tmp_path):
+    setup, calls = stubbed
+    overrides = {"pretrain_actor": "bc", "twin_critics": True}
+    _train(tmp_path, setup, config_overrides=overrides)
+    assert calls == [{"config_overrides": overrides}]
+    assert json.loads((tmp_path / "run.json").read_text())["config_overrides"] == overrides
+    with pytest.raises(Stop):
+        tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
+    assert calls[1] == {"config_overrides": overrides}
+    args = build_parser().parse_args(
+        ["train", "ieee123", "--out", "x", "--algo", "ddpg_paper", "--set", "twin_critics=true"]
+    )
+    assert (args.algo, args.set) == ("ddpg_paper", ["twin_critics=true"])
