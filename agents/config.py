@@ -88,6 +88,8 @@ class _Shared:
     #: (its own loss through the critic, as in interaction), ``bc`` (behaviour cloning of the
     #: historical controllers' actions), ``none`` (critic only, the actor stays at init).
     pretrain_actor: str = "q"
+    #: Environment steps at the start of interaction whose updates train the critic only.
+    critic_warmup: int = 0
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):

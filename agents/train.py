@@ -29,6 +29,11 @@ of monitored phases the rewards reach -1,000 per step, and a critic whose output
 then chases targets of -20,000 at Adam's step size; normalised, the values have the same size
 on every feeder. The logged rewards are the environment's.
 
+Critic warm-up (the agent config's ``critic_warmup``): for that many environment steps the
+updates leave the actor as it is (``actor_objective="none"``), so that the policy the agent
+explores around (the pre-trained one) is not moved by a critic that has seen only the
+historical controllers' actions.
+
 :func:`agents.run.fit` drives these chunk by chunk (vmapped over seeds) with progress, logs and
 checkpoints. Every step's randomness comes from the state's key, split once per step, so a run
 is a deterministic function of its seed and a resumed run repeats exactly.
@@ -178,6 +183,7 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
     batch_size = cfg.batch_size
     normalize = bool(getattr(agent_config, "normalize_rewards", False))
     pretrain_actor = getattr(agent_config, "pretrain_actor", "q")
+    critic_warmup = int(getattr(agent_config, "critic_warmup", 0))
 
     def example_transition(obs, key):
         action = jax.eval_shape(lambda o: agent.act(key, agent.init(key), o), obs)
@@ -261,13 +267,27 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
         metric_shapes = jax.eval_shape(agent.update, k_update, state.agent, batch)[1]
         no_metrics = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metric_shapes)
         warm = (state.buffer.size >= cfg.learning_starts) & active
-        agent_state, metrics = jax.lax.cond(
-            warm,
-            lambda a, b: agent.update(k_update, a, b),
-            lambda a, b: (a, no_metrics),
-            state.agent,
-            batch,
-        )
+        if critic_warmup > 0:
+            # 0: no update, 1: the critic only (the first critic_warmup steps), 2: both
+            branch = jnp.where(warm, jnp.where(state.step < critic_warmup, 1, 2), 0)
+            agent_state, metrics = jax.lax.switch(
+                branch,
+                [
+                    lambda a, b: (a, no_metrics),
+                    lambda a, b: agent.update(k_update, a, b, actor_objective="none"),
+                    lambda a, b: agent.update(k_update, a, b),
+                ],
+                state.agent,
+                batch,
+            )
+        else:
+            agent_state, metrics = jax.lax.cond(
+                warm,
+                lambda a, b: agent.update(k_update, a, b),
+                lambda a, b: (a, no_metrics),
+                state.agent,
+                batch,
+            )
         action = agent.act(k_act, agent_state, state.obs, step=state.step, explore=True)
         obs, env_state, reward, terminated, truncated, info = env.step(
             k_env, state.env_state, action, env_params

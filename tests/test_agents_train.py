@@ -170,3 +170,29 @@ def test_without_a_history_the_scale_comes_from_an_exploratory_rollout():
     paper = get_config("ddpg_paper", "ieee13")
     trainer = make_trainer(env, make_agent("ddpg_paper", env.action_spec, 2, paper), paper)
     assert float(jax.jit(trainer.init)(jax.random.PRNGKey(0), None).reward_scale) == 1.0
+
+
+def test_critic_warmup_leaves_the_actor_as_it_was_pretrained():
+    # the first critic_warmup steps' updates train the critic only; later ones both
+    env = TargetAction()
+    cfg = get_config("ddpg", "ieee13", critic_warmup=100, pretrain_actor="bc")
+    agent = make_agent("ddpg", env.action_spec, env.obs_dim, cfg)
+    history = random_transitions(env, jax.random.PRNGKey(9), 200)
+    config = TrainConfig(total_steps=150, chunk_steps=50, pretrain_steps=20)
+    trainer = make_trainer(env, agent, cfg, config)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0), None, history)
+    state, _ = jax.jit(trainer.pretrain)(state)
+    pretrained = state.agent
+    chunk = jax.jit(trainer.chunk)
+    for c in range(3):
+        state, logs = chunk(state, None, jnp.int32(50))
+        same_actor = all(
+            np.array_equal(a, b)
+            for a, b in zip(jax.tree.leaves(state.agent.actor), jax.tree.leaves(pretrained.actor))
+        )
+        # the history's 200 transitions fill more than a minibatch: updates from the first step
+        assert bool(np.asarray(logs["updated"]).all())
+        assert same_actor == (c < 2), c
+    assert not np.array_equal(
+        jax.tree.leaves(state.agent.critic)[0], jax.tree.leaves(pretrained.critic)[0]
+    )
