@@ -21,8 +21,10 @@ why each was needed): the learner divides the rewards it learns from by a scale 
 first update (``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so
 that its values have the same size on every feeder; episodes start from settings the historical
 controllers used at that time of day (``episode_starts``); DDPG queries its critic at the
-rounded actions the feeder would execute (``straight_through``, ``rounded_target``) and keeps its
-heads out of saturation (``head_penalty``). The
+rounded actions the feeder would execute (``straight_through``, ``rounded_target``), keeps its
+heads out of saturation (``head_penalty``) and learns as TD3 does (``twin_critics``,
+``policy_delay``, ``target_noise``: Fujimoto et al. 2018, DDPG's fix for the overestimation an
+actor exploits). The
 learners exactly as the paper's text reads, without these, are the ``_paper`` names
 (:data:`PAPER_ALGORITHMS`).
 """
@@ -130,11 +132,12 @@ class DDPGConfig(_Shared):
     head_penalty: float = 1.0
     head_bound: float = 5.0
     #: Two critics, the smaller one in the target (clipped double Q, TD3).
-    twin_critics: bool = False
+    twin_critics: bool = True
     #: Critic updates per actor and target update (TD3: 2).
-    policy_delay: int = 1
-    #: Standard deviation of the clipped Gaussian noise on the target action (TD3: 0.2).
-    target_noise: float = 0.0
+    policy_delay: int = 2
+    #: Standard deviation of the clipped Gaussian noise on the target action, in each head's
+    #: range (TD3: 0.2 on [-1, 1]).
+    target_noise: float = 0.1
     target_noise_clip: float = 0.5
 
     def __post_init__(self):
@@ -216,7 +219,14 @@ def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = Non
         common |= {"normalize_rewards": False, "episode_starts": "compiled"}
     if base in ("ddpg", "robust_ddpg"):
         if algo != base:
-            common |= {"straight_through": False, "rounded_target": False, "head_penalty": 0.0}
+            common |= {
+                "straight_through": False,
+                "rounded_target": False,
+                "head_penalty": 0.0,
+                "twin_critics": False,
+                "policy_delay": 1,
+                "target_noise": 0.0,
+            }
         cfg = DDPGConfig(**common, noise=_NOISE[col], robust=base == "robust_ddpg")
     elif base == "sac":
         cfg = SACConfig(**common)
