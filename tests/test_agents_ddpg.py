@@ -32,13 +32,18 @@ def _on_grid_by_hand(x, n_reg):
     return jnp.concatenate([jnp.round(32 * x[:, :n_reg]) / 32, (x[:, n_reg:] > 0.5) * 1.0], 1)
 
 
+# the first update by hand: without TD3's target noise (a random draw), with and without twins
+_NO_SMOOTHING = {"target_noise": 0.0}
+_ONE_CRITIC = {"twin_critics": False, "policy_delay": 1, "target_noise": 0.0}
+
+
 @pytest.mark.parametrize(
     "name,overrides",
     [
         ("ddpg_paper", {}),
-        ("ddpg", {}),
-        ("ddpg", {"twin_critics": True}),
-        ("ddpg", {"head_bound": 0.0, "head_penalty": 3.0}),
+        ("ddpg", _ONE_CRITIC),
+        ("ddpg", _NO_SMOOTHING),
+        ("ddpg", {**_ONE_CRITIC, "head_bound": 0.0, "head_penalty": 3.0}),
     ],
     ids=["paper", "rounded", "twin", "head-penalty"],
 )
@@ -46,7 +51,7 @@ def test_one_update_is_eqs_16_to_21(name, overrides):
     env = TwoStep()
     spec, nd, nr = env.action_spec, env.action_spec.n_discrete, env.action_spec.n_regulators
     cfg = get_config(name, "ieee13", **overrides)
-    agent = AGENT if (name, overrides) == ("ddpg", {}) else make_ddpg(spec, 2, cfg)
+    agent = make_ddpg(spec, 2, cfg)
     state = jax.jit(agent.init)(jax.random.PRNGKey(0))
     data = random_transitions(env, jax.random.PRNGKey(1), 3000)  # the same compile as below
     batch = jax.tree_util.tree_map(lambda x: x[: cfg.batch_size], data)
@@ -159,7 +164,7 @@ def test_robust_ddpg_is_ddpg_on_the_adversarial_state():
     agent = make_robust_ddpg(env.action_spec, 6, robust)
     state = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
     assert state.actor["params"]["Dense_0"]["kernel"].shape == (6, 30)
-    assert state.critic["params"]["Dense_0"]["kernel"].shape == (6 + 6, 30)
+    assert state.critic["params"]["Dense_0"]["kernel"].shape == (2, 6 + 6, 30)  # twin critics
     assert jax.tree_util.tree_structure(state) == jax.tree_util.tree_structure(
         jax.eval_shape(make_ddpg(env.action_spec, 6, robust).init, jax.random.PRNGKey(0))
     )
@@ -188,3 +193,24 @@ def test_behaviour_cloning_pretraining_fits_the_actor_to_the_batch_actions():
         np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="actor objective 'imitate'"):
         AGENT.update(jax.random.PRNGKey(2), state, batch, actor_objective="imitate")
+
+
+def test_td3_delays_the_actor_and_the_targets():
+    # policy_delay 2 (the default): the first update moves the actor and both targets, the
+    # second leaves them and moves only the critics
+    env = TwoStep()
+    assert (CFG.twin_critics, CFG.policy_delay) == (True, 2)
+    data = random_transitions(env, jax.random.PRNGKey(1), 3000)
+    batch = jax.tree_util.tree_map(lambda x: x[: CFG.batch_size], data)
+    update = jax.jit(AGENT.update)
+    s0 = INIT(jax.random.PRNGKey(0))
+    s1, _ = update(jax.random.PRNGKey(2), s0, batch)
+    s2, _ = update(jax.random.PRNGKey(3), s1, batch)
+
+    def same(a, b):
+        return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    assert not same(s1.actor, s0.actor) and not same(s1.actor_target, s0.actor_target)
+    assert not same(s1.critic_target, s0.critic_target)
+    assert same(s2.actor, s1.actor) and same(s2.actor_target, s1.actor_target)
+    assert same(s2.critic_target, s1.critic_target) and not same(s2.critic, s1.critic)
