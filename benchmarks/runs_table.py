@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     items = [(None, f) for f in args.folders]
     for pair in args.label:
-        name, _, folder = pair.partition("=")
+        name, _, folder = pair.rpartition("=")  # the name may hold "=", a folder does not
         items.append((name, Path(folder)))
     missing = [str(f) for _, f in items if not (f / "metrics_test.csv").exists()]
     if missing:
