@@ -1,7 +1,8 @@
 """Every learner on a feeder with hundreds of monitored phases (the 123-bus feeder, 275):
 a short training run improves the return and leaves a policy that acts on the state.
 
-Slow (about two minutes per algorithm on two cores): run with ``-m slow``.
+Slow (about three minutes per algorithm on two cores): run with ``-m slow``. 10,000 steps, since
+DDPG and robust DDPG get worse before they get better over the first few thousand.
 """
 
 import jax
@@ -15,7 +16,7 @@ from jaxvvo.env.core import observation, reset_state
 
 pytestmark = pytest.mark.slow
 
-STEPS = 4000
+STEPS = 10000
 
 
 @pytest.mark.parametrize("algo", ALGORITHMS)
