@@ -244,9 +244,9 @@ def make_trainer(env, agent: Agent, agent_config, config: TrainConfig = TrainCon
             key, k = jax.random.split(key)
             k_sample, k_update = jax.random.split(k)
             batch = normalized(sample(k_sample, state.buffer, state.obs), state.reward_scale)
-            agent_state, metrics = agent.update(
-                k_update, agent_state, batch, actor_objective=pretrain_actor
-            )
+            # the keyword only where it is not the default, for agents without the option
+            objective = {} if pretrain_actor == "q" else {"actor_objective": pretrain_actor}
+            agent_state, metrics = agent.update(k_update, agent_state, batch, **objective)
             return (agent_state, key), metrics
 
         if cfg.pretrain_steps == 0:
