@@ -16,10 +16,11 @@ How the table is read where it is terse:
   output in its own range (sigmoid heads in [0, 1], tanh heads in [-1, 1]), then clipped back.
 - *DQN batch size*: Table II lists it for SAC and DDPG only; DQN uses the same 64.
 
-**This project's reading of what the paper leaves open** (every learner; ``docs/agents.md`` says
-why each was needed): the learner divides the rewards it learns from by a scale fixed before its
-first update (``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so
-that its values have the same size on every feeder; episodes start from settings the historical
+**This project's reading of what the paper leaves open** (``docs/agents.md`` says why each was
+needed): DDPG and DQN divide the rewards they learn from by a scale fixed before the first update
+(``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so that their
+values have the same size on every feeder (not SAC, whose fixed temperature is relative to the
+reward's scale); episodes start from settings the historical
 controllers used at that time of day (``episode_starts``); DDPG queries its critic at the
 rounded actions the feeder would execute (``straight_through``, ``rounded_target``), keeps its
 heads out of saturation (``head_penalty``) and learns as TD3 does (``twin_critics``,
@@ -155,6 +156,9 @@ class SACConfig(_Shared):
     critic_lr: float = 5e-4
     alpha: float = 0.2
     rho: float = 0.99
+    #: Off: with a fixed temperature ``alpha``, the reward's scale (Table II's reward scale 5,
+    #: Haarnoja et al.'s) sets how much entropy is worth; normalising the rewards would change it.
+    normalize_rewards: bool = False
 
     @property
     def tau(self) -> float:

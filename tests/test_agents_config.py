@@ -59,7 +59,8 @@ def test_config_selection_errors_and_fallback():
 def test_paper_names_turn_off_the_projects_readings():
     for algo in ("ddpg", "robust_ddpg", "sac", "dqn"):
         ours, paper = get_config(algo, "ieee123"), get_config(f"{algo}_paper", "ieee123")
-        assert ours.normalize_rewards and not paper.normalize_rewards
+        # SAC's temperature is relative to the reward's scale: not normalised
+        assert ours.normalize_rewards == (algo != "sac") and not paper.normalize_rewards
         assert (ours.episode_starts, paper.episode_starts) == ("history", "compiled")
         assert base_algorithm(f"{algo}_paper") == algo and base_algorithm(algo) == algo
         # Table II is the same
