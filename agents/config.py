@@ -20,13 +20,12 @@ How the table is read where it is terse:
 needed): DDPG and DQN divide the rewards they learn from by a scale fixed before the first update
 (``normalize_rewards``; the environment's reward, Eq. 11 times 5, is unchanged), so that their
 values have the same size on every feeder (not SAC, whose fixed temperature is relative to the
-reward's scale); episodes start from settings the historical
-controllers used at that time of day (``episode_starts``); DDPG queries its critic at the
-rounded actions the feeder would execute (``straight_through``, ``rounded_target``), keeps its
-heads out of saturation (``head_penalty``) and learns as TD3 does (``twin_critics``,
-``policy_delay``, ``target_noise``: Fujimoto et al. 2018, DDPG's fix for the overestimation an
-actor exploits). The
-learners exactly as the paper's text reads, without these, are the ``_paper`` names
+reward's scale); episodes start from settings the historical controllers used at that time of
+day (``episode_starts``); DDPG queries its critic at the rounded actions the feeder would
+execute (``straight_through``, ``rounded_target``), keeps its heads out of saturation
+(``head_penalty``) and learns as TD3 does (``twin_critics``, ``policy_delay``,
+``target_noise``: Fujimoto et al. 2018, DDPG's fix for the overestimation an actor exploits).
+The learners exactly as the paper's text reads, without these, are the ``_paper`` names
 (:data:`PAPER_ALGORITHMS`).
 """
 
@@ -213,7 +212,8 @@ def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = Non
     """The Table II config of ``algo`` (one of :data:`ALL_ALGORITHMS`) for ``feeder``.
 
     A ``_paper`` name turns off this project's readings (module docstring): rewards as they are,
-    episodes from the compiled settings, DDPG's critic at the unrounded actor output.
+    episodes from the compiled settings, and DDPG with one critic queried at the unrounded actor
+    output, no head penalty, no delayed policy or target noise.
     Keyword ``overrides`` replace fields (e.g. ``batch_size=32`` in a test); unknown names raise.
     """
     base = base_algorithm(algo)

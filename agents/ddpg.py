@@ -29,10 +29,10 @@ How the paper is read (Sections III.D, IV.C, Algorithm 1, Table II):
   historical controllers' few settings), Eq. (19) pushes a sigmoid or tanh head towards its
   bound for ever; its pre-activation grows without limit, its gradient vanishes, and the
   policy is stuck at the bound whatever the state.
-- **TD3 options** (Fujimoto et al. 2018; off by default): ``twin_critics`` (two critics, the
-  smaller in the target, the actor through the first), ``policy_delay`` (actor and target
-  updates every that many critic updates) and ``target_noise`` (clipped Gaussian noise on the
-  target action, in each head's range).
+- **TD3** (Fujimoto et al. 2018; on by default, off under the ``_paper`` names):
+  ``twin_critics`` (two critics, the smaller in the target, the actor through the first),
+  ``policy_delay`` (actor and target updates every that many critic updates) and
+  ``target_noise`` (clipped Gaussian noise on the target action, in each head's range).
 - **Pre-training** (``actor_objective``): ``"bc"`` fits the actor to the historical actions
   (mean squared error in unit form) while the critic learns their values, so the first
   interaction starts from the controllers' behaviour; ``"none"`` updates the critic only.
@@ -86,10 +86,13 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
     critic_tx = optax.adam(config.critic_lr)
     twin, delay = config.twin_critics, config.policy_delay
 
+    def squash(z):
+        """Pre-activations ``z[..., R + C + G]`` to the heads ``(discrete01, continuous)``."""
+        return jax.nn.sigmoid(z[..., :n_disc]), jnp.tanh(z[..., n_disc:])
+
     def policy(params, obs):
         """``(discrete01[..., R + C], continuous[..., G])``: the actor's heads."""
-        z = actor.apply(params, obs)
-        return jax.nn.sigmoid(z[..., :n_disc]), jnp.tanh(z[..., n_disc:])
+        return squash(actor.apply(params, obs))
 
     def on_grid(discrete01):
         """The discrete heads where the environment executes them (taps on ``k / 32``,
@@ -162,12 +165,12 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
 
         def actor_loss(params):
             z = actor.apply(params, batch.obs)
-            d, c = jax.nn.sigmoid(z[..., :n_disc]), jnp.tanh(z[..., n_disc:])
+            d, c = squash(z)
+            if actor_objective == "bc":
+                return mse(d, disc) * n_disc + mse(c, cont) * (spec.n_devices - n_disc), None
             # zero while every head is inside +-head_bound, so it only stops saturation
             excess = jnp.maximum(jnp.abs(z) - config.head_bound, 0.0)
             bound = config.head_penalty * jnp.mean(jnp.sum(jnp.square(excess), axis=-1))
-            if actor_objective == "bc":
-                return mse(d, disc) * n_disc + mse(c, cont) * (spec.n_devices - n_disc), None
             if config.straight_through:
                 d = on_grid(d)
             return -jnp.mean(q_values(critic_params, batch.obs, d, c)[0]) + bound, None

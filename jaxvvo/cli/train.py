@@ -198,7 +198,6 @@ def setup_kwargs(
 ) -> dict:
     """The keyword arguments a setup function gets for a run's data options and config
     overrides; defaults are left out, so setup functions without those options keep working."""
-    # defaults are not passed, so setup functions without the options keep working
     out = {} if loads == load_construction() else {"loads": loads}
     if overrides:
         out["config_overrides"] = dict(overrides)
