@@ -92,6 +92,10 @@ class _Shared:
     pretrain_actor: str = "q"
     #: Environment steps at the start of interaction whose updates train the critic only.
     critic_warmup: int = 0
+    #: 0: the actor sets tap positions (the paper's action); ``k > 0``: it commands moves of at
+    #: most ``k`` positions from the taps in force (:class:`~jaxvvo.env.spaces.ActionSpec`).
+    #: Read by the setup that builds the environment.
+    tap_step: int = 0
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):
@@ -100,6 +104,8 @@ class _Shared:
                 f"activations, got {self.activations}"
             )
         check_actor_objective(self.pretrain_actor)
+        if self.tap_step < 0:
+            raise ValueError(f"{type(self).__name__}: tap_step must be >= 0, got {self.tap_step}")
         if self.episode_starts not in EPISODE_STARTS:
             raise ValueError(
                 f"{type(self).__name__}: episode_starts {self.episode_starts!r} is not one of "

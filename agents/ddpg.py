@@ -76,7 +76,7 @@ class DDPGState:
 def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
     """DDPG on observations of size ``obs_dim`` controlling the devices of ``spec``."""
     chex.assert_scalar_positive(obs_dim)
-    n_disc, n_reg, top = spec.n_discrete, spec.n_regulators, spec.tap_positions - 1
+    n_disc, n_reg, top = spec.n_discrete, spec.n_regulators, spec.tap_choices - 1
     acts = config.hidden_activations
     actor = MLP(
         config.hidden, acts, spec.n_devices, out_scale=_OUT_SCALE, param_dtype=config.param_dtype

@@ -77,7 +77,7 @@ class TapSweep(NamedTuple):
 
 def _with_tap(spec: ActionSpec, base: VVOAction, regulator) -> VVOAction:
     """``[K]`` actions: ``base`` with every tap position on ``regulator``."""
-    k = spec.tap_positions
+    k = spec.tap_choices
     taps = jnp.broadcast_to(base.taps, (k, spec.n_regulators))
     taps = taps.at[:, regulator].set(jnp.arange(k, dtype=taps.dtype))
     return VVOAction(

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from agents.base import Agent
+from agents.spaces import resolve_action
 from agents.train import scalar_info
 
 __all__ = ["decision_time_ms", "rollout"]
@@ -38,7 +39,8 @@ def rollout(
 ):
     """Run the policy for ``n_steps`` (static) from a reset; returns a dict of ``[T, ...]`` arrays.
 
-    Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action),
+    Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action; ``taps``
+    the positions it put in force where the actions are tap commands),
     ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for every scalar entry of
     ``info`` (:func:`agents.train.scalar_info`) and for each name in ``info_keys``: the array
     entries to keep as well, such as ``"vpu"`` (node voltages) of an environment made with
@@ -47,11 +49,13 @@ def rollout(
     """
     k_reset, k_run = jax.random.split(key)
     obs, env_state = env.reset(k_reset, env_params) if init is None else init
+    spec = env.action_spec
 
     def body(carry, k):
         obs, env_state, t = carry
         k_act, k_env = jax.random.split(k)
         action = agent.act(k_act, agent_state, obs, step=t, explore=explore)
+        taps_now = getattr(env_state, "taps", None)
         next_obs, env_state, reward, terminated, truncated, info = env.step(
             k_env, env_state, action, env_params
         )
@@ -59,6 +63,8 @@ def rollout(
         if missing:
             raise KeyError(f"rollout: info has no {missing}; it has {sorted(info)}")
         kept = {**scalar_info(info), **{k: info[k] for k in info_keys}}
+        if spec.tap_step:  # the taps the commands put in force, not the commands
+            action = resolve_action(spec, taps_now, action)
         record = {
             "obs": obs,
             "taps": action.taps,

@@ -59,10 +59,11 @@ class ProbeState(NamedTuple):
 
 
 def random_action(key: jax.Array, spec: ActionSpec) -> VVOAction:
-    """A uniformly random action: every tap position, capacitor state and ``q`` in [-1, 1]."""
+    """A uniformly random action: every tap position (or command), capacitor state and ``q`` in
+    [-1, 1]."""
     kt, kc, kq = jax.random.split(key, 3)
     return VVOAction(
-        taps=jax.random.randint(kt, (spec.n_regulators,), 0, spec.tap_positions, jnp.int32),
+        taps=jax.random.randint(kt, (spec.n_regulators,), 0, spec.tap_choices, jnp.int32),
         caps=jax.random.randint(kc, (spec.n_capacitors,), 0, 2, jnp.int32),
         q=jax.random.uniform(kq, (spec.n_inverters,), _float(), -1.0, 1.0),
     )

@@ -110,6 +110,12 @@ def test_pretraining_transitions_by_hand(built):
     slim.attrs.update(frame.attrs)
     batch2, _ = history_transitions(env, engine, data, slim, split="history")
     np.testing.assert_allclose(batch2.reward, batch.reward, rtol=FLOAT32_RTOL)
+    # As tap commands of at most one position: the move from the previous half-hour's tap.
+    moves = history_transitions(make_env(engine, physics=None, tap_step=1), engine, data, frame)[0]
+    np.testing.assert_array_equal(
+        moves.action.taps[:, 0], np.clip(taps[rows] - taps[rows - 1], -1, 1) + 1
+    )
+    np.testing.assert_allclose(moves.reward, batch.reward, rtol=0, atol=0)
     taps_prev, caps_prev = settings_before(frame, engine, len(data.time))
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])

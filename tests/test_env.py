@@ -201,3 +201,29 @@ def test_custom_costs_reach_the_reward(setup, jitted):
     r = jitted["step"](jax.random.key(0), state, a, free)[2]
     assert float(r) == pytest.approx(-(3 + 2))
     assert isinstance(params, EnvParams)
+
+
+def test_tap_commands_move_the_taps_in_force(setup):
+    engine, env, params = setup
+    moving = make_env(
+        engine, physics=linear_physics, episode_length=6, obs_dtype=jnp.float64, tap_step=2
+    )
+    assert moving.action_spec.tap_choices == 5
+    step = jax.jit(moving.step)
+    _, state = moving.reset(jax.random.key(3), params)
+    taps = [int(state.taps[0])]
+    for command in (4, 4, 0, 2, 3):
+        a = VVOAction(jnp.array([command], jnp.int32), state.caps, jnp.zeros(3))
+        _, state, *_ = step(jax.random.key(0), state, a, params)
+        taps.append(int(state.taps[0]))
+    by_hand = [taps[0]]
+    for command in (4, 4, 0, 2, 3):
+        by_hand.append(min(max(by_hand[-1] + command - 2, 0), 32))
+    assert taps == by_hand
+    # the same half-hour and settings give the same reward as the absolute action would
+    _, s0 = moving.reset(jax.random.key(3), params)
+    rel = step(jax.random.key(0), s0, VVOAction(jnp.array([4], jnp.int32), s0.caps, jnp.zeros(3)),
+               params)  # fmt: skip
+    absolute = VVOAction(s0.taps + 2, s0.caps, jnp.zeros(3))
+    ref = jax.jit(env.step)(jax.random.key(0), s0, absolute, params)
+    assert float(rel[2]) == pytest.approx(float(ref[2]), rel=FLOAT64_EXACT)

@@ -17,6 +17,8 @@ from jaxvvo.env.spaces import (
     action_to_unit,
     clip_action,
     inverter_kvar,
+    resolve_action,
+    tap_commands,
 )
 from jaxvvo.grid.cases import get_case
 
@@ -97,3 +99,27 @@ def test_inverter_kvar_obeys_eq5():
     np.testing.assert_allclose(
         k, np.clip(q, -1, 1) * np.sqrt(np.maximum(550.0**2 - p**2, 0)), rtol=FLOAT64_EXACT
     )
+
+
+def test_tap_commands_move_from_the_taps_in_force():
+    spec = ActionSpec(n_regulators=3, n_capacitors=1, n_inverters=1, tap_step=2)
+    assert spec.tap_choices == 5 and spec.discrete_sizes == (5, 5, 5, 2)
+    now = jnp.array([0, 16, 31], jnp.int32)
+    for c in itertools.product(range(5), repeat=3):
+        a = VVOAction(jnp.array(c, jnp.int32), jnp.array([1], jnp.int32), jnp.array([0.5]))
+        out = resolve_action(spec, now, a)
+        by_hand = [min(max(int(n) + int(x) - 2, 0), 32) for n, x in zip(now, c, strict=True)]
+        assert out.taps.tolist() == by_hand
+        # the unit form spans the commands: round(4 x) is command x
+        np.testing.assert_array_equal(action_from_unit(spec, *action_to_unit(spec, a)).taps, c)
+    # the commands toward a target: the move, cut to the step
+    target = jnp.array([1, 10, 32], jnp.int32)
+    assert tap_commands(spec, now, target).tolist() == [3, 0, 3]
+    back = resolve_action(spec, now, VVOAction(tap_commands(spec, now, target), a.caps, a.q))
+    assert back.taps.tolist() == [1, 14, 32]
+    # without a tap_step the action is the taps themselves
+    plain = ActionSpec(n_regulators=3, n_capacitors=1, n_inverters=1)
+    assert tap_commands(plain, now, target).tolist() == target.tolist()
+    assert resolve_action(plain, now, a).taps.tolist() == list(c)
+    with pytest.raises(ValueError, match="tap_step 17"):
+        ActionSpec(n_regulators=1, tap_step=17)

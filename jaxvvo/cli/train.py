@@ -66,7 +66,7 @@ from jaxvvo.cli.data_options import (
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
 from jaxvvo.data import LoadConstruction, Profiles, build_case_series, load_construction
-from jaxvvo.env import make_costs, make_env, make_params, split_rows, start_settings
+from jaxvvo.env import ActionSpec, make_costs, make_env, make_params, split_rows, start_settings
 from jaxvvo.env.core import observation, reset_state
 from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
 from jaxvvo.grid import powerflow_network
@@ -130,10 +130,9 @@ def build_setup(
         engine, profiles, loads=loads, train_forecasts=train_forecasts, progress=progress
     )
     net = powerflow_network(engine)  # one network for the training and the test splits
-    env = make_env(engine, robust=uses_robust_obs(algo))
-    cfg = get_config(
-        algo, engine.case.name, n_devices=env.action_spec.n_devices, **(config_overrides or {})
-    )
+    n_devices = ActionSpec.from_case(engine.case).n_devices
+    cfg = get_config(algo, engine.case.name, n_devices=n_devices, **(config_overrides or {}))
+    env = make_env(engine, robust=uses_robust_obs(algo), tap_step=cfg.tap_step)
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
     kw = {"costs": costs, "network": net}
     if history_path is not None:
@@ -154,8 +153,9 @@ def build_setup(
         # one episode over the whole split: the controller runs on, day after day
         first = _first_midnight(data.time, a, b)
         long_env = make_env(
-            engine, robust=env.layout.robust, episode_length=b - first - 2, info_voltages=True
-        )
+            engine, robust=env.layout.robust, episode_length=b - first - 2, info_voltages=True,
+            tap_step=env.spec.tap_step,
+        )  # fmt: skip
         p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
         return long_env, p
 

@@ -32,6 +32,8 @@ from jaxvvo.env.spaces import (
     action_from_unit,
     action_to_box,
     action_to_unit,
+    resolve_action,
+    tap_commands,
 )
 from jaxvvo.env.starts import EPISODE_STARTS, start_settings
 
@@ -59,9 +61,11 @@ __all__ = [
     "make_env",
     "make_params",
     "read_dataset",
+    "resolve_action",
     "settings_before",
     "split_rows",
     "start_settings",
     "surrogate_physics",
+    "tap_commands",
     "write_dataset",
 ]

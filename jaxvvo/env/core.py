@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxvvo.env.obs import EnvSeries, ObsLayout, observe
 from jaxvvo.env.reward import Costs, VoltageSummary, reward_terms, summarize
-from jaxvvo.env.spaces import ActionSpec, VVOAction, clip_action, inverter_kvar
+from jaxvvo.env.spaces import ActionSpec, VVOAction, inverter_kvar, resolve_action
 from jaxvvo.grid.opendss import Scenario
 
 __all__ = [
@@ -139,10 +139,11 @@ def pre_physics(
 ) -> Scenario:
     """The scenario the physics solves for ``action`` at row ``state.t`` (actual data).
 
-    The action is first made valid (:func:`~jaxvvo.env.spaces.clip_action`); the inverter kvar is
+    The action is first made valid and resolved against the taps in force
+    (:func:`~jaxvvo.env.spaces.resolve_action`); the inverter kvar is
     ``q * sqrt(max(s^2 - p^2, 0))`` at the actual PV output ``p`` of the half-hour.
     """
-    action = clip_action(static.spec, action)
+    action = resolve_action(static.spec, state.taps, action)
     s = params.series
     pv_kw = s.pv_kw[state.t]
     return Scenario(

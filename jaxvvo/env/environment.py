@@ -192,6 +192,7 @@ def make_env(
     pf_tol: float | None = None,
     info_voltages: bool = False,
     warm_start: bool = False,
+    tap_step: int = 0,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
@@ -210,13 +211,15 @@ def make_env(
         :class:`VVOEnv`; a given callable then takes ``(network, scenario, v0)``). Off by
         default: it saves a fifth of the iterations, but its float32 results differ from the
         cold start's within the solver's tolerance, which training amplifies.
+      tap_step: 0, actions set tap positions (the paper's); ``k > 0``, actions are tap commands
+        that move each regulator by at most ``k`` positions (:class:`ActionSpec`).
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
     if physics == "surrogate":
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
-        spec=ActionSpec.from_case(engine.case),
+        spec=ActionSpec.from_case(engine.case, tap_step=tap_step),
         layout=make_layout(engine, robust=robust),
         monitored=np.asarray(engine.monitored, dtype=bool),
         episode_length=episode_length,

@@ -53,7 +53,7 @@ from tqdm.auto import tqdm
 from jaxvvo.env.core import EnvState, observation, transition_from_summary
 from jaxvvo.env.environment import make_params, split_rows
 from jaxvvo.env.reward import VoltageSummary, summarize
-from jaxvvo.env.spaces import VVOAction
+from jaxvvo.env.spaces import VVOAction, tap_commands
 from jaxvvo.grid.scenario import Scenario
 from jaxvvo.metrics import vvr_from_counts
 
@@ -238,9 +238,11 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     transition: the observation with the settings in force before it (the previous half-hour's
     settled taps and capacitors, no inverter Q) and actual values in place of forecasts (the
     paper's AMI/SCADA assumption); the action the controllers settled on (``q = 0``: the utility
-    does not use the inverters); the reward of Eq. (11) from that half-hour's OpenDSS solution
-    (recomputed from the stored voltages where the dataset has them); ``done`` only where the
-    power flow failed and ``env.terminate_on_failure`` is set (half-hours chain without end).
+    does not use the inverters; as tap commands where ``env`` takes them,
+    :func:`~jaxvvo.env.spaces.tap_commands`); the reward of Eq. (11) from that half-hour's
+    OpenDSS solution (recomputed from the stored voltages where the dataset has them); ``done``
+    only where the power flow failed and ``env.terminate_on_failure`` is set (half-hours chain
+    without end).
 
     Returns:
       ``(batch, info)``: a :class:`HistoryBatch` with ``obs[T, obs_dim]``, ``action``
@@ -317,7 +319,10 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     obs, next_obs, reward, done, info = jax.jit(jax.vmap(one))(state, scenario, summary)
     info = {k: v for k, v in info.items() if k != "final_obs"}
     q = jnp.zeros((len(local), G), env.obs_dtype)
-    action = VVOAction(taps=jnp.asarray(taps), caps=jnp.asarray(caps), q=q)
+    # in command form where the environment's actions are tap moves; a move longer than
+    # tap_step is cut to it, so the stored action is the nearest the learner could have taken
+    commands = tap_commands(env.spec, s.taps_prev[local], taps)
+    action = VVOAction(taps=commands, caps=jnp.asarray(caps), q=q)
     return HistoryBatch(obs, action, reward, next_obs, done), info
 
 

@@ -3,7 +3,9 @@
 One decision per half-hour is a :class:`VVOAction` pytree:
 
 * ``taps[R]`` int32 in ``0..tap_positions-1``: one tap position per regulator group, ratio
-  ``1 + (tap - 16) * 0.00625`` (:class:`~jaxvvo.grid.cases.TapRange`);
+  ``1 + (tap - 16) * 0.00625`` (:class:`~jaxvvo.grid.cases.TapRange`); or, where the spec has a
+  ``tap_step`` ``k > 0``, a *tap command* in ``0..2k``: move by ``command - k`` positions from the
+  taps in force, clipped to the range (:func:`resolve_action`);
 * ``caps[C]`` int32 in ``{0, 1}``: one on/off state per capacitor unit;
 * ``q[G]`` float in ``[-1, 1]``: each smart inverter's reactive power as a fraction of what it has
   left at the half-hour's actual PV output, ``sqrt(s^2 - p^2)`` (Eq. 5). The environment turns it
@@ -11,7 +13,8 @@ One decision per half-hour is a :class:`VVOAction` pytree:
 
 Actors see the action in *unit form*: ``discrete01[R + C]`` in ``[0, 1]`` (the DDPG actor's
 sigmoid heads, regulators first) and ``continuous[G]`` in ``[-1, 1]`` (tanh heads).
-:func:`action_from_unit` maps unit form to an action (``tap = round(32 x)``, ``cap = x > 0.5``)
+:func:`action_from_unit` maps unit form to an action (``tap = round(32 x)``, or
+``round(2k x)`` for commands, ``cap = x > 0.5``)
 and :func:`action_to_unit` maps back, exactly on the tap grid (for historical actions in
 pre-training). For libraries that want one symmetric flat box (Stable-Baselines3 warns on any
 other), :func:`action_from_box` and :func:`action_to_box` use ``x[R + C + G]`` in ``[-1, 1]``,
@@ -37,20 +40,35 @@ __all__ = [
     "action_to_unit",
     "clip_action",
     "inverter_kvar",
+    "resolve_action",
+    "tap_commands",
 ]
 
 
 @dataclass(frozen=True)
 class ActionSpec:
-    """Static sizes of the hybrid action: R regulator groups, C capacitor units, G inverters."""
+    """Static sizes of the hybrid action: R regulator groups, C capacitor units, G inverters.
+
+    ``tap_step``: 0, the action sets each regulator's tap position (the paper's action); ``k >
+    0``, it commands a move of at most ``k`` positions from the taps in force (what a regulator's
+    own controller does), so holding the settings is one action and a policy cannot jump to
+    the end of the range in one half-hour.
+    """
 
     n_regulators: int
     tap_positions: int = 33
     n_capacitors: int = 0
     n_inverters: int = 0
+    tap_step: int = 0
+
+    def __post_init__(self):
+        if not 0 <= self.tap_step <= (self.tap_positions - 1) // 2:
+            raise ValueError(
+                f"ActionSpec: tap_step {self.tap_step} is not in 0..{(self.tap_positions - 1) // 2}"
+            )
 
     @classmethod
-    def from_case(cls, case) -> ActionSpec:
+    def from_case(cls, case, *, tap_step: int = 0) -> ActionSpec:
         """The action sizes of a :class:`~jaxvvo.grid.cases.VVOCase` (its device order is the
         action's order)."""
         return cls(
@@ -58,7 +76,13 @@ class ActionSpec:
             tap_positions=case.taps.positions,
             n_capacitors=len(case.capacitors),
             n_inverters=len(case.pvs),
+            tap_step=int(tap_step),
         )
+
+    @property
+    def tap_choices(self) -> int:
+        """Options of one regulator's action: ``tap_positions`` (33), or ``2 k + 1`` commands."""
+        return 2 * self.tap_step + 1 if self.tap_step else self.tap_positions
 
     @property
     def n_discrete(self) -> int:
@@ -72,8 +96,9 @@ class ActionSpec:
 
     @property
     def discrete_sizes(self) -> tuple[int, ...]:
-        """Options per discrete device, regulators first: ``(33,) * R + (2,) * C``."""
-        return (self.tap_positions,) * self.n_regulators + (2,) * self.n_capacitors
+        """Options per discrete device, regulators first: ``(33,) * R + (2,) * C`` (``2 k + 1``
+        per regulator with a ``tap_step``)."""
+        return (self.tap_choices,) * self.n_regulators + (2,) * self.n_capacitors
 
     @property
     def neutral_tap(self) -> int:
@@ -82,7 +107,8 @@ class ActionSpec:
 
 
 class VVOAction(NamedTuple):
-    """One decision: ``taps[R]`` int32 in 0..32, ``caps[C]`` int32 0/1, ``q[G]`` in [-1, 1]."""
+    """One decision: ``taps[R]`` int32 in 0..32 (tap commands in 0..2k where the spec has a
+    ``tap_step``), ``caps[C]`` int32 0/1, ``q[G]`` in [-1, 1]."""
 
     taps: jax.Array
     caps: jax.Array
@@ -93,11 +119,11 @@ def action_from_unit(spec: ActionSpec, discrete01: jax.Array, continuous: jax.Ar
     """Actor heads to a :class:`VVOAction`.
 
     Args:
-      discrete01: [R + C] in [0, 1] (clipped), regulators first: ``tap = round(32 x)``,
-        ``cap = x > 0.5``.
+      discrete01: [R + C] in [0, 1] (clipped), regulators first: ``tap = round(32 x)`` (a
+        command ``round(2k x)`` with a ``tap_step``), ``cap = x > 0.5``.
       continuous: [G] inverter fractions, clipped to [-1, 1].
     """
-    top = spec.tap_positions - 1
+    top = spec.tap_choices - 1
     x = jnp.clip(discrete01, 0.0, 1.0)
     taps = jnp.clip(jnp.round(top * x[: spec.n_regulators]), 0, top).astype(jnp.int32)
     caps = (x[spec.n_regulators :] > 0.5).astype(jnp.int32)
@@ -109,7 +135,7 @@ def action_to_unit(spec: ActionSpec, action: VVOAction) -> tuple[jax.Array, jax.
     ``action_from_unit(spec, *action_to_unit(spec, a)) == a`` for every valid ``a``."""
     q = jnp.asarray(action.q)
     dtype = q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.float32
-    taps = jnp.asarray(action.taps).astype(dtype) / (spec.tap_positions - 1)
+    taps = jnp.asarray(action.taps).astype(dtype) / (spec.tap_choices - 1)
     caps = jnp.asarray(action.caps).astype(dtype)
     return jnp.concatenate([taps, caps], axis=-1), q.astype(dtype)
 
@@ -130,9 +156,9 @@ def action_to_box(spec: ActionSpec, action: VVOAction) -> jax.Array:
 
 
 def clip_action(spec: ActionSpec, action: VVOAction) -> VVOAction:
-    """Any action forced into the valid set: taps rounded and clipped to the range, caps to 0/1
-    (anything positive is on), ``q`` to [-1, 1]. What the environment applies."""
-    top = spec.tap_positions - 1
+    """Any action forced into the valid set: taps (or tap commands) rounded and clipped to the
+    range, caps to 0/1 (anything positive is on), ``q`` to [-1, 1]."""
+    top = spec.tap_choices - 1
     taps = jnp.asarray(action.taps)
     if jnp.issubdtype(taps.dtype, jnp.floating):
         taps = jnp.round(taps)
@@ -142,6 +168,28 @@ def clip_action(spec: ActionSpec, action: VVOAction) -> VVOAction:
         caps=(caps > (0.5 if jnp.issubdtype(caps.dtype, jnp.floating) else 0)).astype(jnp.int32),
         q=jnp.clip(jnp.asarray(action.q), -1.0, 1.0),
     )
+
+
+def resolve_action(spec: ActionSpec, taps_now: jax.Array, action: VVOAction) -> VVOAction:
+    """The settings an action puts in force: :func:`clip_action`, then, with a ``tap_step``
+    ``k``, the commands applied to ``taps_now[R]`` (``clip(taps_now + command - k, 0, 32)``).
+    What the environment applies; without a ``tap_step`` it is :func:`clip_action`."""
+    action = clip_action(spec, action)
+    if not spec.tap_step:
+        return action
+    moved = jnp.asarray(taps_now, jnp.int32) + action.taps - spec.tap_step
+    return action._replace(taps=jnp.clip(moved, 0, spec.tap_positions - 1))
+
+
+def tap_commands(spec: ActionSpec, taps_now: jax.Array, taps: jax.Array) -> jax.Array:
+    """The tap commands that move ``taps_now[..., R]`` toward ``taps[..., R]`` (int32 in
+    ``0..2k``; a move longer than ``k`` is cut to ``k``), e.g. to store historical actions in
+    command form; the identity on ``taps`` without a ``tap_step``."""
+    taps = jnp.asarray(taps, jnp.int32)
+    if not spec.tap_step:
+        return taps
+    k = spec.tap_step
+    return jnp.clip(taps - jnp.asarray(taps_now, jnp.int32), -k, k) + k
 
 
 def inverter_kvar(q: jax.Array, pv_kw: jax.Array, kva_rated: jax.Array) -> jax.Array:
