@@ -5,9 +5,10 @@ form over states:
 
 - **Critic against the truth** (:func:`tap_sweep`, :func:`critic_tap_sweep`,
   :func:`sweep_summary`): at an environment state, every tap position ``0..K-1`` of one regulator
-  (the other devices at the policy's deterministic action) is scored twice, by the agent's
-  ``q(state, obs, action)`` and by the environment's own ``step`` (the true one-step reward, the
-  power flow vmapped over the ``K`` actions). ``Q`` is a discounted return and the reward a single
+  (every tap command, ``K = 2k + 1``, where the actions are commands; the other devices at the
+  policy's deterministic action) is scored twice, by the agent's ``q(state, obs, action)`` and
+  by the environment's own ``step`` (the true one-step reward, the power flow vmapped over the
+  ``K`` actions). ``Q`` is a discounted return and the reward a single
   step, so their *levels* differ by design; what is compared is their ranking over the taps
   (Spearman), their argmax and the reward lost by trusting the critic's argmax (regret).
 - **Actor units** (:func:`actor_network`, :func:`unit_activity`, :func:`head_saturation`): the

@@ -72,6 +72,7 @@ class OpenDSSVVOEnv(gymnasium.Env):
         terminate_on_failure: bool = False,
         obs_dtype=np.float32,
         tolerance: float | None = None,
+        tap_step: int = 0,
     ):
         self.engine = engine if isinstance(engine, OpenDSSCase) else OpenDSSCase(engine)
         if tolerance is not None:
@@ -84,6 +85,7 @@ class OpenDSSVVOEnv(gymnasium.Env):
             physics=None,
             terminate_on_failure=terminate_on_failure,
             obs_dtype=obs_dtype,
+            tap_step=tap_step,
         )
         if params is None:
             if data is None:
