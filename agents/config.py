@@ -23,8 +23,10 @@ values have the same size on every feeder (not SAC, whose fixed temperature is r
 reward's scale); episodes start from settings the historical controllers used at that time of
 day (``episode_starts``); DDPG queries its critic at the rounded actions the feeder would
 execute (``straight_through``, ``rounded_target``), keeps its heads out of saturation
-(``head_penalty``) and learns as TD3 does (``twin_critics``, ``policy_delay``,
-``target_noise``: Fujimoto et al. 2018, DDPG's fix for the overestimation an actor exploits).
+(``head_penalty``), learns as TD3 does (``twin_critics``, ``policy_delay``,
+``target_noise``: Fujimoto et al. 2018, DDPG's fix for the overestimation an actor exploits) and
+commands tap moves of at most two positions per half-hour in place of tap positions
+(``tap_step``).
 The learners exactly as the paper's text reads, without these, are the ``_paper`` names
 (:data:`PAPER_ALGORITHMS`).
 """
@@ -145,6 +147,10 @@ class DDPGConfig(_Shared):
     #: range (TD3: 0.2 on [-1, 1]).
     target_noise: float = 0.1
     target_noise_clip: float = 0.5
+    #: Tap commands of at most two positions per half-hour: a deterministic actor's policy
+    #: then holds or nudges the taps in force, where absolute taps let one saturated head
+    #: throw a regulator across its range.
+    tap_step: int = 2
 
     def __post_init__(self):
         super().__post_init__()
@@ -218,15 +224,15 @@ def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = Non
     """The Table II config of ``algo`` (one of :data:`ALL_ALGORITHMS`) for ``feeder``.
 
     A ``_paper`` name turns off this project's readings (module docstring): rewards as they are,
-    episodes from the compiled settings, and DDPG with one critic queried at the unrounded actor
-    output, no head penalty, no delayed policy or target noise.
+    episodes from the compiled settings, actions that set tap positions, and DDPG with one critic
+    queried at the unrounded actor output, no head penalty, no delayed policy or target noise.
     Keyword ``overrides`` replace fields (e.g. ``batch_size=32`` in a test); unknown names raise.
     """
     base = base_algorithm(algo)
     col = table_column(feeder, n_devices)
     common = {"hidden": _HIDDEN[col], "gamma": _GAMMA[col]}
     if algo != base:
-        common |= {"normalize_rewards": False, "episode_starts": "compiled"}
+        common |= {"normalize_rewards": False, "episode_starts": "compiled", "tap_step": 0}
     if base in ("ddpg", "robust_ddpg"):
         if algo != base:
             common |= {

@@ -62,6 +62,8 @@ def test_paper_names_turn_off_the_projects_readings():
         # SAC's temperature is relative to the reward's scale: not normalised
         assert ours.normalize_rewards == (algo != "sac") and not paper.normalize_rewards
         assert (ours.episode_starts, paper.episode_starts) == ("history", "compiled")
+        # tap commands for the DDPG learners; every paper learner sets tap positions
+        assert ours.tap_step == (2 if "ddpg" in algo else 0) and paper.tap_step == 0
         assert base_algorithm(f"{algo}_paper") == algo and base_algorithm(algo) == algo
         # Table II is the same
         assert (ours.hidden, ours.gamma, ours.batch_size) == (paper.hidden, paper.gamma, 64)

@@ -89,3 +89,23 @@ def test_config_overrides_round_trip_through_run_json(stubbed, tmp_path):
         ["train", "ieee123", "--out", "x", "--algo", "ddpg_paper", "--set", "twin_critics=true"]
     )
     assert (args.algo, args.set) == ("ddpg_paper", ["twin_critics=true"])
+
+
+def test_evaluate_rebuilds_the_run_as_it_was_trained(stubbed, tmp_path):
+    setup, calls = stubbed
+    _train(tmp_path, setup, config_overrides={"tap_step": 1})
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["agent_config"]["tap_step"] == 1
+    # a default changed since the run: the recorded value reaches the setup
+    run["config_overrides"] = {}
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    with pytest.raises(Stop):
+        tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
+    assert calls[-1] == {"config_overrides": {"tap_step": 1}}
+    # a run.json from before a field existed: the value its run used, not today's default
+    del run["agent_config"]["tap_step"]
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    with pytest.raises(Stop):
+        tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
+    assert calls[-1] == {"config_overrides": {"tap_step": tc.ABSENT_FIELDS["tap_step"]}}
+    assert tc.run_config(run, "ieee13", 6).tap_step == 0

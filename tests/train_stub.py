@@ -2,17 +2,11 @@
 its ``run.json`` bookkeeping (:func:`agents.run.check_run`) and a setup that records the keyword
 arguments it is given."""
 
-import dataclasses
 import types
 from pathlib import Path
 
 import jaxvvo.cli.train as tc
 from agents.run import check_run
-
-
-@dataclasses.dataclass(frozen=True)
-class StubConfig:
-    lr: float = 1e-3
 
 
 class Stop(Exception):
@@ -40,5 +34,9 @@ def stub_training(monkeypatch):
         return tc.Setup("ieee13", types.SimpleNamespace(obs_dim=3), None, None, None)
 
     monkeypatch.setattr(tc, "fit", fit)  # the name train_run calls
-    monkeypatch.setattr(tc, "_trainer", lambda *a, **k: (None, None, StubConfig()))
+    def trainer(setup, algo, steps, chunk, pretrain, overrides=None, cfg=None):
+        # the real config, recorded in run.json as train_run records it
+        return None, None, cfg or tc.get_config(algo, "ieee13", **(overrides or {}))
+
+    monkeypatch.setattr(tc, "_trainer", trainer)
     return setup, calls

@@ -20,7 +20,6 @@ import jax
 from agents import (
     TrainConfig,
     Trainer,
-    get_config,
     make_agent,
     make_trainer,
     restore_state,
@@ -28,8 +27,7 @@ from agents import (
 )
 from agents.base import Agent
 from agents.checkpoint import load_json
-from jaxvvo.cli.data_options import run_forecasts, run_loads
-from jaxvvo.cli.train import Setup, build_setup, setup_kwargs
+from jaxvvo.cli.train import Setup, build_setup, rebuild_setup, run_config
 
 __all__ = ["LoadedRun", "load_run", "pretrained_states", "run_config"]
 
@@ -58,27 +56,6 @@ class LoadedRun(NamedTuple):
     history: Any
 
 
-def run_config(run: dict, case_name: str, n_devices: int):
-    """The agent config a ``run.json`` records: Table II's for the case with every field the
-    file names replaced by its value (lists as tuples).
-
-    Raises:
-      ValueError: the file names a field the algorithm's config does not have (a run of
-        another version of the learners).
-    """
-    base = get_config(run["algo"], case_name, n_devices=n_devices)
-    recorded = run.get("agent_config", {})
-    fields = {f.name for f in dataclasses.fields(base)}
-    unknown = sorted(set(recorded) - fields)
-    if unknown:
-        raise ValueError(
-            f"run.json's agent_config has fields {unknown} that {type(base).__name__} lacks "
-            "(a run of another version of the learners?)"
-        )
-    values = {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}
-    return dataclasses.replace(base, **values)
-
-
 def load_run(
     out, *, setup_fn: Callable[..., Setup] = build_setup, progress: bool = True
 ) -> LoadedRun:
@@ -91,14 +68,8 @@ def load_run(
     if not (out / "run.json").exists() or not (out / "checkpoint.npz").exists():
         raise ValueError(f"{out}: no run.json and checkpoint.npz (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    extra = setup_kwargs(
-        run_loads(run), run_forecasts(run), run.get("data"), run.get("config_overrides")
-    )
-    setup = setup_fn(
-        run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
-    )
+    setup, config = rebuild_setup(run, setup_fn=setup_fn, progress=progress)
     spec = setup.env.action_spec
-    config = run_config(run, setup.case_name, spec.n_devices)
     agent = make_agent(run["algo"], spec, setup.env.obs_dim, config)
     tc = run["train_config"]
     known = {f.name for f in dataclasses.fields(TrainConfig)}

@@ -28,6 +28,7 @@ profiles of :mod:`jaxvvo.data`, the JAX power flow), so tests and other feeders 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections.abc import Callable
 from dataclasses import asdict
@@ -52,7 +53,7 @@ from agents import (
     uses_robust_obs,
 )
 from agents.checkpoint import load_json
-from agents.config import parse_overrides
+from agents.config import TABLE_COLUMNS, parse_overrides
 from jaxvvo.cli import add_command
 from jaxvvo.cli.data_options import (
     add_data_arguments,
@@ -74,11 +75,15 @@ from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.metrics import write_table
 
 __all__ = [
+    "ABSENT_FIELDS",
+    "SETUP_FIELDS",
     "Setup",
     "as_transition",
     "build_setup",
     "evaluate_run",
+    "rebuild_setup",
     "register",
+    "run_config",
     "setup_kwargs",
     "train_run",
 ]
@@ -183,9 +188,12 @@ def as_transition(batch):
     return Transition(batch.obs, batch.action, batch.reward, batch.next_obs, batch.done)
 
 
-def _trainer(setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool, overrides=None):
+def _trainer(
+    setup: Setup, algo: str, steps: int, chunk: int, pretrain: bool, overrides=None, cfg=None
+):
     spec = setup.env.action_spec
-    cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices, **(overrides or {}))
+    if cfg is None:
+        cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices, **(overrides or {}))
     agent = make_agent(algo, spec, setup.env.obs_dim, cfg)
     config = TrainConfig(
         total_steps=steps, chunk_steps=min(chunk, steps), pretrain_steps=None if pretrain else 0
@@ -206,6 +214,60 @@ def setup_kwargs(
     if data is not None:
         out["profiles"] = read_data(data)
     return out
+
+
+#: Config fields a ``run.json`` may lack (written before the field existed) and the value its
+#: run used, so that a missing field never takes today's default.
+ABSENT_FIELDS = {"tap_step": 0}
+#: Config fields the setup reads (the environment, the training split, the costs).
+SETUP_FIELDS = ("episode_starts", "reward_scale", "tap_step")
+
+
+def run_config(run: dict, case_name: str, n_devices: int):
+    """The agent config a ``run.json`` records: Table II's for the case with every field the
+    file names replaced by its value (lists as tuples), and :data:`ABSENT_FIELDS` where the
+    file's ``agent_config`` lacks them.
+
+    Raises:
+      ValueError: the file names a field the algorithm's config does not have (a run of
+        another version of the learners).
+    """
+    base = get_config(run["algo"], case_name, n_devices=n_devices)
+    recorded = run.get("agent_config", {})
+    fields = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(recorded) - fields)
+    if unknown:
+        raise ValueError(
+            f"run.json's agent_config has fields {unknown} that {type(base).__name__} lacks "
+            "(a run of another version of the learners?)"
+        )
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items()}
+    if recorded:
+        values |= {k: v for k, v in ABSENT_FIELDS.items() if k in fields and k not in recorded}
+    return dataclasses.replace(base, **values)
+
+
+def rebuild_setup(
+    run: dict, *, setup_fn: Callable[..., Setup] = build_setup, progress: bool = True, data=None
+):
+    """The setup and agent config of a recorded run (``run.json``), as it was trained, whatever
+    today's defaults: ``(setup, config)``. The setup gets the run's data options and config
+    overrides, plus every :data:`SETUP_FIELDS` value the recorded config holds where today's
+    default differs. ``data``: the data options, in place of the run's."""
+    overrides = dict(run.get("config_overrides") or {})
+    recorded = run.get("agent_config") or {}
+    if recorded:
+        # the setup's fields are alike in every Table II column: any column compares them
+        today = get_config(run["algo"], TABLE_COLUMNS[0], **overrides)
+        for k in SETUP_FIELDS:
+            value = recorded.get(k, ABSENT_FIELDS.get(k, getattr(today, k)))
+            if value != getattr(today, k):
+                overrides[k] = value
+    extra = setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
+    setup = setup_fn(
+        run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
+    )
+    return setup, run_config(run, setup.case_name, setup.env.action_spec.n_devices)
 
 
 def _keys(seed: int, n: int):
@@ -313,14 +375,10 @@ def evaluate_run(
     if not (out / "run.json").exists():
         raise ValueError(f"{out}: no run.json (not a `jaxvvo train` folder)")
     run = load_json(out / "run.json")
-    overrides = run.get("config_overrides")
-    extra = setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
-    setup = setup_fn(
-        run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
-    )
+    setup, cfg = rebuild_setup(run, setup_fn=setup_fn, progress=progress, data=data)
     tc = run["train_config"]
     trainer, agent, _ = _trainer(
-        setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"], overrides
+        setup, run["algo"], tc["total_steps"], tc["chunk_steps"], run["pretrain"], cfg=cfg
     )
     keys = _keys(run["seed"], run["n_seeds"])
     history = setup.history if run["pretrain"] else None
