@@ -307,7 +307,8 @@ def _region_matrices(
 
 def _edge_table(tree, slots, regions: _Regions, layout: _StateLayout, ideal_edges):
     """Per regulator edge ``(start of the parent region's block, offset of its primary
-    nodes there, group[3], inverse[3], valid[3])``."""
+    nodes there, group[3], inverse[3], valid[3], ref[3])``, ``ref`` each slot's reference
+    slot (:attr:`powerflow.topology.Tree.ideal_ref`; ``-1``: ground)."""
     edges = []
     for k, (c, g, inv) in enumerate(ideal_edges):
         valid = np.asarray([s in slots[c] for s in range(3)])
@@ -318,6 +319,7 @@ def _edge_table(tree, slots, regions: _Regions, layout: _StateLayout, ideal_edge
                 np.where(valid, g, 0),
                 np.full(3, bool(inv)),
                 valid,
+                np.where(valid, tree.ideal_ref[c], -1),
             )
         )
     return tuple(edges)

@@ -160,7 +160,7 @@ def _dense_system(net: Network, inj: Injections, ctrl: Controls) -> DenseSystem:
         for region, mats in zip(dp.regions, net.dense_params, strict=True)
     )
     tap_scales = []
-    for _parent, _off, group, inverse, valid in dp.edges:
+    for _parent, _off, group, inverse, valid, _ref in dp.edges:
         t = ratio[group]
         s = jnp.where(jnp.asarray(inverse)[:, None], 1.0 / t, t)
         tap_scales.append(jnp.where(jnp.asarray(valid)[:, None], s, 0.0)[None])
@@ -212,7 +212,9 @@ def _bottom_up(system: DenseSystem, y):
             out = jnp.zeros((ops.sources_to_state.shape[0], b), system.dtype)
         if region.edge >= 0:
             m = ops.size
-            draws[region.edge] = system.tap_scales[region.edge] * out[2 * m :].reshape(2, 3, b)
+            draws[region.edge] = _transpose_tap(
+                system, region.edge, out[2 * m :].reshape(2, 3, b)
+            )
             out = out[: 2 * m]
         partial[k] = out
     return sources, partial
@@ -224,8 +226,33 @@ def _top_voltages(system: DenseSystem, blocks, k: int, matrix):
     region = system.plan.regions[k]
     offset = system.plan.edges[region.edge][1]
     parent = blocks[system.parent_region[region.edge]]
-    top = parent[:, offset : offset + 3] * system.tap_scales[region.edge]
+    top = _tap(system, region.edge, parent[:, offset : offset + 3])
     return matrix @ top.reshape(6, system.batch)
+
+
+def _tap(system: DenseSystem, edge: int, v):
+    """``T v`` of regulator edge ``edge`` on primary voltages ``v`` [2, 3, B]: the tap per slot,
+    against the slot's reference node for a line-to-line unit (``t v + (1 - t) v[ref]``)."""
+    s, ref = system.tap_scales[edge], system.plan.edges[edge][5]
+    out = s * v
+    if (ref < 0).all():
+        return out
+    rest = [(1.0 - s[:, a]) * v[:, int(r)] if r >= 0 else 0.0 for a, r in enumerate(ref)]
+    return out + jnp.stack([jnp.broadcast_to(x, out[:, 0].shape) for x in rest], axis=1)
+
+
+def _transpose_tap(system: DenseSystem, edge: int, e):
+    """``T^T e`` of regulator edge ``edge`` on a region's draw ``e`` [2, 3, B] (see
+    :func:`_tap`): the reference node takes ``(1 - t) e``."""
+    s, ref = system.tap_scales[edge], system.plan.edges[edge][5]
+    out = s * e
+    if (ref < 0).all():
+        return out
+    parts = [out[:, a] for a in range(3)]
+    for a, r in enumerate(ref):
+        if r >= 0:
+            parts[int(r)] = parts[int(r)] + (1.0 - s[:, a]) * e[:, a]
+    return jnp.stack(parts, axis=1)
 
 
 def _new_state(system: DenseSystem, partial):

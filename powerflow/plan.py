@@ -79,13 +79,19 @@ class IdealStage:
     """Ideal-transformer edges (regulators), one entry per regulated node.
 
     ``child`` / ``parent`` [n] rows, ``group`` [n] regulator group, ``inverse`` [n] (scale by
-    ``1/t`` instead of ``t``).
+    ``1/t`` instead of ``t``). With line-to-line units (open-delta pairs), ``ref`` /
+    ``ref_child`` [n] are the parent's / child's rows of each entry's reference node, and an
+    entry with scale ``s`` is ``V_child = s V_parent + (1 - s) V_parent[ref]`` (the ground row
+    for a line-to-ground entry, its own row for the common phase, which passes through);
+    ``None`` where every unit is line-to-ground (``V_child = s V_parent``).
     """
 
     child: np.ndarray
     parent: np.ndarray
     group: np.ndarray
     inverse: np.ndarray
+    ref: np.ndarray | None = None
+    ref_child: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -286,7 +292,7 @@ def _block_stage(tree: Tree, layout: RowLayout, buses, start: int):
 
 
 def _ideal_stage(tree: Tree, layout: RowLayout, slots, buses) -> IdealStage:
-    child, parent, group, inverse = [], [], [], []
+    child, parent, group, inverse, ref, ref_child = [], [], [], [], [], []
     for b in buses:
         p = tree.parent[b]
         for c, s in enumerate(slots[b]):
@@ -296,11 +302,17 @@ def _ideal_stage(tree: Tree, layout: RowLayout, slots, buses) -> IdealStage:
             parent.append(layout.row(p, slots[p].index(s)))
             group.append(tree.ideal[b][s])
             inverse.append(bool(tree.ideal_inverse[b]))
+            r = tree.ideal_ref[b][s]
+            ref.append(layout.ground if r < 0 else layout.row(p, slots[p].index(r)))
+            ref_child.append(layout.ground if r < 0 else layout.row(b, slots[b].index(r)))
+    line_to_line = bool((tree.ideal_ref[list(buses)] >= 0).any())
     return IdealStage(
         child=np.asarray(child),
         parent=np.asarray(parent),
         group=np.asarray(group),
         inverse=np.asarray(inverse),
+        ref=np.asarray(ref) if line_to_line else None,
+        ref_child=np.asarray(ref_child) if line_to_line else None,
     )
 
 

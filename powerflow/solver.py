@@ -406,7 +406,10 @@ def _start_rows(net: Network, ctrl: Controls, v0):
                     ratio = batch_controls(net, ctrl, b)[0]
                 scale = tap_scales(stage, ratio)[fill]
                 scale = scale.astype(rows.real.dtype)
-                rows = rows.at[stage.parent[fill]].set(rows[stage.child[fill]] / scale)
+                prim = rows[stage.child[fill]] / scale
+                if stage.ref_child is not None:  # V_m = T^-1 V_d, against the reference
+                    prim = prim + (1.0 - 1.0 / scale) * rows[stage.ref_child[fill]]
+                rows = rows.at[stage.parent[fill]].set(prim)
     return rows
 
 

@@ -11,7 +11,9 @@ with the (shared) two-port coefficients broadcast along it. The sweep is linear:
 * root: ``V_r = E - Z J_r`` (source Thevenin equivalent);
 * forward (top down): ``V_d = A V_u + B J_d``.
 
-Regulator stages scale by the tap ratio per node: ``V_d = t V_m`` and ``J_m += t J_d``.
+Regulator stages scale by the tap ratio per node: ``V_d = t V_m`` and ``J_m += t J_d``; a
+line-to-line unit scales the voltage against its reference node, ``V_d = t V_m + (1 - t)
+V_m[ref]``, and hands ``(1 - t) J_d`` to the reference.
 
 Each step reads its own rows with one slice and writes them with one update (forward) or
 one scatter-add into its parents (backward): a step that wrote twice into a state array it
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from powerflow.network import Block, IdealStage, Network, Run
 
@@ -49,7 +52,14 @@ def backward(net: Network, j, ratio):
             jd = [jd[k * w : (k + 1) * w] for k in range(stage.pd)]
             j = j.at[stage.up_rows.reshape(-1)].add(jnp.concatenate(_mv(c, jd, stage.pu)))
         elif isinstance(stage, IdealStage):
-            j = j.at[stage.parent].add(tap_scales(stage, ratio) * j[stage.child])
+            s = tap_scales(stage, ratio)
+            jc = j[stage.child]
+            if stage.ref is None:
+                j = j.at[stage.parent].add(s * jc)
+            else:  # I_m = T^T I_d: the reference node takes the rest
+                rest = jnp.where(jnp.asarray(stage.ref != net.plan.ground)[:, None], 1.0 - s, 0.0)
+                rows = np.concatenate([stage.parent, stage.ref])
+                j = j.at[rows].add(jnp.concatenate([s * jc, rest * jc]))
         else:
             j = _run_backward(stage, params, j)
     return j
@@ -88,7 +98,11 @@ def forward(net: Network, j, v, ratio):
             vd = [x + y for x, y in zip(_mv(a, vu, stage.pd), _mv(b, jd, stage.pd), strict=True)]
             v = jax.lax.dynamic_update_slice_in_dim(v, jnp.concatenate(vd), stage.start, 0)
         elif isinstance(stage, IdealStage):
-            v = v.at[stage.child].set(tap_scales(stage, ratio) * v[stage.parent])
+            s = tap_scales(stage, ratio)
+            vd = s * v[stage.parent]
+            if stage.ref is not None:  # V_d = T V_m (the ground row holds zero)
+                vd = vd + (1.0 - s) * v[stage.ref]
+            v = v.at[stage.child].set(vd)
         else:
             v = _run_forward(stage, params, j, v)
     return v

@@ -25,6 +25,7 @@ Everything here is host-side numpy, computed once per network.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -36,6 +37,9 @@ from powerflow.extract import FeederArrays
 __all__ = ["Bus", "Tree", "build_tree", "compact_ports", "fold", "heights", "two_port"]
 
 _STRUCT_RTOL = 1e-9
+#: Largest condition number of an open-delta pair's shared branch on its regulated bus: above
+#: it the pair's common phase has no element of its own beside the regulators (a jumper).
+_COMMON_COND = 1e6
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,10 @@ class Tree:
       ideal: [nb, 3] int, for an ideal-transformer edge into the bus the regulator group per
         slot (``-1``: none); ``-2`` everywhere for ordinary branches.
       ideal_inverse: [nb] bool, the edge scales by ``1/t`` (tap on the parent side).
+      ideal_ref: [nb, 3] int, per slot of an ideal-transformer edge its reference slot: ``-1``
+        ground (a line-to-ground unit: ``V_d = t V_m``), another slot ``r`` (a line-to-line
+        unit: ``V_d - V_m[r] = t (V_m - V_m[r])``) or itself (the common phase of an
+        open-delta pair, which passes through: ``V_d = V_m``).
       lag_y: [nb, 3, 3] complex regulator shunts (ppm, magnetising) at each bus, outside the
         branches (the feeder's fixed shunts are in ``FeederArrays.shunt``).
       root_y: [3, 3] source admittance plus the root's fixed shunts.
@@ -66,6 +74,7 @@ class Tree:
     y: np.ndarray
     ideal: np.ndarray
     ideal_inverse: np.ndarray
+    ideal_ref: np.ndarray
     lag_y: np.ndarray
     root_y: np.ndarray
     elements: tuple
@@ -79,28 +88,105 @@ def _orient(y: np.ndarray, flip: bool) -> np.ndarray:
     return y[np.ix_(p, p)]
 
 
+def _windings(b, tol, element, where):
+    """The tapped windings of one unit from its tap term ``b`` (``Y2``, tapped side at 3:6):
+    the connected groups of slots it couples, each one slot (line-to-ground) or two
+    (line-to-line); a three-phase wye unit has three."""
+    blk = b[3:, 3:]
+    left = [s for s in range(3) if abs(blk[s, s]) > tol]
+    out = []
+    while left:
+        part = [left.pop(0)]
+        for s in list(left):
+            if any(abs(blk[s, r]) > tol for r in part):
+                part.append(s)
+                left.remove(s)
+        if len(part) > 2:
+            raise UnsupportedElementError(
+                f"{element} ({where}): its tapped windings couple {len(part)} phase nodes "
+                "(a closed delta?); a controlled regulator is line-to-ground or line-to-line"
+            )
+        out.append(part)
+    return out
+
+
+def _assignments(units):
+    """Candidate ``(groups[3], refs[3])`` for the units ``[(group, slots, element)]``: each
+    line-to-line unit taps one of its two slots against the other (its reference, which passes
+    through the transformer unscaled); line-to-ground units tap their slot against ground
+    (``ref -1``). Assignments where a slot is tapped twice, or is both tapped and a reference,
+    are skipped; a pass-through slot carries, as its group, that of a unit referencing it and
+    itself as its reference (so ``t V + (1 - t) V = V``)."""
+    ll = [k for k, (_, s, _) in enumerate(units) if len(s) == 2]
+    for choice in itertools.product((0, 1), repeat=len(ll)):
+        pick = dict(zip(ll, choice, strict=True))
+        groups, refs = np.full(3, -1, dtype=np.int64), np.full(3, -1, dtype=np.int64)
+        tapped, ref_of = set(), {}
+        ok = True
+        for k, (g, slots, _) in enumerate(units):
+            a = slots[pick[k]] if k in pick else slots[0]
+            if a in tapped:
+                ok = False
+                break
+            tapped.add(a)
+            groups[a] = g
+            if k in pick:
+                refs[a] = slots[1 - pick[k]]
+                ref_of.setdefault(refs[a], g)
+        if not ok or tapped & set(ref_of):
+            continue
+        for c, g in ref_of.items():
+            groups[c], refs[c] = g, c
+        yield groups, refs
+
+
+def _tap_matrix(groups, refs, taps):
+    """[3, 3] real ``T`` of ``V_d = T V_m``: ``V_d[a] - V_m[r] = t (V_m[a] - V_m[r])`` on a
+    tapped slot ``a`` with reference ``r`` (ground: ``V_d[a] = t V_m[a]``), ``V_d[r] = V_m[r]``."""
+    t = np.eye(3)
+    for a in range(3):
+        if groups[a] < 0 or refs[a] == a:
+            continue
+        t[a, a] = taps[groups[a]]
+        if refs[a] >= 0:
+            t[a, refs[a]] += 1.0 - taps[groups[a]]
+    return t
+
+
+def _pass_through(groups, refs):
+    """[3, 3] ``Q``: a voltage ``V`` mapped to ``sum_c f_c V[c]`` over the pass-through slots
+    ``c``, ``f_c`` the indicator of ``c`` and the slots it references. ``Q T^-1 = Q`` for every
+    tap, so an admittance ``Q^T Y Q`` passes through the transformer unchanged; zero with no
+    line-to-line unit."""
+    q = np.zeros((3, 3))
+    for c in range(3):
+        if groups[c] >= 0 and refs[c] == c:
+            q[c, c] = 1.0
+            for a in range(3):
+                if refs[a] == c and a != c:
+                    q[a, c] = 1.0
+    return q
+
+
 def _split_regulator(y0, terms, name, where):
-    """Split Y0 + sum(Y1/t + Y2/t^2) into (shared y, side, per-slot groups, lagged shunt)."""
+    """Split Y0 + sum(Y1/t + Y2/t^2) into (shared y, side, per-slot groups, per-slot
+    references, lagged shunt).
+
+    The branch is a tap-independent two-port ``u -> m`` and an ideal transformer ``m -> d``
+    (``V_d = T V_m``, ``I_m = T^T I_d``, :func:`_tap_matrix`), so
+    ``Y(t) = [[S_uu, S_ud T^-1], [T^-T S_du, T^-T S_dd T^-1]] + [[0, 0], [0, L]]``; the split is
+    checked against the fitted ``Y(t)`` at random taps."""
     scale = max(np.abs(y0).max(), *(max(np.abs(a).max(), np.abs(b).max()) for _, a, b, _ in terms))
     tol = _STRUCT_RTOL * scale
     y1 = sum(a for _, a, _, _ in terms)
     y2 = sum(b for _, _, b, _ in terms)
     uu, ud, du, dd = np.s_[:3, :3], np.s_[:3, 3:], np.s_[3:, :3], np.s_[3:, 3:]
     regs = ", ".join(t[3] for t in terms)
-    if np.abs(y0[ud]).max() > tol or np.abs(y0[du]).max() > tol:
-        raise UnsupportedElementError(
-            f"{name} ({where}): tap-controlled regulator(s) {regs} in parallel with other "
-            "elements (a jumper or switch beside an open-delta pair, a bypass): the solver "
-            "applies a tap as an ideal transformer on each phase node of the regulated bus, "
-            "which such a branch is not. Leave these regulators out of the case's regulator "
-            "groups (their compiled taps are then held and the branch is solved exactly), or "
-            "model the bank as line-to-ground units"
-        )
     if np.abs(y1[uu]).max() > tol or np.abs(y1[dd]).max() > tol:
         raise UnsupportedElementError(
-            f"{name} ({where}): tap terms of {regs} are not those of a line-to-ground "
-            "regulator (a line-to-line or open-delta unit?); leave it out of the case's "
-            "regulator groups to hold its tap"
+            f"{name} ({where}): tap terms of {regs} are not those of a two-winding regulator "
+            "with its tap on one winding; leave it out of the case's regulator groups to hold "
+            "its tap"
         )
     down = np.abs(y2[dd]).max() > tol
     up = np.abs(y2[uu]).max() > tol
@@ -109,27 +195,59 @@ def _split_regulator(y0, terms, name, where):
             f"{name} ({where}): tap terms of {regs} are not those of one regulated side; "
             "leave it out of the case's regulator groups to hold its tap"
         )
-    side = slice(3, 6) if down else slice(0, 3)
-    groups = np.full(3, -1, dtype=np.int64)
-    for g, _, b, element in terms:
-        for s in range(3):
-            if abs(b[side, side][s, s]) > tol:
-                if groups[s] >= 0:
-                    raise UnsupportedElementError(
-                        f"{element}: two tap-controlled regulators on one phase between the "
-                        "same buses (an open-delta or line-to-line bank?); leave them out of "
-                        "the case's regulator groups to hold their taps"
-                    )
-                groups[s] = g
-    shared = np.zeros((6, 6), dtype=complex)
-    shared[ud], shared[du] = y1[ud], y1[du]
-    if down:
-        shared[uu], shared[dd] = y0[uu], y2[dd]
-        lag = y0[dd]
+    # canonical orientation: the tapped side at 3:6
+    p = np.r_[0:6] if down else np.r_[3:6, 0:3]
+    y0c = y0[np.ix_(p, p)]
+    termc = [(g, a[np.ix_(p, p)], b[np.ix_(p, p)], e) for g, a, b, e in terms]
+    y1c, y2c = y1[np.ix_(p, p)], y2[np.ix_(p, p)]
+    units = [(g, w, e) for g, _, b, e in termc for w in _windings(b, tol, e, where)]
+    n_groups = max(g for g, *_ in units) + 1
+    rng = np.random.default_rng(0)
+    checks = [rng.uniform(0.9, 1.1, n_groups) for _ in range(2)]
+    for groups, refs in _assignments(units):
+        q = _pass_through(groups, refs)
+        lag = y0c[dd] - q.T @ y0c[dd] @ q
+        shared = np.zeros((6, 6), dtype=complex)
+        shared[uu], shared[ud], shared[du] = y0c[uu], y1c[ud], y1c[du]
+        shared[dd] = y2c[dd]
+        if q.any():  # what passes through the transformer: a jumper on the common phase
+            shared[ud] += y0c[ud]
+            shared[du] += y0c[du]
+            shared[dd] += y0c[dd] - lag
+        if all(_reproduces(shared, lag, groups, refs, y0c, termc, t, tol) for t in checks):
+            break
     else:
-        shared[uu], shared[dd] = y2[uu], y0[dd]
-        lag = y0[uu]
-    return shared, down, groups, lag
+        raise UnsupportedElementError(
+            f"{name} ({where}): tap-controlled regulator(s) {regs} in parallel with other "
+            "elements their taps do not scale (a jumper or switch across a regulated phase, a "
+            "bypass: it shorts the regulator), or units no ideal transformer represents (a "
+            "closed delta); leave these regulators out of the case's regulator groups (their "
+            "compiled taps are then held and the branch is solved exactly)"
+        )
+    on = np.flatnonzero(groups >= 0)
+    if q.any() and np.linalg.cond(shared[dd][np.ix_(on, on)]) > _COMMON_COND:
+        common = ", ".join(str(c + 1) for c in range(3) if refs[c] == c)
+        raise UnsupportedElementError(
+            f"{name} ({where}): the line-to-line regulator(s) {regs} leave the common phase "
+            f"(node {common}) of their regulated bus held only by ppm_antifloat and what lies "
+            "beyond it (no jumper or line beside them on that phase); the solver lags that "
+            "part and does not converge. Add the jumper on the common phase, or leave these "
+            "regulators out of the case's regulator groups to hold their taps"
+        )
+    if not down:
+        shared = shared[np.ix_(p, p)]
+    return shared, down, groups, refs, lag
+
+
+def _reproduces(shared, lag, groups, refs, y0, terms, taps, tol) -> bool:
+    """Whether the split gives the fitted ``Y(t)`` at the group taps ``taps``."""
+    fitted = y0 + sum(a / taps[g] + b / taps[g] ** 2 for g, a, b, _ in terms)
+    ti = np.linalg.inv(_tap_matrix(groups, refs, taps))
+    model = shared.copy()
+    model[:3, 3:] = shared[:3, 3:] @ ti
+    model[3:, :3] = ti.T @ shared[3:, :3]
+    model[3:, 3:] = ti.T @ shared[3:, 3:] @ ti + lag
+    return bool(np.abs(model - fitted).max() <= tol)
 
 
 def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
@@ -171,6 +289,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
         )
 
     parents, slots, ys, ideal, inverse, lag = [], [], [], [], [], []
+    ideal_ref = []
     elements, names = [], []
     extra = []  # virtual buses
     for d in range(nbus):
@@ -179,6 +298,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
         names.append(fa.bus_names[d])
         lag.append(np.zeros((3, 3), complex))
         ideal.append(np.full(3, -2, dtype=np.int64))
+        ideal_ref.append(np.full(3, -1, dtype=np.int64))
         inverse.append(False)
         k = via[d]
         if k < 0:
@@ -193,7 +313,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
             ys.append(y)
             continue
         terms = [(t.group, _orient(t.y1, flip), _orient(t.y2, flip), t.element) for t in tk]
-        shared, down, groups, lag_y = _split_regulator(
+        shared, down, groups, refs, lag_y = _split_regulator(
             y,
             terms,
             ", ".join(elem),
@@ -217,6 +337,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
             parents[d] = m
             ys.append(np.zeros((6, 6), complex))
             ideal[d] = groups
+            ideal_ref[d] = refs
             lag[d] = lag_y
         else:  # u -> m ideal (V_m = V_u / t), m -> d shared
             extra.append(
@@ -225,6 +346,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
                     slots=groups >= 0,
                     y=None,
                     groups=groups,
+                    refs=refs,
                     name=f"{fa.bus_names[d]}~reg",
                     elements=elem,
                     lag=lag_y,
@@ -240,11 +362,13 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
         if e["y"] is not None:
             ys.append(e["y"])
             ideal.append(np.full(3, -2, dtype=np.int64))
+            ideal_ref.append(np.full(3, -1, dtype=np.int64))
             inverse.append(False)
             lag.append(np.zeros((3, 3), complex))
         else:
             ys.append(np.zeros((6, 6), complex))
             ideal.append(e["groups"])
+            ideal_ref.append(e["refs"])
             inverse.append(True)
             lag.append(np.zeros((3, 3), complex))
             # the shunt sits at the parent (tapped side): a lagged injection there
@@ -256,6 +380,7 @@ def build_tree(fa: FeederArrays, label: str = "circuit") -> Tree:
         y=np.asarray(ys),
         ideal=np.asarray(ideal, dtype=np.int64),
         ideal_inverse=np.asarray(inverse, dtype=bool),
+        ideal_ref=np.asarray(ideal_ref, dtype=np.int64),
         lag_y=np.asarray(lag),
         root_y=fa.source_y + fa.shunt[root],
         elements=tuple(elements),
@@ -327,7 +452,8 @@ def fold(tree: Tree, shunt: np.ndarray):
     admittance a child's subtree presents to the bus), so the backward sweep only carries
     current sources and never iterates on the linear network. Buses fed by an ideal
     transformer (regulators) cannot absorb their subtree (it scales with ``t^2``): their
-    Norton admittance is returned as a lagged shunt instead.
+    Norton admittance is returned as a lagged shunt instead, less the part that passes through
+    an open-delta pair's common phase (:func:`_pass_through`), which the parent absorbs.
 
     Returns (ports per bus or None, lag_y [nb, 3, 3], root_y [3, 3]).
     """
@@ -343,6 +469,13 @@ def fold(tree: Tree, shunt: np.ndarray):
             continue
         if tree.ideal[b][0] != -2:
             lag[b] = own[b] + extra[b]
+            q = _pass_through(tree.ideal[b], tree.ideal_ref[b])
+            if q.any():
+                # the common phase of an open-delta pair passes through the transformer, and
+                # so does the subtree's admittance seen through it: fold that part above
+                moved = q.T @ lag[b] @ q
+                lag[b] -= moved
+                extra[tree.parent[b]] += moved
             continue
         y = tree.y[b].copy()
         y[3:, 3:] += own[b] + extra[b]
