@@ -1,14 +1,21 @@
 """Arrangements of real feeders on circuits of our own: an open-delta pair of single-phase
-regulators beside a jumper (solved exactly with its taps held, refused with a reason when a
-case controls them), a feeder whose scripts make OpenDSS write a file, and elements the power
-flow refuses by name."""
+regulators beside a jumper (solved exactly with its taps held, and with taps a case controls:
+against OpenDSS, its gradient, the IEEE 13-node commands with such a pair through the
+cross-check; refused with a reason without the jumper or with a switch across a unit), a
+feeder whose scripts make OpenDSS write a file, and elements the power flow refuses by name."""
 
+import dataclasses
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
-from dss_circuits import write_circuit
-from tolerances import REGIME_LOSS_RTOL, REGIME_PU
+from dss_circuits import ieee13_open_delta, write_circuit
+from tolerances import FD_ATOL, FD_RTOL, REGIME_LOSS_RTOL, REGIME_PU
 
 import powerflow as pf
+from jaxvvo.grid.cases import RegulatorGroup, get_case
+from jaxvvo.grid.crosscheck import TOLERANCES, crosscheck
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.grid.surrogate import powerflow_inputs, powerflow_network
 
@@ -47,15 +54,112 @@ def test_open_delta_with_held_taps_matches_opendss(tmp_path):
         assert float(r.p_loss_kw) == pytest.approx(ref.p_loss_kw, rel=REGIME_LOSS_RTOL)
 
 
-def test_controlled_open_delta_is_refused_by_name(tmp_path):
-    control = (
-        "New RegControl.c1 transformer=od1 winding=2 vreg=120 band=2 ptratio=104\n"
-        "New RegControl.c2 transformer=od2 winding=2 vreg=120 band=2 ptratio=104\n"
+def _control(winding=2):
+    return "".join(
+        f"New RegControl.c{k} transformer=od{k} winding={winding} vreg=120 band=2 ptratio=104\n"
+        for k in (1, 2)
     )
-    engine = OpenDSSCase(_write(tmp_path, "opendeltactl", OPEN_DELTA, control))
-    assert len(engine.case.regulators) == 2
-    with pytest.raises(pf.UnsupportedElementError, match=r"od1.*(in parallel|open-delta)"):
-        powerflow_network(engine)
+
+
+def _ganged(case):
+    """The case with the pair as one regulator group (one tap drives both units)."""
+    return dataclasses.replace(case, regulators=(RegulatorGroup("bank", ("od1", "od2")),))
+
+
+def _against_opendss(engine, net, seed, n, **options):
+    """Worst (|dV| pu, loss relative error) over ``n`` random load levels and taps."""
+    rng = np.random.default_rng(seed)
+    worst_v = worst_loss = 0.0
+    for _ in range(n):
+        s = engine.default_scenario()
+        scale = rng.uniform(0.3, 1.5)
+        taps = rng.integers(0, engine.case.taps.positions, len(engine.case.regulators))
+        s = s._replace(load_kw=s.load_kw * scale, load_kvar=s.load_kvar * scale, taps=taps)
+        ref = engine.solve(s)
+        r = pf.solve(net, *powerflow_inputs(s, engine.case), tol=1e-12, **options)
+        assert bool(r.converged)
+        dv = np.abs(np.asarray(r.voltages) - ref.voltages) / np.asarray(net.out_base)
+        worst_v = max(worst_v, float(dv.max()))
+        worst_loss = max(worst_loss, abs(float(r.p_loss_kw) / ref.p_loss_kw - 1.0))
+    return worst_v, worst_loss
+
+
+@pytest.mark.parametrize(
+    ("winding", "ganged", "method"),
+    [(2, False, "dense"), (1, True, "sweep")],
+)
+def test_controlled_open_delta_matches_opendss(tmp_path, winding, ganged, method):
+    """A case controlling the pair's taps (each unit its own group, or both one group; the tap
+    on the downstream or the upstream winding) at random taps and loads, on both kernels."""
+    path = _write(tmp_path, "opendeltactl", OPEN_DELTA, _control(winding))
+    case = get_case(path)
+    engine = OpenDSSCase(_ganged(case) if ganged else case)
+    assert len(engine.case.regulators) == (1 if ganged else 2)
+    net = powerflow_network(engine)
+    dv, loss = _against_opendss(engine, net, seed=winding, n=4, method=method)
+    assert dv < REGIME_PU
+    assert loss < REGIME_LOSS_RTOL
+
+
+def test_open_delta_taps_gradient_matches_finite_differences(tmp_path):
+    """d loss / d tap ratio of each unit of a controlled pair through the implicitly
+    differentiated fixed point."""
+    engine = OpenDSSCase(_write(tmp_path, "opendeltagrad", OPEN_DELTA, _control()))
+    net = powerflow_network(engine)
+    inj, ctrl = powerflow_inputs(engine.default_scenario(), engine.case)
+
+    def loss(tap_ratio):
+        r = pf.solve(net, inj, ctrl._replace(tap_ratio=tap_ratio), tol=1e-13, max_iter=200)
+        return r.p_loss_kw
+
+    t0, h = jnp.array([1.025, 0.99375]), 1e-5
+    g = jax.jit(jax.grad(loss))(t0)
+    for k in range(2):
+        step = jnp.zeros(2).at[k].set(h)
+        fd = (loss(t0 + step) - loss(t0 - step)) / (2 * h)
+        np.testing.assert_allclose(g[k], fd, rtol=FD_RTOL, atol=FD_ATOL)
+        assert abs(float(g[k])) > 0
+
+
+@pytest.mark.parametrize(
+    ("change", "why"),
+    [
+        # no jumper: the secondary's common phase is held by ppm_antifloat alone
+        (("New Line.jumper bus1=u.2 bus2=d.2 phases=1 switch=y\n", ""), "od1.*common phase"),
+        # a switch across a regulated phase shorts the unit
+        (
+            ("switch=y\n", "switch=y\nNew Line.byp bus1=u.1 bus2=d.1 phases=1 switch=y\n"),
+            r"Line\.byp.*shorts the regulator",
+        ),
+    ],
+)
+def test_controlled_open_delta_refusals_name_why(tmp_path, change, why):
+    path = _write(tmp_path, "opendeltabad", OPEN_DELTA.replace(*change), _control())
+    with pytest.raises(pf.UnsupportedElementError, match=why):
+        powerflow_network(OpenDSSCase(path))
+
+
+def test_ieee13_with_open_delta_regulators_crosschecks_in_float32(tmp_path):
+    """The IEEE 13-node commands with their regulator bank as a controlled open-delta pair
+    beside a jumper pass the float32 cross-check (float64 and 200 scenarios: ``-m slow``)."""
+    s = crosscheck(
+        ieee13_open_delta(tmp_path), scenarios=12, seed=3, dtype="float32", progress=False
+    )
+    tol_v, tol_loss = TOLERANCES["float32"]
+    assert s["converged_frac"] == 1.0
+    assert s["max_dv_pu"] <= tol_v
+    assert s["max_loss_rel_err"] <= tol_loss
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_ieee13_with_open_delta_regulators_two_hundred_scenarios(tmp_path, dtype):
+    s = crosscheck(ieee13_open_delta(tmp_path), scenarios=200, seed=11, dtype=dtype, progress=False)
+    tol_v, tol_loss = TOLERANCES[dtype]
+    assert s["missed"] == 0
+    assert s["converged_frac"] == 1.0
+    assert s["max_dv_pu"] <= tol_v
+    assert s["max_loss_rel_err"] <= tol_loss
 
 
 def test_feeder_that_writes_files_compiles_twice(tmp_path):
