@@ -217,12 +217,14 @@ def _split_regulator(y0, terms, name, where):
         if all(_reproduces(shared, lag, groups, refs, y0c, termc, t, tol) for t in checks):
             break
     else:
+        others = [e for e in name.split(", ") if e not in {t[3] for t in terms}]
+        beside = f" beside {', '.join(others)}" if others else ""
         raise UnsupportedElementError(
-            f"{name} ({where}): tap-controlled regulator(s) {regs} in parallel with other "
-            "elements their taps do not scale (a jumper or switch across a regulated phase, a "
-            "bypass: it shorts the regulator), or units no ideal transformer represents (a "
-            "closed delta); leave these regulators out of the case's regulator groups (their "
-            "compiled taps are then held and the branch is solved exactly)"
+            f"{name} ({where}): tap-controlled regulator(s) {regs}{beside} are no ideal "
+            "transformer with a fixed branch: an element across a regulated phase (a jumper, "
+            "switch or bypass there shorts the regulator) or units tapping one phase twice; "
+            "leave these regulators out of the case's regulator groups (their compiled taps "
+            "are then held and the branch is solved exactly)"
         )
     on = np.flatnonzero(groups >= 0)
     if q.any() and np.linalg.cond(shared[dd][np.ix_(on, on)]) > _COMMON_COND:

@@ -129,7 +129,7 @@ def test_open_delta_taps_gradient_matches_finite_differences(tmp_path):
         # a switch across a regulated phase shorts the unit
         (
             ("switch=y\n", "switch=y\nNew Line.byp bus1=u.1 bus2=d.1 phases=1 switch=y\n"),
-            r"Line\.byp.*shorts the regulator",
+            r"beside Line\.jumper, Line\.byp.*shorts the regulator",
         ),
     ],
 )
