@@ -212,9 +212,7 @@ def _bottom_up(system: DenseSystem, y):
             out = jnp.zeros((ops.sources_to_state.shape[0], b), system.dtype)
         if region.edge >= 0:
             m = ops.size
-            draws[region.edge] = _transpose_tap(
-                system, region.edge, out[2 * m :].reshape(2, 3, b)
-            )
+            draws[region.edge] = _transpose_tap(system, region.edge, out[2 * m :].reshape(2, 3, b))
             out = out[: 2 * m]
         partial[k] = out
     return sources, partial
