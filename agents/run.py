@@ -7,6 +7,12 @@ Called again on the same folder it resumes after the last checkpointed chunk: a 
 at most the chunk in flight, which is recomputed identically, since all randomness lives in the
 checkpointed keys.
 
+With ``devices`` the seeds are split over that many devices of every process
+(:mod:`agents.sharding`: a one-axis mesh and ``shard_map``); ``None`` is the unsharded path, one
+device. Process 0 is the one writer of the folder's files; the others compute their seeds'
+shard and read. The checkpoint holds the whole state, so a run resumes on another device or
+process count (any that divides the seed count).
+
 A run folder holds::
 
     run.json             what was run (algorithm, configs, seeds, sizes); checked on resume
@@ -32,6 +38,16 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from agents.checkpoint import load_json, restore_pytree, save_json, save_pytree
+from agents.sharding import (
+    barrier,
+    check_seeds,
+    gather,
+    is_writer,
+    replicate,
+    seed_mesh,
+    shard_seeds,
+    sharded_trainer,
+)
 from agents.train import Trainer
 
 __all__ = [
@@ -94,9 +110,10 @@ def restore_state(trainer: Trainer, keys, env_params, out_dir, history=None):
     return restore_pytree(Path(out_dir) / "checkpoint.npz", template)
 
 
-def check_run(out: Path, run: dict) -> None:
+def check_run(out: Path, run: dict, *, write: bool = True) -> None:
     """Record ``run`` (the settings of a run, JSON-able) as ``out/run.json``, or check that the
     folder's recorded run has the same settings (a resumed run must be the same run).
+    ``write=False`` (processes other than the writer): only check, where the file is there.
 
     Raises:
       ValueError: naming the settings that differ.
@@ -104,7 +121,8 @@ def check_run(out: Path, run: dict) -> None:
     run = json.loads(json.dumps(run))
     path = out / "run.json"
     if not path.exists():
-        save_json(path, run)
+        if write:
+            save_json(path, run)
         return
     old = load_json(path)
     diff = sorted(k for k in set(old) | set(run) if old.get(k) != run.get(k))
@@ -125,12 +143,19 @@ def fit(
     run_info: dict | None = None,
     progress: bool = True,
     max_chunks: int | None = None,
+    devices: int | None = None,
 ) -> FitResult:
     """Train one seed per key (``keys[S, ...]``) with checkpoints and logs in ``out_dir``.
 
     ``run_info``: JSON-able description of the run (algorithm, configs), stored in ``run.json``
     and compared on resume. ``max_chunks``: stop after that many chunks in this call (the rest
-    resumes on the next call); ``finished`` says whether the run is complete.
+    resumes on the next call); ``finished`` says whether the run is complete. ``devices``: split
+    the seeds over that many devices of each process (``None``: the unsharded path); the
+    returned state is then sharded likewise (under several processes, each holds its shard).
+
+    Raises:
+      ValueError: the seeds do not split evenly over the devices, or the folder holds another
+        run (:func:`check_run`).
     """
     out = Path(out_dir)
     cfg = trainer.config
@@ -144,21 +169,33 @@ def fit(
         if history is None
         else int(jax.tree.leaves(history)[0].shape[0]),
     }
-    out.mkdir(parents=True, exist_ok=True)
-    check_run(out, run)
-    init, pretrain, chunk = vmapped_trainer(trainer)
+    writer = is_writer()
+    mesh = None if devices is None else seed_mesh(devices)
+    if mesh is None:
+        init, pretrain, chunk = vmapped_trainer(trainer)
+    else:
+        check_seeds(int(keys.shape[0]), mesh)
+        init, pretrain, chunk = sharded_trainer(trainer, mesh)
+        keys = shard_seeds(keys, mesh)
+        env_params, history = replicate((env_params, history), mesh)
+    if writer:
+        out.mkdir(parents=True, exist_ok=True)
+    check_run(out, run, write=writer)
     ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
     if meta_path.exists() and ckpt.exists():
         meta = load_json(meta_path)
         state = restore_pytree(ckpt, jax.eval_shape(init, keys, env_params, history))
+        if mesh is not None:
+            state = shard_seeds(state, mesh)
     else:
         state = init(keys, env_params, history)
         if history is not None and cfg.pretrain_steps > 0:
             state, metrics = pretrain(state)
-            _save_logs(out / "logs" / "pretrain.npz", jax.device_get(metrics))
+            metrics = gather(metrics)
+            if writer:
+                _save_logs(out / "logs" / "pretrain.npz", metrics)
         meta = {"chunks_done": 0, "steps_done": 0, "pretrained": history is not None}
-        save_pytree(ckpt, state)
-        save_json(meta_path, meta)
+        _checkpoint(out, state, meta, writer)
 
     done = meta["chunks_done"]
     stop = cfg.n_chunks if max_chunks is None else min(cfg.n_chunks, done + max_chunks)
@@ -167,27 +204,37 @@ def fit(
         initial=meta["steps_done"],
         unit="step",
         desc=f"train x{keys.shape[0]} seeds",
-        disable=not progress,
+        disable=not (progress and writer),
     )
     for c in range(done, stop):
         n_active = min(cfg.chunk_steps, cfg.total_steps - c * cfg.chunk_steps)
         state, logs = chunk(state, env_params, jnp.int32(n_active))
-        logs = {k: np.asarray(v)[:, :n_active] for k, v in jax.device_get(logs).items()}
-        _save_logs(out / "logs" / f"chunk_{c:05d}.npz", logs)
+        logs = {k: np.asarray(v)[:, :n_active] for k, v in gather(logs).items()}
+        if writer:
+            _save_logs(out / "logs" / f"chunk_{c:05d}.npz", logs)
         meta = {**meta, "chunks_done": c + 1, "steps_done": meta["steps_done"] + n_active}
-        save_pytree(ckpt, state)
-        save_json(meta_path, meta)
+        _checkpoint(out, state, meta, writer)
         bar.update(n_active)
         if "reward" in logs:
             bar.set_postfix(reward=f"{logs['reward'].mean():.3f}")
     bar.close()
 
+    barrier(f"fit {out}")  # the writer's log files are all there before anyone reads them
     all_logs = _gather_logs(out, meta["chunks_done"])
     finished = meta["chunks_done"] == cfg.n_chunks
-    if finished and all_logs:
+    if finished and all_logs and writer:
         _save_logs(out / "train_log.npz", all_logs)
         logs_to_frame(all_logs).to_csv(out / "train_log.csv", index=False)
     return FitResult(state=state, logs=all_logs, finished=finished)
+
+
+def _checkpoint(out: Path, state, meta: dict, writer: bool) -> None:
+    """The whole state (gathered from every process: all call this) written by the writer,
+    the state first and then the metadata that points at it (each file atomically)."""
+    host = gather(state)
+    if writer:
+        save_pytree(out / "checkpoint.npz", host)
+        save_json(out / "checkpoint.json", meta)
 
 
 def _typed(keys) -> bool:

@@ -1,0 +1,125 @@
+"""A training run of :mod:`agents.run` on host devices and processes of its own, for the sharding
+tests: JAX's device count and distributed runtime are fixed when its backend starts, so each
+configuration runs in a fresh process (``python tests/sharding_worker.py ...``).
+
+``--host-devices N`` host devices, then ``fit`` of a linear policy on the TargetAction probe
+(float64, 4 seeds, 2 chunks of 60 steps) into ``--out`` with ``--devices`` (``0``: the
+unsharded path), ``--max-chunks`` chunks in this call; with ``--coordinator`` the process joins
+a ``jax.distributed`` run. The writer saves the returned logs and agent state to ``--result``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def linear_agent(env):
+    """A least-squares linear policy for the inverters (taps and capacitors fixed): an agent with
+    the interface of :class:`agents.base.Agent` that compiles in seconds, since what is tested is
+    the sharding of the run, not a learner (the 13-bus test trains robust DDPG)."""
+    import jax
+    import jax.numpy as jnp
+
+    from agents.base import Agent
+    from agents.spaces import VVOAction
+
+    spec = env.action_spec
+
+    def init(key):
+        w = 0.1 * jax.random.normal(key, (env.obs_dim, spec.n_inverters), jnp.float64)
+        return {"w": w, "step": jnp.int32(0)}
+
+    def act(key, state, obs, *, step=0, explore=True):
+        q = jnp.tanh(obs @ state["w"])
+        if explore:
+            q = q + 0.3 * jax.random.normal(key, q.shape, q.dtype)
+        taps = jnp.full((spec.n_regulators,), 16, jnp.int32)
+        return VVOAction(taps=taps, caps=jnp.zeros((spec.n_capacitors,), jnp.int32), q=q)
+
+    def update(key, state, batch, **_):
+        def loss(w):
+            # move towards the batch's actions weighted by their reward
+            err = jnp.tanh(batch.obs @ w) - batch.action.q
+            return jnp.mean(jnp.exp(batch.reward)[:, None] * err**2)
+
+        value, grad = jax.value_and_grad(loss)(state["w"])
+        return {"w": state["w"] - 0.5 * grad, "step": state["step"] + 1}, {"loss": value}
+
+    def q(state, obs, action):
+        return -jnp.sum((jnp.tanh(obs @ state["w"]) - action.q) ** 2)
+
+    return Agent(init=init, act=act, update=update, q=q)
+
+
+def trainer():
+    from agents.probes import TargetAction
+    from agents.train import TrainConfig, make_trainer
+
+    env = TargetAction()
+    agent = linear_agent(env)
+    config = TrainConfig(
+        total_steps=120, chunk_steps=60, pretrain_steps=0, learning_starts=16, buffer_size=256,
+        batch_size=16,
+    )  # fmt: skip
+
+    class Cfg:  # the fields make_trainer reads of an algorithm's config
+        batch_size, buffer_size, pretrain_steps, normalize_rewards = 16, 256, 0, False
+
+    return make_trainer(env, agent, Cfg, config)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--host-devices", type=int, default=1)
+    p.add_argument("--devices", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=4)
+    p.add_argument("--out", required=True)
+    p.add_argument("--result")
+    p.add_argument("--max-chunks", type=int)
+    p.add_argument("--coordinator")
+    p.add_argument("--num-processes", type=int)
+    p.add_argument("--process-id", type=int)
+    args = p.parse_args(argv)
+
+    from agents.sharding import configure_devices, gather, is_writer
+
+    configure_devices(
+        devices=args.host_devices,
+        coordinator=args.coordinator,
+        num_processes=args.num_processes,
+        process_id=args.process_id,
+    )
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    from agents.run import fit
+
+    keys = jax.random.split(jax.random.PRNGKey(3), args.seeds)
+    try:
+        result = fit(
+            trainer(), keys, None, args.out, progress=False, max_chunks=args.max_chunks,
+            devices=args.devices or None,
+        )  # fmt: skip
+    except ValueError as err:
+        print(f"ValueError: {err}")
+        return 3
+    params = gather(result.state.agent)
+    if args.result and is_writer():
+        leaves = jax.tree_util.tree_leaves(params)
+        np.savez(
+            args.result,
+            **{f"log_{k}": v for k, v in result.logs.items()},
+            **{f"param_{i:03d}": np.asarray(x) for i, x in enumerate(leaves)},
+        )
+    print("devices", len(jax.devices()), "processes", jax.process_count())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
