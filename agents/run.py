@@ -150,8 +150,9 @@ def fit(
     ``run_info``: JSON-able description of the run (algorithm, configs), stored in ``run.json``
     and compared on resume. ``max_chunks``: stop after that many chunks in this call (the rest
     resumes on the next call); ``finished`` says whether the run is complete. ``devices``: split
-    the seeds over that many devices of each process (``None``: the unsharded path); the
-    returned state is then sharded likewise (under several processes, each holds its shard).
+    the seeds over that many devices of each process (``None``: the unsharded path in one
+    process, all local devices under several); the returned state is then sharded likewise
+    (under several processes, each holds its own seeds' shard).
 
     Raises:
       ValueError: the seeds do not split evenly over the devices, or the folder holds another
@@ -170,6 +171,8 @@ def fit(
         else int(jax.tree.leaves(history)[0].shape[0]),
     }
     writer = is_writer()
+    if devices is None and jax.process_count() > 1:
+        devices = jax.local_device_count()  # the unsharded path would run every seed everywhere
     mesh = None if devices is None else seed_mesh(devices)
     if mesh is None:
         init, pretrain, chunk = vmapped_trainer(trainer)

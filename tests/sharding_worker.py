@@ -73,6 +73,77 @@ def trainer():
     return make_trainer(env, agent, Cfg, config)
 
 
+def vvo_trainer(total_steps: int, chunk_steps: int):
+    """Robust DDPG on the 13-bus VVO environment (JAX power flow, synthetic profiles, a few
+    steps): the slow test's run."""
+    import jax.numpy as jnp
+
+    from agents import TrainConfig, get_config, make_agent, make_trainer
+    from jaxvvo.data import synthetic_series
+    from jaxvvo.env import make_env, make_params
+    from jaxvvo.grid import powerflow_network
+    from jaxvvo.grid.opendss import OpenDSSCase
+
+    engine = OpenDSSCase("builtin:ieee13")
+    data = synthetic_series(engine, days=30)
+    env = make_env(engine, robust=True)
+    kw = {"dtype": jnp.float64, "network": powerflow_network(engine)}
+    params = make_params(env, engine, data, split="train", observe="actual", **kw)
+    cfg = get_config("robust_ddpg", "ieee13", param_dtype="float64", batch_size=8)
+    agent = make_agent("robust_ddpg", env.action_spec, env.obs_dim, cfg)
+    config = TrainConfig(
+        total_steps=total_steps, chunk_steps=chunk_steps, pretrain_steps=0, learning_starts=4
+    )
+    return make_trainer(env, agent, cfg, config), params
+
+
+def run(trainer, params, keys, out, *, devices=None, max_chunks=None) -> dict:
+    """``fit`` into ``out``; its logs and agent parameters (gathered) as one flat dict."""
+    import jax
+    import numpy as np
+
+    from agents.run import fit
+    from agents.sharding import gather
+
+    result = fit(
+        trainer, keys, params, out, progress=False, max_chunks=max_chunks, devices=devices
+    )
+    leaves = jax.tree_util.tree_leaves(gather(result.state.agent))
+    return {
+        **{f"log_{k}": v for k, v in result.logs.items()},
+        **{f"param_{i:03d}": np.asarray(x) for i, x in enumerate(leaves)},
+    }
+
+
+def suite(out: Path, case: str) -> dict:
+    """Every configuration one process can hold (its host devices fixed): ``whole`` (the
+    unsharded path), ``d2`` (2 devices), ``d2_to_d1`` (1 chunk on 2 devices, resumed on 1),
+    ``d1_to_d2`` (1 chunk unsharded, resumed on 2), and the error of 3 seeds on 2 devices."""
+    import jax
+
+    if case == "probe":
+        tr, params = trainer(), None
+    else:
+        tr, params = vvo_trainer(8, 4)
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    results = {
+        "whole": run(tr, params, keys, out / "whole"),
+        "d2": run(tr, params, keys, out / "d2", devices=2),
+    }
+    first = run(tr, params, keys, out / "d2_to_d1", devices=2, max_chunks=1)
+    results["d2_first"] = first
+    results["d2_to_d1"] = run(tr, params, keys, out / "d2_to_d1", devices=1)
+    run(tr, params, keys, out / "d1_to_d2", max_chunks=1)
+    results["d1_to_d2"] = run(tr, params, keys, out / "d1_to_d2", devices=2)
+    try:
+        run(tr, params, keys[:3], out / "three", devices=2)
+        error = ""
+    except ValueError as err:
+        error = str(err)
+    flat = {f"{name}/{k}": v for name, r in results.items() for k, v in r.items()}
+    return {**flat, "error": error}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--host-devices", type=int, default=1)
@@ -84,9 +155,10 @@ def main(argv=None) -> int:
     p.add_argument("--coordinator")
     p.add_argument("--num-processes", type=int)
     p.add_argument("--process-id", type=int)
+    p.add_argument("--suite", choices=["probe", "ieee13"], help="run suite() into --result")
     args = p.parse_args(argv)
 
-    from agents.sharding import configure_devices, gather, is_writer
+    from agents.sharding import configure_devices, is_writer
 
     configure_devices(
         devices=args.host_devices,
@@ -98,25 +170,18 @@ def main(argv=None) -> int:
     import numpy as np
 
     jax.config.update("jax_enable_x64", True)
-    from agents.run import fit
-
+    if args.suite:
+        np.savez(args.result, **suite(Path(args.out), args.suite))
+        return 0
     keys = jax.random.split(jax.random.PRNGKey(3), args.seeds)
     try:
-        result = fit(
-            trainer(), keys, None, args.out, progress=False, max_chunks=args.max_chunks,
-            devices=args.devices or None,
-        )  # fmt: skip
+        result = run(trainer(), None, keys, args.out, devices=args.devices or None,
+                     max_chunks=args.max_chunks)  # fmt: skip
     except ValueError as err:
         print(f"ValueError: {err}")
         return 3
-    params = gather(result.state.agent)
     if args.result and is_writer():
-        leaves = jax.tree_util.tree_leaves(params)
-        np.savez(
-            args.result,
-            **{f"log_{k}": v for k, v in result.logs.items()},
-            **{f"param_{i:03d}": np.asarray(x) for i, x in enumerate(leaves)},
-        )
+        np.savez(args.result, **result)
     print("devices", len(jax.devices()), "processes", jax.process_count())
     return 0
 
