@@ -17,6 +17,8 @@ import pytest
 from tolerances import SHARDED_SEEDS_ATOL
 
 from agents.sharding import seed_mesh
+from jaxvvo.cli import build_parser
+from jaxvvo.cli.scaling_options import configure_scaling
 
 WORKER = Path(__file__).with_name("sharding_worker.py")
 
@@ -141,3 +143,32 @@ def test_asking_for_more_devices_than_there_are_names_the_setting():
     n = jax.local_device_count() + 1
     with pytest.raises(ValueError, match="xla_force_host_platform_device_count"):
         seed_mesh(n)
+
+
+_CLI = """
+import sys, jax
+import jaxvvo.cli.train as tc
+from jaxvvo.cli import main
+def train_run(case, **kw):
+    print("local devices", jax.local_device_count(), "asked", kw["devices"], "seeds", kw["seeds"])
+    return {}
+tc.train_run = train_run
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_train_devices_option_makes_the_host_devices_before_jax_starts(tmp_path):
+    """``jaxvvo train --devices 2``: two host devices in a fresh process (importing the command
+    modules must not start JAX), and the count passed on to training."""
+    args = ["train", "ieee13", "--out", str(tmp_path), "--devices", "2", "--seeds", "4"]
+    proc = subprocess.run(
+        [sys.executable, "-c", _CLI, *args], capture_output=True, text=True, env=_env(), timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "local devices 2 asked 2 seeds 4" in proc.stdout
+
+
+def test_a_process_id_without_a_coordinator_is_refused():
+    args = build_parser().parse_args(["train", "ieee13", "--out", "x", "--process-id", "1"])
+    with pytest.raises(ValueError, match="--num-processes and --process-id need --coordinator"):
+        configure_scaling(args)

@@ -13,6 +13,11 @@ and per-step logs in ``DIR`` (see :mod:`agents.run`). Run again on the same ``DI
 SimBench's (:func:`jaxvvo.data.user_profiles`); the options, paths made absolute, are stored in
 ``run.json`` under ``data`` and read back by ``evaluate`` unless it is given ``--profiles``.
 It ends with ``DIR/training.png``: reward and maximum voltage deviation per step (Fig. 9).
+``--devices D`` splits the seeds over ``D`` devices (on a CPU, ``D`` host devices, made before
+JAX starts); ``--coordinator HOST:PORT --num-processes P --process-id I`` (or ``--distributed``,
+where JAX finds them itself: SLURM, Open MPI, ``JAX_COORDINATOR_ADDRESS``) runs one run's seeds
+over ``P`` processes under :func:`jax.distributed.initialize`, process 0 writing ``DIR``
+(:mod:`agents.sharding`, docs/scaling.md).
 
 ``jaxvvo evaluate DIR`` rebuilds the run's environment on the test split with forecasts in the
 state and sweeps it in order with each seed's deterministic policy: ``DIR/eval_<split>.npz`` and
@@ -53,6 +58,7 @@ from agents import (
 )
 from agents.checkpoint import load_json
 from agents.config import parse_overrides
+from agents.sharding import is_writer
 from jaxvvo.cli import add_command
 from jaxvvo.cli.data_options import (
     add_data_arguments,
@@ -65,6 +71,7 @@ from jaxvvo.cli.data_options import (
 )
 from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
+from jaxvvo.cli.scaling_options import add_scaling_arguments, configure_scaling
 from jaxvvo.data import LoadConstruction, Profiles, build_case_series, load_construction
 from jaxvvo.env import make_costs, make_env, make_params, split_rows, start_settings
 from jaxvvo.env.core import observation, reset_state
@@ -230,8 +237,14 @@ def train_run(
     train_forecasts: str = "rolling",
     data: dict | None = None,
     config_overrides: dict | None = None,
+    devices: int | None = None,
 ) -> dict:
     """Train (or resume) ``seeds`` seeds of ``algo`` on ``case``; returns a summary dict.
+
+    ``devices``: split the seeds over that many devices of each process (:func:`agents.fit`;
+    ``None``: unsharded); the devices must exist (:func:`agents.sharding.configure_devices`
+    before JAX starts, as ``jaxvvo train --devices`` does). The run's result does not depend on
+    it (to rounding), so it is not part of ``run.json``: a run resumes on another count.
 
     ``config_overrides``: fields of the algorithm's Table II config to replace
     (:func:`agents.config.parse_overrides` reads them from ``field=value`` text), stored in
@@ -283,8 +296,9 @@ def train_run(
         run_info=run_info,
         progress=progress,
         max_chunks=max_chunks,
+        devices=devices,
     )
-    if result.finished:
+    if result.finished and is_writer():
         plot_training(Path(out) / "training.png", result.logs, title=f"{setup.case_name}, {algo}")
     reward = result.logs.get("reward")
     return {
@@ -382,6 +396,7 @@ def evaluate_run(
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    configure_scaling(args)  # before anything starts JAX's backend
     summary = train_run(
         args.case,
         algo=args.algo,
@@ -397,8 +412,10 @@ def _run_train(args: argparse.Namespace) -> int:
         train_forecasts=args.train_forecasts,
         data=data_options(args),
         config_overrides=parse_overrides(args.algo, args.set),
+        devices=args.devices,
     )
-    print(json.dumps(summary))
+    if is_writer():
+        print(json.dumps(summary))
     return 0
 
 
@@ -443,6 +460,7 @@ def register(sub) -> None:
     )
     add_load_arguments(p)
     add_data_arguments(p)
+    add_scaling_arguments(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_run_train)
 
@@ -453,3 +471,4 @@ def register(sub) -> None:
     add_data_arguments(e, default="the run's (run.json), else SimBench's")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_run_evaluate)
+
