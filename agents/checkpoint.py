@@ -10,10 +10,16 @@ checkpoint of another configuration fails with the leaf it disagrees on. The fil
 temporary name and renamed over the old one (``os.replace``), so a run killed at any moment leaves
 either the previous checkpoint or the new one, never half of one. PRNG keys of the typed kind are
 stored as their raw key data.
+
+:func:`folder_lock` keeps a second writer out of a run folder (two jobs of a sweep given the same
+``--out``): an advisory ``flock`` on ``FOLDER/.lock``, released by the kernel when its process
+ends, so a killed run leaves no stale lock behind.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import tempfile
@@ -22,11 +28,56 @@ from pathlib import Path
 import jax
 import numpy as np
 
-__all__ = ["CheckpointError", "load_json", "restore_pytree", "save_json", "save_pytree"]
+__all__ = [
+    "CheckpointError",
+    "FolderBusyError",
+    "folder_lock",
+    "load_json",
+    "restore_pytree",
+    "save_json",
+    "save_pytree",
+    "save_text",
+]
 
 
 class CheckpointError(ValueError):
     """A checkpoint that does not match what the caller expects (file and leaf named)."""
+
+
+class FolderBusyError(ValueError):
+    """Another process holds the folder's lock (it is writing there now)."""
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | os.PathLike):
+    """Hold ``folder/.lock`` (exclusive, non-blocking) for the ``with`` block.
+
+    Raises:
+      FolderBusyError: another process holds it, naming the folder and that process.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / ".lock"
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise FolderBusyError(
+                f"{folder}: {holder} is writing this run folder; wait for it to finish or "
+                "choose another --out folder"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"process {os.getpid()} on {os.uname().nodename}\n")
+        f.flush()
+        try:
+            yield
+        finally:
+            f.seek(0)
+            f.truncate()
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -93,6 +144,12 @@ def save_json(path: str | os.PathLike, obj) -> None:
     """Write ``obj`` as indented JSON, atomically."""
     text = json.dumps(obj, indent=2, sort_keys=True).encode()
     _atomic_write(Path(path), lambda f: f.write(text))
+
+
+def save_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8), atomically."""
+    data = text.encode()
+    _atomic_write(Path(path), lambda f: f.write(data))
 
 
 def load_json(path: str | os.PathLike):

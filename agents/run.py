@@ -26,6 +26,7 @@ A run folder holds::
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 from pathlib import Path
@@ -37,7 +38,14 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from agents.checkpoint import load_json, restore_pytree, save_json, save_pytree
+from agents.checkpoint import (
+    folder_lock,
+    load_json,
+    restore_pytree,
+    save_json,
+    save_pytree,
+    save_text,
+)
 from agents.sharding import (
     barrier,
     check_seeds,
@@ -155,8 +163,9 @@ def fit(
     (under several processes, each holds its own seeds' shard).
 
     Raises:
-      ValueError: the seeds do not split evenly over the devices, or the folder holds another
-        run (:func:`check_run`).
+      ValueError: the seeds do not split evenly over the devices, the folder holds another
+        run (:func:`check_run`), or another process is writing it
+        (:class:`~agents.checkpoint.FolderBusyError`).
     """
     out = Path(out_dir)
     cfg = trainer.config
@@ -181,54 +190,54 @@ def fit(
         init, pretrain, chunk = sharded_trainer(trainer, mesh)
         keys = shard_seeds(keys, mesh)
         env_params, history = replicate((env_params, history), mesh)
-    if writer:
-        out.mkdir(parents=True, exist_ok=True)
-    check_run(out, run, write=writer)
-    ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
-    if meta_path.exists() and ckpt.exists():
-        meta = load_json(meta_path)
-        state = restore_pytree(ckpt, jax.eval_shape(init, keys, env_params, history))
-        if mesh is not None:
-            state = shard_seeds(state, mesh)
-    else:
-        state = init(keys, env_params, history)
-        if history is not None and cfg.pretrain_steps > 0:
-            state, metrics = pretrain(state)
-            metrics = gather(metrics)
+    # one writer per folder: the lock keeps a second job (same --out) out while this one runs
+    with folder_lock(out) if writer else contextlib.nullcontext():
+        check_run(out, run, write=writer)
+        ckpt, meta_path = out / "checkpoint.npz", out / "checkpoint.json"
+        if meta_path.exists() and ckpt.exists():
+            meta = load_json(meta_path)
+            state = restore_pytree(ckpt, jax.eval_shape(init, keys, env_params, history))
+            if mesh is not None:
+                state = shard_seeds(state, mesh)
+        else:
+            state = init(keys, env_params, history)
+            if history is not None and cfg.pretrain_steps > 0:
+                state, metrics = pretrain(state)
+                metrics = gather(metrics)
+                if writer:
+                    _save_logs(out / "logs" / "pretrain.npz", metrics)
+            meta = {"chunks_done": 0, "steps_done": 0, "pretrained": history is not None}
+            _checkpoint(out, state, meta, writer)
+
+        done = meta["chunks_done"]
+        stop = cfg.n_chunks if max_chunks is None else min(cfg.n_chunks, done + max_chunks)
+        bar = tqdm(
+            total=cfg.total_steps,
+            initial=meta["steps_done"],
+            unit="step",
+            desc=f"train x{keys.shape[0]} seeds",
+            disable=not (progress and writer),
+        )
+        for c in range(done, stop):
+            n_active = min(cfg.chunk_steps, cfg.total_steps - c * cfg.chunk_steps)
+            state, logs = chunk(state, env_params, jnp.int32(n_active))
+            logs = {k: np.asarray(v)[:, :n_active] for k, v in gather(logs).items()}
             if writer:
-                _save_logs(out / "logs" / "pretrain.npz", metrics)
-        meta = {"chunks_done": 0, "steps_done": 0, "pretrained": history is not None}
-        _checkpoint(out, state, meta, writer)
+                _save_logs(out / "logs" / f"chunk_{c:05d}.npz", logs)
+            meta = {**meta, "chunks_done": c + 1, "steps_done": meta["steps_done"] + n_active}
+            _checkpoint(out, state, meta, writer)
+            bar.update(n_active)
+            if "reward" in logs:
+                bar.set_postfix(reward=f"{logs['reward'].mean():.3f}")
+        bar.close()
 
-    done = meta["chunks_done"]
-    stop = cfg.n_chunks if max_chunks is None else min(cfg.n_chunks, done + max_chunks)
-    bar = tqdm(
-        total=cfg.total_steps,
-        initial=meta["steps_done"],
-        unit="step",
-        desc=f"train x{keys.shape[0]} seeds",
-        disable=not (progress and writer),
-    )
-    for c in range(done, stop):
-        n_active = min(cfg.chunk_steps, cfg.total_steps - c * cfg.chunk_steps)
-        state, logs = chunk(state, env_params, jnp.int32(n_active))
-        logs = {k: np.asarray(v)[:, :n_active] for k, v in gather(logs).items()}
-        if writer:
-            _save_logs(out / "logs" / f"chunk_{c:05d}.npz", logs)
-        meta = {**meta, "chunks_done": c + 1, "steps_done": meta["steps_done"] + n_active}
-        _checkpoint(out, state, meta, writer)
-        bar.update(n_active)
-        if "reward" in logs:
-            bar.set_postfix(reward=f"{logs['reward'].mean():.3f}")
-    bar.close()
-
-    barrier(f"fit {out}")  # the writer's log files are all there before anyone reads them
-    all_logs = _gather_logs(out, meta["chunks_done"])
-    finished = meta["chunks_done"] == cfg.n_chunks
-    if finished and all_logs and writer:
-        _save_logs(out / "train_log.npz", all_logs)
-        logs_to_frame(all_logs).to_csv(out / "train_log.csv", index=False)
-    return FitResult(state=state, logs=all_logs, finished=finished)
+        barrier(f"fit {out}")  # the writer's log files are all there before anyone reads them
+        all_logs = _gather_logs(out, meta["chunks_done"])
+        finished = meta["chunks_done"] == cfg.n_chunks
+        if finished and all_logs and writer:
+            _save_logs(out / "train_log.npz", all_logs)
+            save_text(out / "train_log.csv", logs_to_frame(all_logs).to_csv(index=False))
+        return FitResult(state=state, logs=all_logs, finished=finished)
 
 
 def _checkpoint(out: Path, state, meta: dict, writer: bool) -> None:

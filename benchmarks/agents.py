@@ -1,6 +1,7 @@
 """Agent speed: one update at batch 64, and a training step with 1 and 4 seeds vmapped.
 
     python benchmarks/agents.py [--algos ddpg sac dqn robust_ddpg] [--steps 500] [--json]
+                                [--devices 1 2]
 
 For each algorithm, on the 13-bus case's sizes (observation of the environment, plain or robust
 for robust DDPG; one regulator, two capacitors, three inverters):
@@ -11,6 +12,12 @@ for robust DDPG; one regulator, two capacitors, three inverters):
 - ``seeds4_over_1``: ``step_us[4] / step_us[1]`` (the goal is below 2);
 - ``full_run_s``: a full 13-bus training of one seed extrapolated from ``step_us[1]``: 19,354
   steps plus 500 pre-training updates, compilation excluded (the goal is below 120 s).
+
+With ``--devices D ...`` (host devices on a CPU, made before JAX starts) each training step is
+also timed with the seeds sharded over ``D`` devices (:mod:`agents.sharding`), 1 and 4 seeds,
+beside the unsharded path in the same process: a second table and, with ``--json``, a last line
+``{"devices": {"D": {ALGO: {"step_ms_1_seed", "step_ms_4_seeds"}}}, "unsharded": {...}}`` (a seed
+count that does not split over ``D`` devices is ``null``).
 
 The environment is the VVO environment with the JAX power flow on synthetic profiles (the
 table's ``env`` column says so). Times are wall-clock minima over repeats and also
@@ -34,6 +41,13 @@ sys.path.insert(0, str(ROOT))
 from agents import TrainConfig, Transition, get_config, make_agent, make_trainer  # noqa: E402
 from agents.probes import TargetAction, random_transitions  # noqa: E402
 from agents.run import vmapped_trainer  # noqa: E402
+from agents.sharding import (  # noqa: E402
+    configure_devices,
+    replicate,
+    seed_mesh,
+    shard_seeds,
+    sharded_trainer,
+)
 from jaxvvo.data import synthetic_series  # noqa: E402
 from jaxvvo.env import make_env, make_params  # noqa: E402
 from jaxvvo.grid import powerflow_network  # noqa: E402
@@ -62,7 +76,22 @@ def _vvo_env(robust: bool):
     return env, params
 
 
-def bench(algo: str, steps: int, repeats: int) -> dict:
+def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None) -> float:
+    """Wall ms per training iteration of ``seeds`` seeds with ``fns = (init, _, chunk)``."""
+    init, _, chunk = fns
+    keys = jax.random.split(jax.random.PRNGKey(3), seeds)
+    if mesh is not None:
+        keys, params = shard_seeds(keys, mesh), replicate(params, mesh)
+    holder = {"s": init(keys, params, None)}
+
+    def run():
+        holder["s"], logs = chunk(holder["s"], params, jnp.int32(steps))
+        return logs["reward"]
+
+    return 1e3 * _timed(run, repeats)[0] / steps
+
+
+def bench(algo: str, steps: int, repeats: int, devices=()) -> dict:
     robust = algo == "robust_ddpg"
     env, params = _vvo_env(robust)
     kind = "vvo+powerflow"
@@ -99,6 +128,24 @@ def bench(algo: str, steps: int, repeats: int) -> dict:
     row["seeds4_over_1"] = row["step_us[4]"] / row["step_us[1]"]
     row["seeds4_over_1_cpu"] = row["step_cpu_us[4]"] / row["step_cpu_us[1]"]
     row["full_run_s"] = (19354 * row["step_us[1]"] + 500 * row["update_us"]) / 1e6
+    if devices:
+        # the unsharded path again, interleaved with the sharded timings, for the ratios
+        row["unsharded"] = {
+            f"step_ms_{s}_seed{'s' if s > 1 else ''}": _step_ms(
+                vmapped_trainer(trainer), params, s, steps, repeats
+            )
+            for s in (1, 4)
+        }
+    row["sharded"] = {}
+    for d in devices:
+        mesh = seed_mesh(d)
+        fns = sharded_trainer(trainer, mesh)
+        row["sharded"][str(d)] = {
+            f"step_ms_{s}_seed{'s' if s > 1 else ''}": (
+                _step_ms(fns, params, s, steps, repeats, mesh) if s % d == 0 else None
+            )
+            for s in (1, 4)
+        }
     return row
 
 
@@ -108,8 +155,14 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=500, help="updates/steps per timing")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true", help="end with one JSON object")
+    parser.add_argument(
+        "--devices", type=int, nargs="+", default=[], help="also time the seeds sharded over D "
+        "devices, for each D (host devices on a CPU)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
-    rows = [bench(a, args.steps, args.repeats) for a in args.algos]
+    if args.devices:
+        configure_devices(devices=max(args.devices))  # before JAX starts its backend
+    rows = [bench(a, args.steps, args.repeats, tuple(args.devices)) for a in args.algos]
     cols = [
         ("algo", "{}"), ("env", "{}"), ("obs_dim", "{}"), ("update_us", "{:.0f}"),
         ("step_us[1]", "{:.0f}"), ("step_us[4]", "{:.0f}"), ("seeds4_over_1", "{:.2f}"),
@@ -119,9 +172,49 @@ def main(argv=None) -> int:
     print(" | ".join("---" for _ in cols))
     for r in rows:
         print(" | ".join(f.format(r[c]) for c, f in cols))
+    if args.devices:
+        _device_table(rows, args.devices)
     if args.json:
         print(json.dumps({r["algo"]: r for r in rows}))
+    if args.json and args.devices:
+        print(
+            json.dumps(
+                {
+                    "devices": {
+                        str(d): {r["algo"]: r["sharded"][str(d)] for r in rows}
+                        for d in args.devices
+                    },
+                    "unsharded": {r["algo"]: r["unsharded"] for r in rows},
+                }
+            )
+        )
     return 0
+
+
+def _device_table(rows, devices) -> None:
+    """ms per training step: unsharded, then per device count; and the two ratios of the
+    goals (4 seeds on the most devices over 4 on one; 1 seed on 1 device over unsharded)."""
+
+    def fmt(v):
+        return "-" if v is None else f"{v:.2f}"
+
+    head = ["algo", "unsharded S=1", "unsharded S=4"]
+    head += [f"D={d} S={s}" for d in devices for s in (1, 4)]
+    head += [f"S=4 D={max(devices)}/D=1", "S=1 D=1/unsharded"]
+    print()
+    print(" | ".join(head))
+    print(" | ".join("---" for _ in head))
+    for r in rows:
+        sh, un = r["sharded"], r["unsharded"]
+        cells = [r["algo"], fmt(un["step_ms_1_seed"]), fmt(un["step_ms_4_seeds"])]
+        cells += [fmt(sh[str(d)][f"step_ms_{s}_seed{'s' if s > 1 else ''}"])
+                  for d in devices for s in (1, 4)]  # fmt: skip
+        one = sh.get("1", {})
+        many = sh[str(max(devices))]["step_ms_4_seeds"]
+        ratio4 = many / one["step_ms_4_seeds"] if one else None
+        ratio1 = one["step_ms_1_seed"] / un["step_ms_1_seed"] if one else None
+        cells += [fmt(ratio4), fmt(ratio1)]
+        print(" | ".join(cells))
 
 
 if __name__ == "__main__":

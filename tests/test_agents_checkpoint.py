@@ -1,5 +1,6 @@
 """Checkpoints: exact round trip of mixed pytrees, clear errors, atomic replacement."""
 
+import os
 from typing import NamedTuple
 
 import jax
@@ -72,3 +73,15 @@ def test_a_failed_write_leaves_the_old_checkpoint(tmp_path, monkeypatch):
         save_pytree(path, {"x": jnp.zeros(3)})
     np.testing.assert_array_equal(restore_pytree(path, {"x": jnp.zeros(3)})["x"], 1.0)
     assert [p.name for p in tmp_path.iterdir()] == ["c.npz"]  # no temporary file left
+
+
+def test_a_second_writer_of_a_folder_is_refused_until_the_first_is_done(tmp_path):
+    from agents.checkpoint import FolderBusyError, folder_lock
+
+    with folder_lock(tmp_path / "run"):
+        # flock: a second open of the lock file conflicts, in this process as in another
+        with pytest.raises(FolderBusyError, match=f"process {os.getpid()} on .* is writing"):
+            with folder_lock(tmp_path / "run"):
+                pass
+    with folder_lock(tmp_path / "run"):  # released
+        pass
