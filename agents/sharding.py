@@ -131,10 +131,15 @@ def _is_key(x) -> bool:
 
 
 def _place(tree, sharding):
-    """Every leaf of ``tree`` (the same values on every process) as a global array laid out by
-    ``sharding``; each process copies in only the shards of its own devices."""
+    """Every array leaf of ``tree`` (the same values on every process) as a global array laid
+    out by ``sharding``; under several processes each copies in only its own devices' shards.
+    Python scalars stay as they are (jit takes them as replicated, weakly typed constants)."""
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
 
     def one(x):
+        if not isinstance(x, (jax.Array, np.ndarray, np.generic)):
+            return x
         if _is_key(x):
             impl = jax.random.key_impl(x)
             return jax.random.wrap_key_data(one(jax.random.key_data(x)), impl=impl)

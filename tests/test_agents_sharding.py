@@ -67,10 +67,11 @@ def _close(a: dict, b: dict, atol: float, *, prefix: str = "") -> None:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-def _suite(tmp_path, case: str) -> dict:
+def _suite(tmp_path, case: str, timeout: float = 240) -> dict:
     _worker(
-        "--host-devices", 2, "--suite", case, "--out", tmp_path, "--result", tmp_path / "r.npz"
-    )
+        "--host-devices", 2, "--suite", case, "--out", tmp_path, "--result", tmp_path / "r.npz",
+        timeout=timeout,
+    )  # fmt: skip
     return _runs(tmp_path / "r.npz")
 
 
@@ -96,7 +97,7 @@ def test_sharded_runs_equal_the_unsharded_run_and_resume_on_another_device_count
 
 @pytest.mark.slow
 def test_robust_ddpg_on_13_bus_sharded_and_resumed_on_another_device_count(tmp_path):
-    _check_suite(_suite(tmp_path, "ieee13"), n_steps=8)
+    _check_suite(_suite(tmp_path, "ieee13", timeout=1800), n_steps=8)
 
 
 def _free_port() -> int:

@@ -61,8 +61,8 @@ SEEDS_VMAP_ATOL = 1e-7
 SEEDS_VMAP_FIRST_ATOL = 1e-13
 #: Seeds sharded over D devices against the unsharded run (float64): each device vmaps S / D
 #: seeds and XLA may round a batched matmul differently at another batch size (no reduction
-#: crosses seeds). Measured: bit for bit on the sharding probe (120 steps); 1e-15 for float64
-#: DDPG on TargetAction (120 steps) and robust DDPG on the 13-bus feeder (8 steps).
+#: crosses seeds). Measured: bit for bit on the sharding probe (120 steps); 8e-16 for float64
+#: DDPG on TargetAction (120 steps), 6e-17 for robust DDPG on the 13-bus feeder (8 steps).
 SHARDED_SEEDS_ATOL = 1e-12
 
 # -------------------------------------------------------------------------------- conformal
