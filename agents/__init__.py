@@ -10,7 +10,13 @@ Hyperparameters are the paper's Table II (:mod:`agents.config`).
 
 from agents.base import ACTOR_OBJECTIVES, Agent, Transition
 from agents.buffer import BufferState, buffer_add, buffer_add_many, buffer_init, buffer_sample
-from agents.checkpoint import CheckpointError, restore_pytree, save_pytree
+from agents.checkpoint import (
+    CheckpointError,
+    FolderBusyError,
+    folder_lock,
+    restore_pytree,
+    save_pytree,
+)
 from agents.config import (
     ALGORITHMS,
     ALL_ALGORITHMS,
@@ -36,6 +42,7 @@ from agents.evaluate import decision_time_ms, rollout
 from agents.registry import make_agent, uses_robust_obs
 from agents.run import FitResult, fit, load_logs, logs_to_frame, restore_state, vmapped_trainer
 from agents.sac import SACState, make_sac
+from agents.sharding import configure_devices, seed_mesh, sharded_trainer
 from agents.spaces import ActionSpec, VVOAction, action_from_unit, action_to_unit
 from agents.train import TrainConfig, Trainer, TrainState, make_trainer, reward_scale
 
@@ -54,6 +61,7 @@ __all__ = [
     "DQNConfig",
     "DQNState",
     "FitResult",
+    "FolderBusyError",
     "SACConfig",
     "SACState",
     "TapSweep",
@@ -69,9 +77,11 @@ __all__ = [
     "buffer_add_many",
     "buffer_init",
     "buffer_sample",
+    "configure_devices",
     "critic_tap_sweep",
     "decision_time_ms",
     "fit",
+    "folder_lock",
     "get_config",
     "load_logs",
     "logs_to_frame",
@@ -87,6 +97,8 @@ __all__ = [
     "reward_scale",
     "rollout",
     "save_pytree",
+    "seed_mesh",
+    "sharded_trainer",
     "sweep_states",
     "sweep_summary",
     "table_column",

@@ -76,8 +76,9 @@ def _vvo_env(robust: bool):
     return env, params
 
 
-def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None) -> float:
-    """Wall ms per training iteration of ``seeds`` seeds with ``fns = (init, _, chunk)``."""
+def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None):
+    """``(wall ms per training iteration, CPU time / wall time)`` of ``seeds`` seeds with
+    ``fns = (init, _, chunk)``; the second is the cores kept busy, about."""
     init, _, chunk = fns
     keys = jax.random.split(jax.random.PRNGKey(3), seeds)
     if mesh is not None:
@@ -88,7 +89,8 @@ def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None) -> fl
         holder["s"], logs = chunk(holder["s"], params, jnp.int32(steps))
         return logs["reward"]
 
-    return 1e3 * _timed(run, repeats)[0] / steps
+    wall, cpu = _timed(run, repeats)
+    return 1e3 * wall / steps, cpu / wall
 
 
 def bench(algo: str, steps: int, repeats: int, devices=()) -> dict:
@@ -130,23 +132,22 @@ def bench(algo: str, steps: int, repeats: int, devices=()) -> dict:
     row["full_run_s"] = (19354 * row["step_us[1]"] + 500 * row["update_us"]) / 1e6
     if devices:
         # the unsharded path again, interleaved with the sharded timings, for the ratios
-        row["unsharded"] = {
-            f"step_ms_{s}_seed{'s' if s > 1 else ''}": _step_ms(
-                vmapped_trainer(trainer), params, s, steps, repeats
-            )
-            for s in (1, 4)
-        }
+        row["unsharded"] = _seed_times(vmapped_trainer(trainer), params, steps, repeats, None)
     row["sharded"] = {}
     for d in devices:
         mesh = seed_mesh(d)
         fns = sharded_trainer(trainer, mesh)
-        row["sharded"][str(d)] = {
-            f"step_ms_{s}_seed{'s' if s > 1 else ''}": (
-                _step_ms(fns, params, s, steps, repeats, mesh) if s % d == 0 else None
-            )
-            for s in (1, 4)
-        }
+        row["sharded"][str(d)] = _seed_times(fns, params, steps, repeats, mesh)
     return row
+
+
+def _seed_times(fns, params, steps: int, repeats: int, mesh) -> dict:
+    """``step_ms_1_seed``, ``step_ms_4_seeds`` (``None`` where the seeds do not split over the
+    mesh) and ``cores_4_seeds`` (CPU time over wall time at 4 seeds)."""
+    n = 1 if mesh is None else mesh.devices.size
+    one = _step_ms(fns, params, 1, steps, repeats, mesh) if n == 1 else (None, None)
+    four = _step_ms(fns, params, 4, steps, repeats, mesh)
+    return {"step_ms_1_seed": one[0], "step_ms_4_seeds": four[0], "cores_4_seeds": four[1]}
 
 
 def main(argv=None) -> int:
@@ -200,6 +201,7 @@ def _device_table(rows, devices) -> None:
 
     head = ["algo", "unsharded S=1", "unsharded S=4"]
     head += [f"D={d} S={s}" for d in devices for s in (1, 4)]
+    head += [f"cores D={d} S=4" for d in devices]
     head += [f"S=4 D={max(devices)}/D=1", "S=1 D=1/unsharded"]
     print()
     print(" | ".join(head))
@@ -209,6 +211,7 @@ def _device_table(rows, devices) -> None:
         cells = [r["algo"], fmt(un["step_ms_1_seed"]), fmt(un["step_ms_4_seeds"])]
         cells += [fmt(sh[str(d)][f"step_ms_{s}_seed{'s' if s > 1 else ''}"])
                   for d in devices for s in (1, 4)]  # fmt: skip
+        cells += [fmt(sh[str(d)]["cores_4_seeds"]) for d in devices]
         one = sh.get("1", {})
         many = sh[str(max(devices))]["step_ms_4_seeds"]
         ratio4 = many / one["step_ms_4_seeds"] if one else None
