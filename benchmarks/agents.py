@@ -15,9 +15,11 @@ for robust DDPG; one regulator, two capacitors, three inverters):
 
 With ``--devices D ...`` (host devices on a CPU, made before JAX starts) each training step is
 also timed with the seeds sharded over ``D`` devices (:mod:`agents.sharding`), 1 and 4 seeds,
-beside the unsharded path in the same process: a second table and, with ``--json``, a last line
-``{"devices": {"D": {ALGO: {"step_ms_1_seed", "step_ms_4_seeds"}}}, "unsharded": {...}}`` (a seed
-count that does not split over ``D`` devices is ``null``).
+beside the unsharded path in the same process, the configurations timed in turn (round-robin
+over the repeats, so that a shared machine's load drifts over all alike): a second table and,
+with ``--json``, a last line ``{"devices": {"D": {ALGO: {"step_ms_1_seed", "step_ms_4_seeds",
+"cores_4_seeds"}}}, "unsharded": {...}}`` (a seed count that does not split over ``D`` devices
+is ``null``; ``cores_4_seeds`` is CPU time over wall time).
 
 The environment is the VVO environment with the JAX power flow on synthetic profiles (the
 table's ``env`` column says so). Times are wall-clock minima over repeats and also
@@ -76,9 +78,9 @@ def _vvo_env(robust: bool):
     return env, params
 
 
-def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None):
-    """``(wall ms per training iteration, CPU time / wall time)`` of ``seeds`` seeds with
-    ``fns = (init, _, chunk)``; the second is the cores kept busy, about."""
+def _stepper(fns, params, seeds: int, steps: int, mesh=None):
+    """A call of ``steps`` training iterations of ``seeds`` seeds with ``fns = (init, _,
+    chunk)`` (``mesh``: sharded over it), compiled and warmed up."""
     init, _, chunk = fns
     keys = jax.random.split(jax.random.PRNGKey(3), seeds)
     if mesh is not None:
@@ -89,8 +91,23 @@ def _step_ms(fns, params, seeds: int, steps: int, repeats: int, mesh=None):
         holder["s"], logs = chunk(holder["s"], params, jnp.int32(steps))
         return logs["reward"]
 
-    wall, cpu = _timed(run, repeats)
-    return 1e3 * wall / steps, cpu / wall
+    jax.block_until_ready(run())
+    return run
+
+
+def _interleaved(runs: dict, steps: int, repeats: int) -> dict:
+    """``{name: (wall ms per iteration, CPU time / wall time)}``: minima over ``repeats``
+    rounds, each round timing every run once, so that a shared machine's load drifts over all
+    of them alike. CPU time over wall time is about the cores kept busy."""
+    best = {name: (float("inf"), 0.0) for name in runs}
+    for _ in range(repeats):
+        for name, run in runs.items():
+            w, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(run())
+            wall, cpu = time.perf_counter() - w, time.process_time() - c
+            if wall < best[name][0]:
+                best[name] = (wall, cpu)
+    return {name: (1e3 * w / steps, c / w) for name, (w, c) in best.items()}
 
 
 def bench(algo: str, steps: int, repeats: int, devices=()) -> dict:
@@ -131,23 +148,37 @@ def bench(algo: str, steps: int, repeats: int, devices=()) -> dict:
     row["seeds4_over_1_cpu"] = row["step_cpu_us[4]"] / row["step_cpu_us[1]"]
     row["full_run_s"] = (19354 * row["step_us[1]"] + 500 * row["update_us"]) / 1e6
     if devices:
-        # the unsharded path again, interleaved with the sharded timings, for the ratios
-        row["unsharded"] = _seed_times(vmapped_trainer(trainer), params, steps, repeats, None)
-    row["sharded"] = {}
-    for d in devices:
-        mesh = seed_mesh(d)
-        fns = sharded_trainer(trainer, mesh)
-        row["sharded"][str(d)] = _seed_times(fns, params, steps, repeats, mesh)
+        row.update(_device_times(trainer, params, steps, repeats, devices))
     return row
 
 
-def _seed_times(fns, params, steps: int, repeats: int, mesh) -> dict:
-    """``step_ms_1_seed``, ``step_ms_4_seeds`` (``None`` where the seeds do not split over the
-    mesh) and ``cores_4_seeds`` (CPU time over wall time at 4 seeds)."""
-    n = 1 if mesh is None else mesh.devices.size
-    one = _step_ms(fns, params, 1, steps, repeats, mesh) if n == 1 else (None, None)
-    four = _step_ms(fns, params, 4, steps, repeats, mesh)
-    return {"step_ms_1_seed": one[0], "step_ms_4_seeds": four[0], "cores_4_seeds": four[1]}
+def _device_times(trainer, params, steps: int, repeats: int, devices) -> dict:
+    """``unsharded`` and ``sharded[D]``: ``step_ms_1_seed``, ``step_ms_4_seeds`` (``None``
+    where the seeds do not split over ``D`` devices) and ``cores_4_seeds``, timed interleaved."""
+    configs = {"unsharded": (vmapped_trainer(trainer), None)}
+    for d in devices:
+        mesh = seed_mesh(d)
+        configs[str(d)] = (sharded_trainer(trainer, mesh), mesh)
+    runs = {
+        (name, seeds): _stepper(fns, params, seeds, steps, mesh)
+        for name, (fns, mesh) in configs.items()
+        for seeds in (1, 4)
+        if seeds % (1 if mesh is None else mesh.devices.size) == 0
+    }
+    times = _interleaved(runs, steps, repeats)
+
+    def entry(name):
+        one, four = times.get((name, 1)), times[(name, 4)]
+        return {
+            "step_ms_1_seed": None if one is None else one[0],
+            "step_ms_4_seeds": four[0],
+            "cores_4_seeds": four[1],
+        }
+
+    return {
+        "unsharded": entry("unsharded"),
+        "sharded": {str(d): entry(str(d)) for d in devices},
+    }
 
 
 def main(argv=None) -> int:
