@@ -22,6 +22,7 @@ A run folder holds::
     logs/chunk_00000.npz per-step logs of each chunk, [S, n] per entry
     train_log.npz        (when finished) every chunk concatenated, [S, T] per entry
     train_log.csv        (when finished) the same, tidy: one row per seed and step
+    .lock                held (flock) by the writing process while it runs: one writer per folder
 """
 
 from __future__ import annotations
