@@ -3,9 +3,10 @@ tests: JAX's device count and distributed runtime are fixed when its backend sta
 configuration runs in a fresh process (``python tests/sharding_worker.py ...``).
 
 ``--host-devices N`` host devices, then ``fit`` of a linear policy on the TargetAction probe
-(float64, 4 seeds, 2 chunks of 60 steps) into ``--out`` with ``--devices`` (``0``: the
-unsharded path), ``--max-chunks`` chunks in this call; with ``--coordinator`` the process joins
-a ``jax.distributed`` run. The writer saves the returned logs and agent state to ``--result``.
+(float64, 4 seeds, 5 pre-training updates on a history, 2 chunks of 60 steps) into ``--out``
+with ``--devices`` (``0``: the unsharded path), ``--max-chunks`` chunks in this call; with
+``--coordinator`` the process joins a ``jax.distributed`` run. The writer saves the returned
+logs and agent state to ``--result``.
 """
 
 from __future__ import annotations
@@ -63,12 +64,12 @@ def trainer():
     env = TargetAction()
     agent = linear_agent(env)
     config = TrainConfig(
-        total_steps=120, chunk_steps=60, pretrain_steps=0, learning_starts=16, buffer_size=256,
+        total_steps=120, chunk_steps=60, pretrain_steps=5, learning_starts=16, buffer_size=256,
         batch_size=16,
     )  # fmt: skip
 
     class Cfg:  # the fields make_trainer reads of an algorithm's config
-        batch_size, buffer_size, pretrain_steps, normalize_rewards = 16, 256, 0, False
+        batch_size, buffer_size, pretrain_steps, normalize_rewards = 16, 256, 5, False
 
     return make_trainer(env, agent, Cfg, config)
 
@@ -97,8 +98,21 @@ def vvo_trainer(total_steps: int, chunk_steps: int):
     return make_trainer(env, agent, cfg, config), params
 
 
+def history(trainer):
+    """Random transitions of the probe for pre-training (the linear learner's runs), else None."""
+    if trainer.config.pretrain_steps == 0:
+        return None
+    import jax
+
+    from agents.base import Transition
+    from agents.probes import TargetAction, random_transitions
+
+    return Transition(*random_transitions(TargetAction(), jax.random.PRNGKey(7), 64))
+
+
 def run(trainer, params, keys, out, *, devices=None, max_chunks=None) -> dict:
-    """``fit`` into ``out``; its logs and agent parameters (gathered) as one flat dict."""
+    """``fit`` into ``out`` (with :func:`history`); its logs and agent parameters (gathered)
+    as one flat dict."""
     import jax
     import numpy as np
 
@@ -106,8 +120,9 @@ def run(trainer, params, keys, out, *, devices=None, max_chunks=None) -> dict:
     from agents.sharding import gather
 
     result = fit(
-        trainer, keys, params, out, progress=False, max_chunks=max_chunks, devices=devices
-    )
+        trainer, keys, params, out, history=history(trainer), progress=False,
+        max_chunks=max_chunks, devices=devices,
+    )  # fmt: skip
     leaves = jax.tree_util.tree_leaves(gather(result.state.agent))
     return {
         **{f"log_{k}": v for k, v in result.logs.items()},
