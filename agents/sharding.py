@@ -198,9 +198,7 @@ def sharded_trainer(trainer, mesh: Mesh):
     def sharded(fn, in_axes, in_specs, out_specs, **jit_kw):
         body = jax.vmap(fn, in_axes=in_axes)
         return jax.jit(
-            jax.shard_map(
-                body, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False
-            ),
+            jax.shard_map(body, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False),
             **jit_kw,
         )
 
@@ -208,4 +206,3 @@ def sharded_trainer(trainer, mesh: Mesh):
     pretrain = sharded(trainer.pretrain, 0, (s,), (s, s))
     chunk = sharded(trainer.chunk, (0, None, None), (s, r, r), (s, s), donate_argnums=0)
     return init, pretrain, chunk
-

@@ -34,6 +34,7 @@ def stub_training(monkeypatch):
         return tc.Setup("ieee13", types.SimpleNamespace(obs_dim=3), None, None, None)
 
     monkeypatch.setattr(tc, "fit", fit)  # the name train_run calls
+
     def trainer(setup, algo, steps, chunk, pretrain, overrides=None, cfg=None):
         # the real config, recorded in run.json as train_run records it
         return None, None, cfg or tc.get_config(algo, "ieee13", **(overrides or {}))

@@ -529,4 +529,3 @@ def register(sub) -> None:
     add_data_arguments(e, default="the run's (run.json), else SimBench's")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_run_evaluate)
-
