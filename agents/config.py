@@ -98,6 +98,10 @@ class _Shared:
     #: most ``k`` positions from the taps in force (:class:`~jaxvvo.env.spaces.ActionSpec`).
     #: Read by the setup that builds the environment.
     tap_step: int = 0
+    #: Observe the last half-hour's lowest and highest monitored voltage and share of phases
+    #: violated (the feedback the feeder's own controllers act on; not in the paper's state).
+    #: Read by the setup that builds the environment.
+    observe_voltages: bool = False
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):

@@ -116,6 +116,16 @@ def test_pretraining_transitions_by_hand(built):
         moves.action.taps[:, 0], np.clip(taps[rows] - taps[rows - 1], -1, 1) + 1
     )
     np.testing.assert_allclose(moves.reward, batch.reward, rtol=0, atol=0)
+    # The last half-hour's voltages, where observed: the previous row's solution in the dataset.
+    seen = history_transitions(make_env(engine, physics=None, observe_voltages=True), engine,
+                               data, frame)[0]  # fmt: skip
+    prev = frame.set_index("row").loc[rows[1:] - 1]
+    n_mon = int(np.sum(engine.monitored))
+    by_hand = np.stack([(prev["v_min"] - 1) / 0.05, (prev["v_max"] - 1) / 0.05,
+                        prev["n_violations"] / n_mon], axis=1)  # fmt: skip
+    np.testing.assert_allclose(seen.obs[1:, -3:], by_hand, rtol=FLOAT32_RTOL, atol=1e-5)
+    np.testing.assert_array_equal(seen.obs[0, -3:], 0.0)
+    np.testing.assert_array_equal(seen.obs[:, :-3], batch.obs)
     taps_prev, caps_prev = settings_before(frame, engine, len(data.time))
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])

@@ -227,3 +227,19 @@ def test_tap_commands_move_the_taps_in_force(setup):
     absolute = VVOAction(s0.taps + 2, s0.caps, jnp.zeros(3))
     ref = jax.jit(env.step)(jax.random.key(0), s0, absolute, params)
     assert float(rel[2]) == pytest.approx(float(ref[2]), rel=FLOAT64_EXACT)
+
+
+def test_the_next_observation_holds_the_steps_voltages(setup):
+    engine, _, params = setup
+    seeing = make_env(
+        engine, physics=linear_physics, episode_length=6, obs_dtype=jnp.float64,
+        observe_voltages=True,
+    )  # fmt: skip
+    obs, state = seeing.reset(jax.random.key(1), params)
+    np.testing.assert_array_equal(obs[-3:], 0.0)
+    a = VVOAction(jnp.array([30], jnp.int32), jnp.array([1, 1], jnp.int32), jnp.zeros(3))
+    obs, state, _, _, _, info = jax.jit(seeing.step)(jax.random.key(0), state, a, params)
+    n_mon = int(np.sum(engine.monitored))
+    by_hand = [(info["v_min"] - 1) / 0.05, (info["v_max"] - 1) / 0.05, info["n_violations"] / n_mon]
+    np.testing.assert_allclose(obs[-3:], by_hand, rtol=FLOAT64_EXACT)
+    assert float(info["v_max"]) > 1.0  # tap 30 raises the voltages: the block is not all zeros

@@ -156,3 +156,21 @@ def test_bad_series_are_named(engine, data):
         make_params(env, engine, data, split="valid")
     with pytest.raises(ValueError, match="'load_kw' has"):
         make_params(env, engine, _contract(data, load_kw=data.load_kw[:, :3]), split="train")
+
+
+def test_the_last_solutions_voltages_are_observed(engine, data):
+    env = make_env(engine, physics=None, robust=True, observe_voltages=True, obs_dtype=jnp.float64)
+    assert env.obs_dim == 51 + 4 * 11 + 3
+    sl = env.layout.slices()
+    assert list(sl)[-1] == "v_prev" and sl["v_prev"] == slice(env.obs_dim - 3, env.obs_dim)
+    params = make_params(env, engine, data, split="train", observe="forecast")
+    state = reset_state(env, None, params, start=int(params.series.starts[0]))
+    # an episode's first step has no last solution: every voltage nominal
+    np.testing.assert_array_equal(np.asarray(observation(env, params, state))[sl["v_prev"]], 0.0)
+    state = state._replace(v_prev=jnp.array([0.93, 1.06, 0.25]))
+    got = np.asarray(observation(env, params, state))[sl["v_prev"]]
+    np.testing.assert_allclose(got, [-1.4, 1.2, 0.25], rtol=0, atol=FLOAT64_EXACT)
+    # the rest of the observation is the one without the block
+    plain = make_env(engine, physics=None, robust=True, obs_dtype=jnp.float64)
+    full = np.asarray(observation(env, params, state))
+    np.testing.assert_array_equal(np.asarray(observation(plain, params, state)), full[:-3])

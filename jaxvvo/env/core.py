@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxvvo.env.obs import EnvSeries, ObsLayout, observe
+from jaxvvo.env.obs import NOMINAL_V_PREV, EnvSeries, ObsLayout, observe
 from jaxvvo.env.reward import Costs, VoltageSummary, reward_terms, summarize
 from jaxvvo.env.spaces import ActionSpec, VVOAction, inverter_kvar, resolve_action
 from jaxvvo.grid.opendss import Scenario
@@ -42,6 +42,7 @@ __all__ = [
     "reset_state",
     "transition",
     "transition_from_summary",
+    "voltage_summary",
 ]
 
 
@@ -95,6 +96,9 @@ class EnvState(NamedTuple):
       voltages: [N] complex node voltages (V) of the solve at t-1, where the next solve starts
         (zeros at the start of an episode: the solve starts from no load); ``None`` in states
         built without physics.
+      v_prev: [3] the t-1 solution's ``(v_min, v_max, share of monitored phases violated)``
+        (:data:`~jaxvvo.env.obs.NOMINAL_V_PREV` at the start of an episode), observed where the
+        layout has ``voltages``; ``None``: nominal.
     """
 
     t: jax.Array
@@ -103,6 +107,7 @@ class EnvState(NamedTuple):
     caps: jax.Array
     pv_kvar: jax.Array
     voltages: jax.Array | None = None
+    v_prev: jax.Array | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,6 +171,7 @@ def observation(static: EnvStatic, params: EnvParams, state: EnvState):
         state.caps,
         state.pv_kvar,
         static.obs_dtype,
+        state.v_prev,
     )
 
 
@@ -201,6 +207,7 @@ def transition_from_summary(
             if voltages is None or state.voltages is None
             else jnp.asarray(voltages, state.voltages.dtype)
         ),
+        v_prev=voltage_summary(static, summary, state.pv_kvar.dtype),
     )
     final_obs = observation(static, params, next_state)
     truncated = next_state.step >= static.episode_length
@@ -257,9 +264,18 @@ def transition(
     return out
 
 
+def voltage_summary(static: EnvStatic, summary: VoltageSummary, dtype) -> jax.Array:
+    """``[3]`` ``(v_min, v_max, share of monitored phases violated)`` of one solution (a failed
+    one reads ``(0, 0, 1)``), the next state's ``v_prev``."""
+    n_mon = max(int(np.sum(static.monitored)), 1)
+    share = jnp.asarray(summary.n_violations, dtype) / n_mon
+    return jnp.stack([jnp.asarray(summary.v_min, dtype), jnp.asarray(summary.v_max, dtype), share])
+
+
 def reset_state(static: EnvStatic, key, params: EnvParams, start=None) -> EnvState:
     """A fresh episode at a random valid start row of the split (or at row ``start``); its
-    voltages zero (the first solve starts from no load), complex of the series' dtype."""
+    voltages zero (the first solve starts from no load), complex of the series' dtype, and its
+    voltage summary nominal."""
     s = params.series
     if start is None:
         k = jax.random.randint(key, (), 0, s.n_starts)
@@ -276,6 +292,7 @@ def reset_state(static: EnvStatic, key, params: EnvParams, start=None) -> EnvSta
             static.monitored.shape,
             jnp.complex128 if s.pv_kw.dtype == jnp.float64 else jnp.complex64,
         ),
+        v_prev=jnp.asarray(NOMINAL_V_PREV, s.pv_kw.dtype),
     )
 
 

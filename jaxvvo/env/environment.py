@@ -193,6 +193,7 @@ def make_env(
     info_voltages: bool = False,
     warm_start: bool = False,
     tap_step: int = 0,
+    observe_voltages: bool = False,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
@@ -213,6 +214,9 @@ def make_env(
         cold start's within the solver's tolerance, which training amplifies.
       tap_step: 0, actions set tap positions (the paper's); ``k > 0``, actions are tap commands
         that move each regulator by at most ``k`` positions (:class:`ActionSpec`).
+      observe_voltages: append the last solution's lowest and highest monitored voltage and
+        share of phases violated to the observation (``v_prev``, :mod:`jaxvvo.env.obs`); not
+        in the paper's state.
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
@@ -220,7 +224,7 @@ def make_env(
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
         spec=ActionSpec.from_case(engine.case, tap_step=tap_step),
-        layout=make_layout(engine, robust=robust),
+        layout=make_layout(engine, robust=robust, voltages=observe_voltages),
         monitored=np.asarray(engine.monitored, dtype=bool),
         episode_length=episode_length,
         terminate_on_failure=terminate_on_failure,

@@ -50,8 +50,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from jaxvvo.env.core import EnvState, observation, transition_from_summary
+from jaxvvo.env.core import EnvState, observation, transition_from_summary, voltage_summary
 from jaxvvo.env.environment import make_params, split_rows
+from jaxvvo.env.obs import NOMINAL_V_PREV
 from jaxvvo.env.reward import VoltageSummary, summarize
 from jaxvvo.env.spaces import VVOAction, tap_commands
 from jaxvvo.grid.scenario import Scenario
@@ -293,12 +294,17 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
         )
     s = params.series
     G = len(engine.pvs)
+    # the half-hour before each row is the row before it (the rows are consecutive); the
+    # first has none in the split and reads nominal, as an episode's first step does
+    measured = jax.vmap(lambda m: voltage_summary(env, m, s.pv_kw.dtype))(summary)
+    nominal = jnp.asarray(NOMINAL_V_PREV, s.pv_kw.dtype)[None]
     state = EnvState(
         t=jnp.asarray(local, jnp.int32),
         step=jnp.zeros(len(local), jnp.int32),
         taps=s.taps_prev[local],
         caps=s.caps_prev[local],
         pv_kvar=jnp.zeros((len(local), G), s.pv_kw.dtype),
+        v_prev=jnp.concatenate([nominal, measured[:-1]]),
     )
     scenario = Scenario(
         load_kw=s.load_kw[local],

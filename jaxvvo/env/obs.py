@@ -21,6 +21,9 @@ block                       size   value
 ``time``                    4      sin, cos of the time of day and of the time of week at t
 ``p_lo, p_hi``              B, B   (robust only) bounds of the net P injection at t
 ``q_lo, q_hi``              B, B   (robust only) bounds of the net Q injection at t
+``v_prev``                  3      (``voltages`` only) the t-1 solution's lowest and highest
+                                   monitored voltage, ``(v - 1) / 0.05``, and the share of
+                                   monitored phases outside the limits
 ==========================  =====  ==========================================================
 
 ``scale[B]`` is a bus's rating: the sum over its loads of the snapshot ``|S| = |P + jQ|`` of the
@@ -30,6 +33,10 @@ injection blocks lie mostly in [-1.5, 1.5]. Bounds of the net injection combine 
 bounds: ``p_lo = pv_lo - load_hi``, ``p_hi = pv_hi - load_lo``, ``q_lo = -kvar_hi``,
 ``q_hi = -kvar_lo``. Offline training may observe actual values in place of forecasts (the
 paper's AMI/SCADA assumption); the bounds stay the EnbPI ones, around the forecasts.
+
+``v_prev`` is not in the paper's state: it is what SCADA measures of the last half-hour, the
+feedback the feeder's own regulator controllers act on. At the start of an episode there is no
+last solution, and it reads ``(0, 0, 0)`` (every voltage nominal).
 
 :class:`EnvSeries` holds everything the observation and the physics read per half-hour, already
 aggregated to buses where only the observation needs it; build it with :func:`build_series`.
@@ -45,7 +52,18 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-__all__ = ["EnvSeries", "ObsLayout", "build_series", "make_layout", "observe", "time_features"]
+__all__ = [
+    "NOMINAL_V_PREV",
+    "EnvSeries",
+    "ObsLayout",
+    "build_series",
+    "make_layout",
+    "observe",
+    "time_features",
+]
+
+#: The voltage summary ``(v_min, v_max, share violated)`` before any solution: all nominal.
+NOMINAL_V_PREV = (1.0, 1.0, 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +76,7 @@ class ObsLayout:
       pv_bus: [G] int bus index of every PV unit.
       n_regulators, n_capacitors, tap_positions: action sizes.
       robust: whether the EnbPI bounds are appended (Eq. 15).
+      voltages: whether the last solution's voltage summary is appended (``v_prev``).
     """
 
     buses: tuple[str, ...]
@@ -67,6 +86,7 @@ class ObsLayout:
     n_capacitors: int
     tap_positions: int = 33
     robust: bool = False
+    voltages: bool = False
 
     @property
     def n_bus(self) -> int:
@@ -79,6 +99,8 @@ class ObsLayout:
         sizes += [("taps", self.n_regulators), ("caps", self.n_capacitors), ("time", 4)]
         if self.robust:
             sizes += [("p_lo", b), ("p_hi", b), ("q_lo", b), ("q_hi", b)]
+        if self.voltages:
+            sizes += [("v_prev", 3)]
         out, start = {}, 0
         for name, n in sizes:
             out[name] = slice(start, start + n)
@@ -93,10 +115,11 @@ class ObsLayout:
             + self.n_capacitors
             + 4
             + 4 * self.n_bus * int(self.robust)
+            + 3 * int(self.voltages)
         )
 
 
-def make_layout(engine, *, robust: bool = False) -> ObsLayout:
+def make_layout(engine, *, robust: bool = False, voltages: bool = False) -> ObsLayout:
     """The observation layout of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`)."""
     case = engine.case
     buses: list[str] = []
@@ -112,6 +135,7 @@ def make_layout(engine, *, robust: bool = False) -> ObsLayout:
         n_capacitors=len(case.capacitors),
         tap_positions=case.taps.positions,
         robust=robust,
+        voltages=voltages,
     )
 
 
@@ -322,7 +346,10 @@ def build_series(
     )
 
 
-def observe(layout: ObsLayout, series: EnvSeries, t, taps_prev, caps_prev, pv_kvar_prev, dtype):
+def observe(
+    layout: ObsLayout, series: EnvSeries, t, taps_prev, caps_prev, pv_kvar_prev, dtype,
+    v_prev=None,
+):  # fmt: skip
     """The observation before controlling row ``t`` (unbatched).
 
     Args:
@@ -330,6 +357,8 @@ def observe(layout: ObsLayout, series: EnvSeries, t, taps_prev, caps_prev, pv_kv
       taps_prev, caps_prev: [R], [C] settings in force (applied at t-1).
       pv_kvar_prev: [G] inverter kvar applied at t-1.
       dtype: output float dtype.
+      v_prev: [3] the t-1 solution's ``(v_min, v_max, share violated)`` (pu, pu, fraction),
+        read where ``layout.voltages``; ``None``: no solution yet (every voltage nominal).
     """
     scale = series.scale
     q_inv = jax.ops.segment_sum(pv_kvar_prev, jnp.asarray(layout.pv_bus), layout.n_bus)
@@ -345,4 +374,7 @@ def observe(layout: ObsLayout, series: EnvSeries, t, taps_prev, caps_prev, pv_kv
     ]
     if layout.robust:
         parts.append((series.bounds[t] / scale[None, :]).reshape(-1))
+    if layout.voltages:
+        v = jnp.asarray(NOMINAL_V_PREV if v_prev is None else v_prev, scale.dtype)
+        parts.append(jnp.stack([(v[0] - 1.0) / 0.05, (v[1] - 1.0) / 0.05, v[2]]))
     return jnp.concatenate(parts).astype(dtype)
