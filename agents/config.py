@@ -102,6 +102,9 @@ class _Shared:
     #: violated (the feedback the feeder's own controllers act on; not in the paper's state).
     #: Read by the setup that builds the environment.
     observe_voltages: bool = False
+    #: Each capacitor's action is off, keep or on in place of off or on
+    #: (:class:`~jaxvvo.env.spaces.ActionSpec`). Read by the setup that builds the environment.
+    cap_commands: bool = False
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):

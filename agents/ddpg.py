@@ -98,7 +98,8 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
         """The discrete heads where the environment executes them (taps on ``k / 32``,
         capacitors 0/1), with the identity gradient (straight-through)."""
         taps = jnp.round(top * discrete01[..., :n_reg]) / top
-        caps = (discrete01[..., n_reg:] > 0.5).astype(discrete01.dtype)
+        top_c = spec.cap_choices - 1
+        caps = jnp.round(top_c * discrete01[..., n_reg:]) / top_c
         hard = jnp.concatenate([taps, caps], axis=-1)
         return discrete01 + jax.lax.stop_gradient(hard - discrete01)
 

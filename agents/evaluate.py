@@ -40,7 +40,7 @@ def rollout(
     """Run the policy for ``n_steps`` (static) from a reset; returns a dict of ``[T, ...]`` arrays.
 
     Entries: ``obs`` (the observation acted on), ``taps``, ``caps``, ``q`` (the action; ``taps``
-    the positions it put in force where the actions are tap commands),
+    and ``caps`` the settings it put in force where the actions are commands),
     ``reward``, ``terminated``, ``truncated`` and ``info/<name>`` for every scalar entry of
     ``info`` (:func:`agents.train.scalar_info`) and for each name in ``info_keys``: the array
     entries to keep as well, such as ``"vpu"`` (node voltages) of an environment made with
@@ -56,6 +56,7 @@ def rollout(
         k_act, k_env = jax.random.split(k)
         action = agent.act(k_act, agent_state, obs, step=t, explore=explore)
         taps_now = getattr(env_state, "taps", None)
+        caps_now = getattr(env_state, "caps", None)
         next_obs, env_state, reward, terminated, truncated, info = env.step(
             k_env, env_state, action, env_params
         )
@@ -63,8 +64,8 @@ def rollout(
         if missing:
             raise KeyError(f"rollout: info has no {missing}; it has {sorted(info)}")
         kept = {**scalar_info(info), **{k: info[k] for k in info_keys}}
-        if spec.tap_step:  # the taps the commands put in force, not the commands
-            action = resolve_action(spec, taps_now, action)
+        if spec.tap_step or spec.cap_commands:  # the settings put in force, not the commands
+            action = resolve_action(spec, taps_now, action, caps_now)
         record = {
             "obs": obs,
             "taps": action.taps,

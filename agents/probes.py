@@ -64,7 +64,7 @@ def random_action(key: jax.Array, spec: ActionSpec) -> VVOAction:
     kt, kc, kq = jax.random.split(key, 3)
     return VVOAction(
         taps=jax.random.randint(kt, (spec.n_regulators,), 0, spec.tap_choices, jnp.int32),
-        caps=jax.random.randint(kc, (spec.n_capacitors,), 0, 2, jnp.int32),
+        caps=jax.random.randint(kc, (spec.n_capacitors,), 0, spec.cap_choices, jnp.int32),
         q=jax.random.uniform(kq, (spec.n_inverters,), _float(), -1.0, 1.0),
     )
 

@@ -15,6 +15,7 @@ from jaxvvo.env.spaces import (
     action_from_unit,
     action_to_box,
     action_to_unit,
+    cap_commands,
     clip_action,
     inverter_kvar,
     resolve_action,
@@ -123,3 +124,21 @@ def test_tap_commands_move_from_the_taps_in_force():
     assert resolve_action(plain, now, a).taps.tolist() == list(c)
     with pytest.raises(ValueError, match="tap_step 17"):
         ActionSpec(n_regulators=1, tap_step=17)
+
+
+def test_capacitor_commands_keep_or_set_the_states_in_force():
+    spec = ActionSpec(n_regulators=1, n_capacitors=3, n_inverters=0, cap_commands=True)
+    assert spec.cap_choices == 3 and spec.discrete_sizes == (33, 3, 3, 3)
+    now = jnp.array([0, 1, 1], jnp.int32)
+    for c in itertools.product(range(3), repeat=3):
+        a = VVOAction(jnp.array([16], jnp.int32), jnp.array(c, jnp.int32), jnp.zeros(0))
+        out = resolve_action(spec, jnp.array([16]), a, now)
+        by_hand = [int(n) if x == 1 else x // 2 for n, x in zip(now, c, strict=True)]
+        assert out.caps.tolist() == by_hand
+        # the unit form spans the commands: round(2 x) is command x
+        np.testing.assert_array_equal(action_from_unit(spec, *action_to_unit(spec, a)).caps, c)
+        # the commands that reach a state from the states in force reach it
+        back = cap_commands(spec, now, out.caps)
+        again = resolve_action(spec, jnp.array([16]), a._replace(caps=back), now)
+        assert again.caps.tolist() == by_hand
+    assert cap_commands(spec, now, jnp.array([0, 1, 0])).tolist() == [1, 1, 0]

@@ -146,7 +146,7 @@ def build_setup(
     cfg = get_config(algo, engine.case.name, n_devices=n_devices, **(config_overrides or {}))
     env = make_env(
         engine, robust=uses_robust_obs(algo), tap_step=cfg.tap_step,
-        observe_voltages=cfg.observe_voltages,
+        cap_commands=cfg.cap_commands, observe_voltages=cfg.observe_voltages,
     )  # fmt: skip
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
     kw = {"costs": costs, "network": net}
@@ -169,7 +169,8 @@ def build_setup(
         first = _first_midnight(data.time, a, b)
         long_env = make_env(
             engine, robust=env.layout.robust, episode_length=b - first - 2, info_voltages=True,
-            tap_step=env.spec.tap_step, observe_voltages=env.layout.voltages,
+            tap_step=env.spec.tap_step, cap_commands=env.spec.cap_commands,
+            observe_voltages=env.layout.voltages,
         )  # fmt: skip
         p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
         return long_env, p
@@ -228,9 +229,9 @@ def setup_kwargs(
 
 #: Config fields a ``run.json`` may lack (written before the field existed) and the value its
 #: run used, so that a missing field never takes today's default.
-ABSENT_FIELDS = {"tap_step": 0, "observe_voltages": False}
+ABSENT_FIELDS = {"cap_commands": False, "observe_voltages": False, "tap_step": 0}
 #: Config fields the setup reads (the environment, the training split, the costs).
-SETUP_FIELDS = ("episode_starts", "observe_voltages", "reward_scale", "tap_step")
+SETUP_FIELDS = ("cap_commands", "episode_starts", "observe_voltages", "reward_scale", "tap_step")
 
 
 def run_config(run: dict, case_name: str, n_devices: int):

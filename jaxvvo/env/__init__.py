@@ -32,6 +32,7 @@ from jaxvvo.env.spaces import (
     action_from_unit,
     action_to_box,
     action_to_unit,
+    cap_commands,
     resolve_action,
     tap_commands,
 )
@@ -55,6 +56,7 @@ __all__ = [
     "action_to_box",
     "action_to_unit",
     "baseline_metrics",
+    "cap_commands",
     "historical_dataset",
     "history_transitions",
     "make_costs",

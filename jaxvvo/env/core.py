@@ -148,7 +148,7 @@ def pre_physics(
     (:func:`~jaxvvo.env.spaces.resolve_action`); the inverter kvar is
     ``q * sqrt(max(s^2 - p^2, 0))`` at the actual PV output ``p`` of the half-hour.
     """
-    action = resolve_action(static.spec, state.taps, action)
+    action = resolve_action(static.spec, state.taps, action, state.caps)
     s = params.series
     pv_kw = s.pv_kw[state.t]
     return Scenario(

@@ -193,6 +193,7 @@ def make_env(
     info_voltages: bool = False,
     warm_start: bool = False,
     tap_step: int = 0,
+    cap_commands: bool = False,
     observe_voltages: bool = False,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
@@ -214,6 +215,7 @@ def make_env(
         cold start's within the solver's tolerance, which training amplifies.
       tap_step: 0, actions set tap positions (the paper's); ``k > 0``, actions are tap commands
         that move each regulator by at most ``k`` positions (:class:`ActionSpec`).
+      cap_commands: each capacitor's action is off, keep or on (:class:`ActionSpec`).
       observe_voltages: append the last solution's lowest and highest monitored voltage and
         share of phases violated to the observation (``v_prev``, :mod:`jaxvvo.env.obs`); not
         in the paper's state.
@@ -223,7 +225,7 @@ def make_env(
     if physics == "surrogate":
         physics = _surrogate(engine.case.taps, pf_tol)
     return VVOEnv(
-        spec=ActionSpec.from_case(engine.case, tap_step=tap_step),
+        spec=ActionSpec.from_case(engine.case, tap_step=tap_step, cap_commands=cap_commands),
         layout=make_layout(engine, robust=robust, voltages=observe_voltages),
         monitored=np.asarray(engine.monitored, dtype=bool),
         episode_length=episode_length,

@@ -54,7 +54,7 @@ from jaxvvo.env.core import EnvState, observation, transition_from_summary, volt
 from jaxvvo.env.environment import make_params, split_rows
 from jaxvvo.env.obs import NOMINAL_V_PREV
 from jaxvvo.env.reward import VoltageSummary, summarize
-from jaxvvo.env.spaces import VVOAction, tap_commands
+from jaxvvo.env.spaces import VVOAction, cap_commands, tap_commands
 from jaxvvo.grid.scenario import Scenario
 from jaxvvo.metrics import vvr_from_counts
 
@@ -328,7 +328,8 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     # in command form where the environment's actions are tap moves; a move longer than
     # tap_step is cut to it, so the stored action is the nearest the learner could have taken
     commands = tap_commands(env.spec, s.taps_prev[local], taps)
-    action = VVOAction(taps=commands, caps=jnp.asarray(caps), q=q)
+    switches = cap_commands(env.spec, s.caps_prev[local], caps)
+    action = VVOAction(taps=commands, caps=switches, q=q)
     return HistoryBatch(obs, action, reward, next_obs, done), info
 
 

@@ -6,7 +6,8 @@ One decision per half-hour is a :class:`VVOAction` pytree:
   ``1 + (tap - 16) * 0.00625`` (:class:`~jaxvvo.grid.cases.TapRange`); or, where the spec has a
   ``tap_step`` ``k > 0``, a *tap command* in ``0..2k``: move by ``command - k`` positions from the
   taps in force, clipped to the range (:func:`resolve_action`);
-* ``caps[C]`` int32 in ``{0, 1}``: one on/off state per capacitor unit;
+* ``caps[C]`` int32 in ``{0, 1}``: one on/off state per capacitor unit; or, where the spec has
+  ``cap_commands``, a command in ``{0, 1, 2}``: off, keep the state in force, on;
 * ``q[G]`` float in ``[-1, 1]``: each smart inverter's reactive power as a fraction of what it has
   left at the half-hour's actual PV output, ``sqrt(s^2 - p^2)`` (Eq. 5). The environment turns it
   into kvar with :func:`inverter_kvar`, so Eq. (5) holds for every action.
@@ -38,6 +39,7 @@ __all__ = [
     "action_from_unit",
     "action_to_box",
     "action_to_unit",
+    "cap_commands",
     "clip_action",
     "inverter_kvar",
     "resolve_action",
@@ -52,7 +54,8 @@ class ActionSpec:
     ``tap_step``: 0, the action sets each regulator's tap position (the paper's action); ``k >
     0``, it commands a move of at most ``k`` positions from the taps in force (what a regulator's
     own controller does), so holding the settings is one action and a policy cannot jump to
-    the end of the range in one half-hour.
+    the end of the range in one half-hour. ``cap_commands``: each capacitor's action is off,
+    keep or on (0, 1, 2) in place of off or on, so that keeping the states is one action too.
     """
 
     n_regulators: int
@@ -60,6 +63,7 @@ class ActionSpec:
     n_capacitors: int = 0
     n_inverters: int = 0
     tap_step: int = 0
+    cap_commands: bool = False
 
     def __post_init__(self):
         if not 0 <= self.tap_step <= (self.tap_positions - 1) // 2:
@@ -68,7 +72,7 @@ class ActionSpec:
             )
 
     @classmethod
-    def from_case(cls, case, *, tap_step: int = 0) -> ActionSpec:
+    def from_case(cls, case, *, tap_step: int = 0, cap_commands: bool = False) -> ActionSpec:
         """The action sizes of a :class:`~jaxvvo.grid.cases.VVOCase` (its device order is the
         action's order)."""
         return cls(
@@ -77,6 +81,7 @@ class ActionSpec:
             n_capacitors=len(case.capacitors),
             n_inverters=len(case.pvs),
             tap_step=int(tap_step),
+            cap_commands=bool(cap_commands),
         )
 
     @property
@@ -98,7 +103,12 @@ class ActionSpec:
     def discrete_sizes(self) -> tuple[int, ...]:
         """Options per discrete device, regulators first: ``(33,) * R + (2,) * C`` (``2 k + 1``
         per regulator with a ``tap_step``)."""
-        return (self.tap_choices,) * self.n_regulators + (2,) * self.n_capacitors
+        return (self.tap_choices,) * self.n_regulators + (self.cap_choices,) * self.n_capacitors
+
+    @property
+    def cap_choices(self) -> int:
+        """Options of one capacitor's action: 2 (off, on), or 3 commands (off, keep, on)."""
+        return 3 if self.cap_commands else 2
 
     @property
     def neutral_tap(self) -> int:
@@ -126,7 +136,8 @@ def action_from_unit(spec: ActionSpec, discrete01: jax.Array, continuous: jax.Ar
     top = spec.tap_choices - 1
     x = jnp.clip(discrete01, 0.0, 1.0)
     taps = jnp.clip(jnp.round(top * x[: spec.n_regulators]), 0, top).astype(jnp.int32)
-    caps = (x[spec.n_regulators :] > 0.5).astype(jnp.int32)
+    top_c = spec.cap_choices - 1
+    caps = jnp.clip(jnp.round(top_c * x[spec.n_regulators :]), 0, top_c).astype(jnp.int32)
     return VVOAction(taps=taps, caps=caps, q=jnp.clip(continuous, -1.0, 1.0))
 
 
@@ -136,7 +147,7 @@ def action_to_unit(spec: ActionSpec, action: VVOAction) -> tuple[jax.Array, jax.
     q = jnp.asarray(action.q)
     dtype = q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.float32
     taps = jnp.asarray(action.taps).astype(dtype) / (spec.tap_choices - 1)
-    caps = jnp.asarray(action.caps).astype(dtype)
+    caps = jnp.asarray(action.caps).astype(dtype) / (spec.cap_choices - 1)
     return jnp.concatenate([taps, caps], axis=-1), q.astype(dtype)
 
 
@@ -163,22 +174,32 @@ def clip_action(spec: ActionSpec, action: VVOAction) -> VVOAction:
     if jnp.issubdtype(taps.dtype, jnp.floating):
         taps = jnp.round(taps)
     caps = jnp.asarray(action.caps)
+    if spec.cap_commands:
+        caps = jnp.clip(jnp.round(caps), 0, 2)
+    else:
+        caps = caps > (0.5 if jnp.issubdtype(caps.dtype, jnp.floating) else 0)
     return VVOAction(
         taps=jnp.clip(taps, 0, top).astype(jnp.int32),
-        caps=(caps > (0.5 if jnp.issubdtype(caps.dtype, jnp.floating) else 0)).astype(jnp.int32),
+        caps=caps.astype(jnp.int32),
         q=jnp.clip(jnp.asarray(action.q), -1.0, 1.0),
     )
 
 
-def resolve_action(spec: ActionSpec, taps_now: jax.Array, action: VVOAction) -> VVOAction:
+def resolve_action(
+    spec: ActionSpec, taps_now: jax.Array, action: VVOAction, caps_now: jax.Array | None = None
+) -> VVOAction:
     """The settings an action puts in force: :func:`clip_action`, then, with a ``tap_step``
-    ``k``, the commands applied to ``taps_now[R]`` (``clip(taps_now + command - k, 0, 32)``).
-    What the environment applies; without a ``tap_step`` it is :func:`clip_action`."""
+    ``k``, the commands applied to ``taps_now[R]`` (``clip(taps_now + command - k, 0, 32)``),
+    and with ``cap_commands`` the capacitor commands to ``caps_now[C]`` (1 keeps it). What the
+    environment applies; without either it is :func:`clip_action`."""
     action = clip_action(spec, action)
-    if not spec.tap_step:
-        return action
-    moved = jnp.asarray(taps_now, jnp.int32) + action.taps - spec.tap_step
-    return action._replace(taps=jnp.clip(moved, 0, spec.tap_positions - 1))
+    if spec.tap_step:
+        moved = jnp.asarray(taps_now, jnp.int32) + action.taps - spec.tap_step
+        action = action._replace(taps=jnp.clip(moved, 0, spec.tap_positions - 1))
+    if spec.cap_commands:
+        caps = jnp.where(action.caps == 1, jnp.asarray(caps_now, jnp.int32), action.caps // 2)
+        action = action._replace(caps=caps)
+    return action
 
 
 def tap_commands(spec: ActionSpec, taps_now: jax.Array, taps: jax.Array) -> jax.Array:
@@ -190,6 +211,15 @@ def tap_commands(spec: ActionSpec, taps_now: jax.Array, taps: jax.Array) -> jax.
         return taps
     k = spec.tap_step
     return jnp.clip(taps - jnp.asarray(taps_now, jnp.int32), -k, k) + k
+
+
+def cap_commands(spec: ActionSpec, caps_now: jax.Array, caps: jax.Array) -> jax.Array:
+    """The capacitor commands that put ``caps[..., C]`` in force from ``caps_now`` (1 where
+    they are equal, else 0 or 2); the identity on ``caps`` without ``cap_commands``."""
+    caps = jnp.asarray(caps, jnp.int32)
+    if not spec.cap_commands:
+        return caps
+    return jnp.where(caps == jnp.asarray(caps_now, jnp.int32), 1, 2 * caps)
 
 
 def inverter_kvar(q: jax.Array, pv_kw: jax.Array, kva_rated: jax.Array) -> jax.Array:

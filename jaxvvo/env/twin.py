@@ -73,6 +73,7 @@ class OpenDSSVVOEnv(gymnasium.Env):
         obs_dtype=np.float32,
         tolerance: float | None = None,
         tap_step: int = 0,
+        cap_commands: bool = False,
         observe_voltages: bool = False,
     ):
         self.engine = engine if isinstance(engine, OpenDSSCase) else OpenDSSCase(engine)
@@ -87,6 +88,7 @@ class OpenDSSVVOEnv(gymnasium.Env):
             terminate_on_failure=terminate_on_failure,
             obs_dtype=obs_dtype,
             tap_step=tap_step,
+            cap_commands=cap_commands,
             observe_voltages=observe_voltages,
         )
         if params is None:
