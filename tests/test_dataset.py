@@ -116,6 +116,11 @@ def test_pretraining_transitions_by_hand(built):
         moves.action.taps[:, 0], np.clip(taps[rows] - taps[rows - 1], -1, 1) + 1
     )
     np.testing.assert_allclose(moves.reward, batch.reward, rtol=0, atol=0)
+    switches = history_transitions(make_env(engine, physics=None, cap_commands=True), engine,
+                                   data, frame)[0].action.caps  # fmt: skip
+    np.testing.assert_array_equal(
+        switches, np.where(caps[rows] == caps[rows - 1], 1, 2 * caps[rows])
+    )
     # The last half-hour's voltages, where observed: the previous row's solution in the dataset.
     seen = history_transitions(make_env(engine, physics=None, observe_voltages=True), engine,
                                data, frame)[0]  # fmt: skip

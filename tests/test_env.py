@@ -243,3 +243,18 @@ def test_the_next_observation_holds_the_steps_voltages(setup):
     by_hand = [(info["v_min"] - 1) / 0.05, (info["v_max"] - 1) / 0.05, info["n_violations"] / n_mon]
     np.testing.assert_allclose(obs[-3:], by_hand, rtol=FLOAT64_EXACT)
     assert float(info["v_max"]) > 1.0  # tap 30 raises the voltages: the block is not all zeros
+
+
+def test_capacitor_commands_keep_or_set_the_states(setup):
+    engine, _, params = setup
+    env = make_env(engine, physics=linear_physics, episode_length=6, obs_dtype=jnp.float64,
+                   cap_commands=True)  # fmt: skip
+    assert env.action_spec.discrete_sizes == (33, 3, 3)
+    step = jax.jit(env.step)
+    _, state = env.reset(jax.random.key(2), params)
+    seen = [state.caps.tolist()]
+    for c in ([0, 2], [1, 1], [2, 0], [1, 2]):
+        a = VVOAction(state.taps, jnp.array(c, jnp.int32), jnp.zeros(3))
+        _, state, *_ = step(jax.random.key(0), state, a, params)
+        seen.append(state.caps.tolist())
+    assert seen[1:] == [[0, 1], [0, 1], [1, 0], [1, 1]]
