@@ -77,6 +77,7 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
     """DDPG on observations of size ``obs_dim`` controlling the devices of ``spec``."""
     chex.assert_scalar_positive(obs_dim)
     n_disc, n_reg, top = spec.n_discrete, spec.n_regulators, spec.tap_choices - 1
+    top_c = spec.cap_choices - 1
     acts = config.hidden_activations
     actor = MLP(
         config.hidden, acts, spec.n_devices, out_scale=_OUT_SCALE, param_dtype=config.param_dtype
@@ -95,10 +96,10 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
         return squash(actor.apply(params, obs))
 
     def on_grid(discrete01):
-        """The discrete heads where the environment executes them (taps on ``k / 32``,
-        capacitors 0/1), with the identity gradient (straight-through)."""
+        """The discrete heads where the environment executes them (taps on ``k / 32``, or on
+        ``k / 2k`` for commands; capacitors 0/1, or 0, 1/2, 1 for commands), with the identity
+        gradient (straight-through)."""
         taps = jnp.round(top * discrete01[..., :n_reg]) / top
-        top_c = spec.cap_choices - 1
         caps = jnp.round(top_c * discrete01[..., n_reg:]) / top_c
         hard = jnp.concatenate([taps, caps], axis=-1)
         return discrete01 + jax.lax.stop_gradient(hard - discrete01)

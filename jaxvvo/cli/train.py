@@ -167,11 +167,8 @@ def build_setup(
         a, b = split_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
         first = _first_midnight(data.time, a, b)
-        long_env = make_env(
-            engine, robust=env.layout.robust, episode_length=b - first - 2, info_voltages=True,
-            tap_step=env.spec.tap_step, cap_commands=env.spec.cap_commands,
-            observe_voltages=env.layout.voltages,
-        )  # fmt: skip
+        # the training environment (its action and observation), one episode long
+        long_env = dataclasses.replace(env, episode_length=b - first - 2, info_voltages=True)
         p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
         return long_env, p
 
@@ -234,7 +231,7 @@ ABSENT_FIELDS = {"cap_commands": False, "observe_voltages": False, "tap_step": 0
 SETUP_FIELDS = ("cap_commands", "episode_starts", "observe_voltages", "reward_scale", "tap_step")
 
 
-def run_config(run: dict, case_name: str, n_devices: int):
+def run_config(run: dict, case_name: str, n_devices: int | None):
     """The agent config a ``run.json`` records: Table II's for the case with every field the
     file names replaced by its value (lists as tuples), and :data:`ABSENT_FIELDS` where the
     file's ``agent_config`` lacks them.
@@ -270,10 +267,10 @@ def rebuild_setup(
     if recorded:
         # the setup's fields are alike in every Table II column: any column compares them
         today = get_config(run["algo"], TABLE_COLUMNS[0], **overrides)
-        for k in SETUP_FIELDS:
-            value = recorded.get(k, ABSENT_FIELDS.get(k, getattr(today, k)))
-            if value != getattr(today, k):
-                overrides[k] = value
+        then = run_config(run, TABLE_COLUMNS[0], None)
+        overrides |= {
+            k: getattr(then, k) for k in SETUP_FIELDS if getattr(then, k) != getattr(today, k)
+        }
     extra = setup_kwargs(run_loads(run), run_forecasts(run), data or run.get("data"), overrides)
     setup = setup_fn(
         run["case"], algo=run["algo"], history_path=run["history"], progress=progress, **extra
