@@ -27,6 +27,15 @@ reward scale), ``switchings``, ``p_loss_kw``, ``v_min``, ``v_max``, ``v_mean`` (
 voltages, pu), ``n_violations``, ``converged`` (power-flow status), ``pf_iterations``,
 ``pf_residual``, ``t`` (the row controlled), ``final_obs``, and ``vpu`` ([N] node voltages,
 pu) where the environment was made with ``info_voltages=True``.
+
+With a physics adversary (``make_env(..., adversary="corners"|"pgd")``,
+:mod:`jaxvvo.env.adversary`) the reward's violation term is taken at the worst of the actual
+injections and the adversary's inside the half-hour's uncertainty set (same taps, capacitors and
+Q fractions); the loss and switching terms stay the actual ones. ``info`` keeps the actual
+step's terms and metrics (``violation_cost``, ``n_violations``, ...) and adds
+``adv_n_violations`` (the adversary's worst count), ``adv_violation_cost`` (the violation term
+the reward used, $), ``adv_objective`` (its soft-max objective, pu) and ``adv_failed`` (its
+solves that did not converge); ``reward`` is the adversarial one.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import powerflow
+from jaxvvo.env.adversary import ADVERSARIES, Adversary, Decision, make_adversary
 from jaxvvo.env.core import (
     EnvParams,
     EnvState,
@@ -54,6 +64,7 @@ from jaxvvo.env.core import (
 from jaxvvo.env.obs import EnvSeries, build_series, make_layout
 from jaxvvo.env.reward import Costs, make_costs
 from jaxvvo.env.spaces import ActionSpec, VVOAction
+from jaxvvo.env.uncertainty import set_row
 from jaxvvo.grid.surrogate import powerflow_network
 
 __all__ = [
@@ -85,10 +96,19 @@ class VVOEnv(EnvStatic):
       warm_start: call ``physics(network, scenario, v0)`` with ``v0`` the state's voltages
         (the previous half-hour's solution; zeros at the start of an episode), and carry the
         result's ``voltages`` to the next state.
+      adversary: ``"none"``, ``"corners"`` or ``"pgd"`` (:mod:`jaxvvo.env.adversary`).
+      adversary_steps: the pgd attack's ascent steps ``K``.
+      adversary_shrink: the uncertainty set's budget rho (:mod:`jaxvvo.env.uncertainty`),
+        which :func:`make_params` applies.
+      attacks: the adversary's functions (:func:`~jaxvvo.env.adversary.make_adversary`).
     """
 
     physics: Physics | None = None
     warm_start: bool = False
+    adversary: str = "none"
+    adversary_steps: int = 5
+    adversary_shrink: float = 1.0
+    attacks: Adversary | None = None
 
     @property
     def action_spec(self) -> ActionSpec:
@@ -113,10 +133,46 @@ class VVOEnv(EnvStatic):
         final_obs, next_state, reward, terminated, truncated, info = transition(
             self, params, state, scenario, result
         )
+        if self.adversary != "none":
+            reward, info = self._adversarial(params, state, action, scenario, result, info)
         obs, state = auto_reset(
             self, key, params, next_state, final_obs, jnp.logical_or(terminated, truncated)
         )
         return obs, state, reward, terminated, truncated, info
+
+    def _adversarial(self, params: EnvParams, state, action, scenario, result, info):
+        """The reward with its violation term at the worst of the actual and the adversary's
+        injections, and ``info`` with the adversary's entries."""
+        uset = params.series.uncertainty
+        if uset is None:
+            raise ValueError(
+                f"make_env(..., adversary={self.adversary!r}) needs the uncertainty set in the "
+                "series: build its params with make_params(env, ...)"
+            )
+        costs = params.costs
+        decision = Decision(scenario.taps, scenario.caps, jnp.clip(action.q, -1.0, 1.0),
+                            params.pv_kva)  # fmt: skip
+        v0 = result.voltages
+        if v0 is not None:  # warm-start the attack from the actual solution where it exists
+            v0 = jnp.where(result.converged, v0, jnp.zeros_like(v0))
+        adv = self.attacks.attack(
+            params.network, decision, set_row(uset, state.t), (costs.v_min, costs.v_max), v0,
+            kind=self.adversary, steps=self.adversary_steps,
+        )  # fmt: skip
+        worst = jnp.maximum(info["n_violations"], adv.n_violations)
+        violation = costs.c_v * worst
+        reward = (-costs.scale * (info["loss_cost"] + violation + info["switching_cost"])).astype(
+            self.obs_dtype
+        )
+        info = dict(info)
+        info.update(
+            reward=reward,
+            adv_n_violations=adv.n_violations,
+            adv_violation_cost=violation,
+            adv_objective=adv.objective,
+            adv_failed=adv.n_failed,
+        )
+        return reward, info
 
 
 def surrogate_physics(engine, *, tol: float | None = None) -> tuple[Physics, Any]:
@@ -195,6 +251,9 @@ def make_env(
     tap_step: int = 0,
     cap_commands: bool = False,
     observe_voltages: bool = False,
+    adversary: str = "none",
+    adversary_steps: int = 5,
+    adversary_shrink: float = 1.0,
 ) -> VVOEnv:
     """The environment of a compiled case (:class:`~jaxvvo.grid.opendss.OpenDSSCase`).
 
@@ -219,11 +278,32 @@ def make_env(
       observe_voltages: append the last solution's lowest and highest monitored voltage and
         share of phases violated to the observation (``v_prev``, :mod:`jaxvvo.env.obs`); not
         in the paper's state.
+      adversary: ``"none"`` (the paper's environment), ``"corners"`` or ``"pgd"``: the
+        reward's violation term at the worst of the actual injections and an adversary's
+        inside the uncertainty set (:mod:`jaxvvo.env.adversary`); needs a physics
+        differentiable in the injections (the surrogate's, or a callable taking ``v0``).
+      adversary_steps: ``K``, the pgd attack's ascent steps.
+      adversary_shrink: the uncertainty set's budget rho in (0, 1]
+        (:mod:`jaxvvo.env.uncertainty`).
     """
     if episode_length < 1:
         raise ValueError(f"episode_length must be >= 1, got {episode_length}")
+    if adversary not in ADVERSARIES:
+        raise ValueError(f"adversary must be one of {ADVERSARIES}, not {adversary!r}")
+    if not 0.0 < float(adversary_shrink) <= 1.0:
+        raise ValueError(f"adversary_shrink must be in (0, 1], got {adversary_shrink}")
+    if int(adversary_steps) < 1:
+        raise ValueError(f"adversary_steps must be >= 1, got {adversary_steps}")
+    takes_v0 = physics == "surrogate" or bool(warm_start)
     if physics == "surrogate":
         physics = _surrogate(engine.case.taps, pf_tol)
+    attacks = None
+    if adversary != "none":
+        if physics is None:
+            raise ValueError(f"adversary={adversary!r} needs the environment's own physics")
+        attacks = make_adversary(
+            physics, engine.monitored, n_loads=len(engine.loads), warm=takes_v0
+        )
     return VVOEnv(
         spec=ActionSpec.from_case(engine.case, tap_step=tap_step, cap_commands=cap_commands),
         layout=make_layout(engine, robust=robust, voltages=observe_voltages),
@@ -234,6 +314,10 @@ def make_env(
         info_voltages=info_voltages,
         physics=physics,
         warm_start=bool(warm_start) and physics is not None,
+        adversary=adversary,
+        adversary_steps=int(adversary_steps),
+        adversary_shrink=float(adversary_shrink),
+        attacks=attacks,
     )
 
 
@@ -291,6 +375,9 @@ def make_params(
       dtype: float dtype of the series (default JAX's default float).
       need_starts: raise where no episode can start in the split (see
         :func:`~jaxvvo.env.obs.build_series`).
+
+    Where ``env`` has an adversary, the series carries the split's uncertainty set (budget
+    ``env.adversary_shrink``; ``data`` then needs its ``*_hat``, ``*_lo`` and ``*_hi`` fields).
     """
     if network is None and env.physics is not None:
         raise ValueError(_NO_NETWORK)
@@ -305,6 +392,7 @@ def make_params(
         caps_prev=caps_prev,
         dtype=dtype,
         need_starts=need_starts,
+        uncertainty=None if env.adversary == "none" else env.adversary_shrink,
     )
     case = engine.case
     if costs is None:
@@ -331,3 +419,6 @@ def _check_series(env: VVOEnv, s: EnvSeries, pv_kva) -> None:
     chex.assert_type([s.taps_prev, s.caps_prev, s.starts, s.n_starts], jnp.int32)
     chex.assert_shape([s.scale], (n_bus,))
     chex.assert_shape(pv_kva, (n_pv,))
+    if s.uncertainty is not None:
+        u = s.uncertainty
+        chex.assert_shape([u.lo, u.hi, u.hat], (s.load_kw.shape[0], 2 * n_load + n_pv))

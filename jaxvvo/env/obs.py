@@ -52,6 +52,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from jaxvvo.env.uncertainty import UncertaintySet, uncertainty_set
+
 __all__ = [
     "NOMINAL_V_PREV",
     "EnvSeries",
@@ -159,6 +161,9 @@ class EnvSeries(NamedTuple):
         before it and a full episode after it); only the first ``n_starts`` count.
       n_starts: int32 number of valid entries of ``starts``.
       scale: [B] per-bus normalisation (kVA).
+      uncertainty: the physics adversary's boxes ([T, 2 L + G],
+        :class:`~jaxvvo.env.uncertainty.UncertaintySet`), only where the environment has an
+        adversary; ``None`` otherwise.
     """
 
     load_kw: jax.Array
@@ -175,6 +180,7 @@ class EnvSeries(NamedTuple):
     starts: jax.Array
     n_starts: jax.Array
     scale: jax.Array
+    uncertainty: UncertaintySet | None = None
 
 
 def time_features(time) -> np.ndarray:
@@ -232,6 +238,7 @@ def build_series(
     caps_prev=None,
     dtype=None,
     need_starts: bool = True,
+    uncertainty: float | None = None,
 ) -> EnvSeries:
     """Cut rows ``[a, b)`` of a case's time series into an :class:`EnvSeries`.
 
@@ -251,6 +258,8 @@ def build_series(
       dtype: float dtype of the arrays (default: JAX's default float).
       need_starts: raise where no episode can start in the rows (off for pre-training data,
         which never resets).
+      uncertainty: the budget ``shrink`` of the uncertainty set to carry
+        (:func:`~jaxvvo.env.uncertainty.uncertainty_set`); ``None``: no set.
     """
     where = f"case {engine.case.name!r}"
     if observe not in ("forecast", "actual"):
@@ -343,6 +352,11 @@ def build_series(
         starts=jnp.asarray(starts if starts.size else np.ones(1), jnp.int32),
         n_starts=jnp.asarray(starts.size, jnp.int32),
         scale=arr(scale),
+        uncertainty=(
+            None
+            if uncertainty is None
+            else uncertainty_set(data, sel, shrink=uncertainty, dtype=f, where=where)
+        ),
     )
 
 
