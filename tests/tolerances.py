@@ -216,3 +216,8 @@ IEEE123_610_PU = 5e-2
 IEEE8500_MODEL_PU = 1.5e-3
 #: The model's loss error on IEEE 8500, relative (measured -1.6 %).
 IEEE8500_LOSS_RTOL = 0.03
+
+#: The physics adversary's objective (soft maximum of the voltage excess, pu) against central
+#: differences of 0.3 kW along a random direction of the injections (solves at 1e-13 pu): the
+#: soft maximum's curvature (tau 0.005 pu) leaves an O(h^2) error of ~1.5e-5 relative.
+ADVERSARY_FD_RTOL = 1e-4

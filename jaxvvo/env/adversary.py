@@ -252,19 +252,23 @@ def make_adversary(
         return merge(c, pgd(net, d, box, limits, x0, v0, steps=steps))
 
     def strong(net, d, box, limits, x_actual, key, *, steps: int = 20, restarts: int = 4):
+        # one vmapped solve of the fixed points and one vmapped ascent of every start, so that
+        # the compiled attack holds two copies of the solver, not one per start
         actual = evaluate(net, x_actual, d, limits, cold(x_actual))
-        best = add(start(box.hat), x_actual, actual)
         v0 = actual.voltages
         if v0 is not None:
             v0 = jnp.where(actual.ok, v0, jnp.zeros_like(v0))
-        best = add(best, box.hat, evaluate(net, box.hat, d, limits, v0))
-        best = merge(best, attack(net, d, box, limits, v0, kind="pgd", steps=steps))
-        if restarts:
-            u = jax.random.uniform(key, (int(restarts), box.lo.shape[-1]), box.lo.dtype)
-            starts = box.lo + u * (box.hi - box.lo)
-            runs = jax.vmap(lambda x0: pgd(net, d, box, limits, x0, v0, steps=steps))(starts)
-            for i in range(int(restarts)):
-                best = merge(best, jax.tree_util.tree_map(lambda a, i=i: a[i], runs))
+        fixed = jnp.concatenate([box.hat[None], corner_points(box)])
+        pts = jax.vmap(lambda x: evaluate(net, x, d, limits, v0))(fixed)
+        best = add(start(box.hat), x_actual, actual)
+        for i in range(fixed.shape[0]):
+            best = add(best, fixed[i], jax.tree_util.tree_map(lambda a, i=i: a[i], pts))
+        u = jax.random.uniform(key, (int(restarts), box.lo.shape[-1]), box.lo.dtype)
+        corner = jnp.where(pts.objective[1] >= pts.objective[2], fixed[1], fixed[2])
+        starts = jnp.concatenate([corner[None], box.lo + u * (box.hi - box.lo)])
+        runs = jax.vmap(lambda x0: pgd(net, d, box, limits, x0, v0, steps=steps))(starts)
+        for i in range(starts.shape[0]):
+            best = merge(best, jax.tree_util.tree_map(lambda a, i=i: a[i], runs))
         return best
 
     return Adversary(scenario, objective, evaluate, corners, pgd, attack, strong)
