@@ -150,7 +150,7 @@ def test_adversarial_reward_takes_the_worst_violations(case, kind):
 
 @pytest.mark.slow
 def test_worst_case_is_at_least_the_actual(case):
-    engine, data, _, net, adv, d, lim = case
+    _, data, _, net, adv, d, lim = case
     t = np.arange(20, 36)
     boxes = set_row(uncertainty_set(data, (0, len(data.time))), t)
     x = flat(*(jnp.asarray(getattr(data, k)[t]) for k in ("load_kw", "load_kvar", "pv_kw")))

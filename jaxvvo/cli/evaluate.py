@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from jaxvvo.metrics import summarize
+from jaxvvo.metrics import summarize, vvr_from_counts
 
-__all__ = ["metrics_rows", "record_frame", "sweep_record"]
+__all__ = ["adversary_rows", "metrics_rows", "record_frame", "sweep_record"]
 
 
 def sweep_record(record: dict) -> dict:
@@ -75,3 +75,39 @@ def record_frame(records):
                 cols.update({f"{name}.{j}": value[:, j] for j in range(value.shape[1])})
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
+
+
+def adversary_rows(found, records, monitored, *, name: str, steps: int, restarts: int,
+                   shrink: float) -> pd.DataFrame:  # fmt: skip
+    """``metrics_<split>_adversary.csv``: one row per seed and one pooled.
+
+    Columns: ``name``, ``vvr_pct`` (Eq. 22 of the sweep at the actual injections, the
+    environment's power flow), ``vvr_worst_pct`` (the same with every step's count the worst
+    of the actual one and the attack's, :func:`jaxvvo.env.adversary.worst_case`),
+    ``failed_solves`` (the attack's solves that did not converge), ``steps``, ``restarts``,
+    ``shrink`` (the attack's options), ``n_steps`` (half-hours).
+
+    Args:
+      found: per seed, the attack's host ``AttackResult`` of ``[T]``.
+      records: per seed, the sweep record (its ``info/n_violations``).
+    """
+    n_mon = int(np.sum(monitored))
+    opts = {"steps": steps, "restarts": restarts, "shrink": shrink}
+
+    def row(label, actual, worst, failed):
+        return {"name": label, "vvr_pct": vvr_from_counts(actual, n_mon),
+                "vvr_worst_pct": vvr_from_counts(worst, n_mon), "failed_solves": int(failed),
+                **opts, "n_steps": int(np.size(actual))}  # fmt: skip
+
+    rows, actual_all, worst_all, failed_all = [], [], [], 0
+    for i, (f, r) in enumerate(zip(found, records, strict=True)):
+        actual = np.asarray(r["info/n_violations"])
+        worst = np.maximum(actual, np.asarray(f.n_violations))
+        failed = int(np.sum(f.n_failed))
+        rows.append(row(f"{name} seed {i}", actual, worst, failed))
+        actual_all.append(actual)
+        worst_all.append(worst)
+        failed_all += failed
+    rows.append(row(f"{name} (all seeds)", np.concatenate(actual_all),
+                    np.concatenate(worst_all), failed_all))  # fmt: skip
+    return pd.DataFrame(rows)

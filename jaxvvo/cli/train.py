@@ -70,13 +70,15 @@ from jaxvvo.cli.data_options import (
     run_forecasts,
     run_loads,
 )
-from jaxvvo.cli.evaluate import metrics_rows, record_frame, sweep_record
+from jaxvvo.cli.evaluate import adversary_rows, metrics_rows, record_frame, sweep_record
 from jaxvvo.cli.plots import plot_actions, plot_training, plot_voltage_profile
 from jaxvvo.cli.scaling_options import add_scaling_arguments, configure_scaling
 from jaxvvo.data import LoadConstruction, Profiles, build_case_series, load_construction
 from jaxvvo.env import ActionSpec, make_costs, make_env, make_params, split_rows, start_settings
+from jaxvvo.env.adversary import attack_sweep
 from jaxvvo.env.core import observation, reset_state
 from jaxvvo.env.history import historical_dataset, history_transitions, read_dataset
+from jaxvvo.env.uncertainty import uncertainty_set
 from jaxvvo.grid import powerflow_network
 from jaxvvo.grid.opendss import OpenDSSCase
 from jaxvvo.metrics import write_table
@@ -176,7 +178,13 @@ def build_setup(
         # jaxvvo.env.obs.build_series keeps the row before the split (its t - 1) as row 0
         return max(split_rows(data, split)[0] - 1, 0)
 
-    return Setup(engine.case.name, env, params, as_transition(batch), eval_env, series_row0)
+    def uncertainty(split: str, shrink: float):
+        rows = (series_row0(split), split_rows(data, split)[1])  # the eval series' rows
+        return uncertainty_set(data, rows, shrink=shrink)
+
+    return Setup(
+        engine.case.name, env, params, as_transition(batch), eval_env, series_row0, uncertainty
+    )
 
 
 def _first_midnight(time, a: int, b: int) -> int:
@@ -374,11 +382,22 @@ def train_run(
 def evaluate_run(
     out, *, split: str = "test", steps: int | None = None, progress: bool = True,
     setup_fn: Callable[..., Setup] = build_setup, data: dict | None = None,
+    observe: str = "forecast", adversary: str = "none", adversary_steps: int = 20,
+    adversary_restarts: int = 4, adversary_shrink: float = 1.0, adversary_seed: int = 0,
 ) -> dict:  # fmt: skip
     """Sweep ``split`` with every seed's deterministic policy; write the record and the metrics.
 
     The case series is built from the run's data options (``run.json``'s ``data``; SimBench's
     profiles where it has none), or from ``data`` where given.
+
+    ``observe="actual"`` sweeps with the actual values in the state in place of the forecasts
+    (the policy's own error; the online VVR minus it is the forecast's) and writes its files
+    with the suffix ``_actual`` (``metrics_<split>_actual.csv``, ...; no figures).
+    ``adversary="pgd"`` then attacks every step of every seed's sweep with its decisions held
+    (:func:`jaxvvo.env.adversary.worst_case`: the actual injections, the forecast, the corners,
+    ``adversary_steps`` pgd steps from the better corner and from ``adversary_restarts``
+    random starts inside the set of budget ``adversary_shrink``) and writes
+    ``metrics_<split>[_actual]_adversary.csv`` (:func:`jaxvvo.cli.evaluate.adversary_rows`).
 
     Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info``, ``row`` (the case-series
     row, where the setup knows it) and, on feeders of at most 1000 nodes, node voltages),
@@ -398,7 +417,17 @@ def evaluate_run(
     keys = _keys(run["seed"], run["n_seeds"])
     history = setup.history if run["pretrain"] else None
     state = restore_state(trainer, keys, setup.params, out, history)
+    if observe not in ("forecast", "actual"):
+        raise ValueError(f"observe must be 'forecast' or 'actual', not {observe!r}")
+    if adversary not in ("none", "pgd"):
+        raise ValueError(f"the evaluation's adversary is 'none' or 'pgd', not {adversary!r}")
+    if adversary != "none" and setup.uncertainty is None:
+        raise ValueError("the setup gives no uncertainty set (Setup.uncertainty) to attack in")
     env, params = setup.eval_env(split)
+    suffix = "" if observe == "forecast" else "_actual"
+    if observe == "actual":  # what build_series observes offline: the actual injections
+        series = params.series._replace(p_obs=params.series.p_bus, q_obs=params.series.q_bus)
+        params = params._replace(series=series)
     if not env.info_voltages:
         raise ValueError("the setup's eval_env must make its environment with info_voltages=True")
     n = steps or int(env.episode_length)
@@ -431,27 +460,43 @@ def evaluate_run(
         v_min=costs.v_min,
         v_max=costs.v_max,
     )
-    table = write_table(rows, out / f"metrics_{split}.csv")
+    table = write_table(rows, out / f"metrics_{split}{suffix}.csv")
     keep_v = records[0]["vpu"].shape[-1] <= 1000
     np.savez(
-        out / f"eval_{split}.npz",
+        out / f"eval_{split}{suffix}.npz",
         **{f"{k}": np.stack([r[k] for r in records]) for k in records[0] if keep_v or k != "vpu"},
     )
-    record_frame(records).to_csv(out / f"eval_{split}.csv", index=False)
+    record_frame(records).to_csv(out / f"eval_{split}{suffix}.csv", index=False)
     title = f"{setup.case_name}, {run['algo']}"
-    plot_actions(out / "actions.png", records[0], title=title)
-    plot_voltage_profile(
-        out / "voltages.png",
-        records[0],
-        env.monitored,
-        title=title,
-        v_min=costs.v_min,
-        v_max=costs.v_max,
-    )
+    if not suffix:
+        plot_actions(out / "actions.png", records[0], title=title)
+        plot_voltage_profile(
+            out / "voltages.png",
+            records[0],
+            env.monitored,
+            title=title,
+            v_min=costs.v_min,
+            v_max=costs.v_max,
+        )
     if progress:
         print(table)
     pooled = rows[-1].as_dict()
-    return {"split": split, "steps": n, "seeds": len(keys), "ms_per_decision": ms, **pooled}
+    summary = {"split": split, "steps": n, "seeds": len(keys), "ms_per_decision": ms, **pooled}
+    if adversary != "none":
+        uset = setup.uncertainty(split, adversary_shrink)
+        found = [
+            attack_sweep(env, params, uset, start, r, jax.random.PRNGKey(adversary_seed + i),
+                         steps=adversary_steps, restarts=adversary_restarts)
+            for i, r in enumerate(records)
+        ]  # fmt: skip
+        opts = {"steps": adversary_steps, "restarts": adversary_restarts,
+                "shrink": adversary_shrink}  # fmt: skip
+        frame = adversary_rows(found, records, env.monitored, name=run["algo"], **opts)
+        frame.to_csv(out / f"metrics_{split}{suffix}_adversary.csv", index=False)
+        if progress:
+            print(frame.to_string(index=False))
+        summary["vvr_worst_pct"] = float(frame["vvr_worst_pct"].iloc[-1])
+    return summary
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -485,6 +530,11 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         steps=args.steps,
         progress=not args.quiet,
         data=data_options(args),
+        observe=args.observe,
+        adversary=args.adversary,
+        adversary_steps=args.adversary_steps,
+        adversary_restarts=args.adversary_restarts,
+        adversary_shrink=args.adversary_shrink,
     )
     print(json.dumps(summary))
     return 0
@@ -528,5 +578,24 @@ def register(sub) -> None:
     e.add_argument("--split", default="test", help="split to sweep (default test)")
     e.add_argument("--steps", type=int, help="steps to run (default: the whole split)")
     add_data_arguments(e, default="the run's (run.json), else SimBench's")
+    e.add_argument(
+        "--observe", choices=("forecast", "actual"), default="forecast",
+        help="what the state holds of the coming half-hour (default forecast, the online test; "
+        "actual: the policy error alone, files suffixed _actual)",
+    )  # fmt: skip
+    e.add_argument(
+        "--adversary", choices=("none", "pgd"), default="none",
+        help="also attack every step inside the uncertainty set, decisions held: "
+        "metrics_<split>_adversary.csv with the worst-case VVR (docs/cli.md)",
+    )  # fmt: skip
+    e.add_argument("--adversary-steps", type=int, default=20, help="pgd steps (default 20)")
+    e.add_argument(
+        "--adversary-restarts", type=int, default=4, help="random pgd starts (default 4)"
+    )
+    e.add_argument(
+        "--adversary-shrink", type=float, default=1.0,
+        help="the set's budget rho in (0, 1]: the EnbPI box shrunk toward the forecast "
+        "(default 1.0)",
+    )  # fmt: skip
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_run_evaluate)

@@ -40,7 +40,7 @@ import numpy as np
 
 from jaxvvo.env.reward import summarize
 from jaxvvo.env.spaces import ActionSpec, VVOAction, inverter_kvar, resolve_action
-from jaxvvo.env.uncertainty import UncertaintySet, split_flat
+from jaxvvo.env.uncertainty import UncertaintySet, flat, set_row, split_flat
 from jaxvvo.grid.scenario import Scenario
 
 __all__ = [
@@ -50,6 +50,7 @@ __all__ = [
     "Decision",
     "Point",
     "applied_settings",
+    "attack_sweep",
     "make_adversary",
     "worst_case",
 ]
@@ -265,7 +266,7 @@ def make_adversary(
             best = add(best, fixed[i], jax.tree_util.tree_map(lambda a, i=i: a[i], pts))
         u = jax.random.uniform(key, (int(restarts), box.lo.shape[-1]), box.lo.dtype)
         corner = jnp.where(pts.objective[1] >= pts.objective[2], fixed[1], fixed[2])
-        starts = jnp.concatenate([corner[None], box.lo + u * (box.hi - box.lo)])
+        starts = jnp.concatenate([corner[None], box.lo[None] + u * (box.hi - box.lo)[None]])
         runs = jax.vmap(lambda x0: pgd(net, d, box, limits, x0, v0, steps=steps))(starts)
         for i in range(starts.shape[0]):
             best = merge(best, jax.tree_util.tree_map(lambda a, i=i: a[i], runs))
@@ -332,3 +333,38 @@ def applied_settings(spec: ActionSpec, taps0, caps0, taps, caps):
     init = (jnp.asarray(taps0, jnp.int32), jnp.asarray(caps0, jnp.int32))
     xs = (jnp.asarray(taps, jnp.int32), jnp.asarray(caps, jnp.int32))
     return jax.lax.scan(body, init, xs)[1]
+
+
+def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps=20, restarts=4,
+                 batch_size: int = 64) -> AttackResult:  # fmt: skip
+    """:func:`worst_case` on one seed's evaluation sweep (``jaxvvo evaluate --adversary``).
+
+    Args:
+      env, params: the sweep's environment (its physics, action spec, monitored phases) and
+        parameters (series, costs, ratings, network).
+      uset: the uncertainty set in the rows of ``params.series``.
+      start: the sweep's first :class:`~jaxvvo.env.core.EnvState` (the settings in force).
+      record: the sweep's record (:func:`jaxvvo.cli.evaluate.sweep_record`: ``taps``, ``caps``,
+        ``q`` and ``info/t`` of every step, ``[T, ...]``).
+
+    Returns:
+      host :class:`AttackResult` of ``[T]``.
+    """
+    s = params.series
+    t = jnp.asarray(record["info/t"], jnp.int32)
+    taps, caps = applied_settings(env.spec, start.taps, start.caps, record["taps"], record["caps"])
+    q = jnp.clip(jnp.asarray(record["q"], s.pv_kw.dtype), -1.0, 1.0)
+    kva = jnp.broadcast_to(params.pv_kva, q.shape)
+    adv = make_adversary(env.physics, env.monitored, n_loads=s.load_kw.shape[1])
+    limits = (params.costs.v_min, params.costs.v_max)
+
+    @jax.jit
+    def run(t, taps, caps, q, kva, key):
+        x = flat(s.load_kw[t], s.load_kvar[t], s.pv_kw[t])
+        d = Decision(taps, caps, q, kva)
+        return worst_case(
+            adv, params.network, d, set_row(uset, t), x, limits, key,
+            steps=steps, restarts=restarts, batch_size=batch_size,
+        )  # fmt: skip
+
+    return jax.device_get(run(t, taps, caps, q, kva, key))
