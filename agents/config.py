@@ -39,11 +39,13 @@ from agents.base import check_actor_objective
 from jaxvvo.env.starts import EPISODE_STARTS
 
 __all__ = [
+    "ADVERSARIES",
     "ALGORITHMS",
     "ALL_ALGORITHMS",
     "EPISODE_STARTS",
     "PAPER_ALGORITHMS",
     "TABLE_COLUMNS",
+    "TRAIN_OBSERVE",
     "DDPGConfig",
     "DQNConfig",
     "SACConfig",
@@ -62,6 +64,11 @@ ALGORITHMS: tuple[str, ...] = ("robust_ddpg", "ddpg", "sac", "dqn")
 PAPER_ALGORITHMS: tuple[str, ...] = tuple(f"{a}_paper" for a in ALGORITHMS)
 #: Every name :func:`get_config` and the CLI accept.
 ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS
+
+#: What a training observation may hold at t (``train_observe``).
+TRAIN_OBSERVE: tuple[str, ...] = ("actual", "forecast")
+#: Physics adversaries of the training reward (``adversary``).
+ADVERSARIES: tuple[str, ...] = ("none", "corners", "pgd")
 
 _HIDDEN = ((30, 40, 80), (40, 60, 80), (120, 120))
 _GAMMA = (0.95, 0.95, 0.99)
@@ -105,6 +112,17 @@ class _Shared:
     #: Each capacitor's action is off, keep or on in place of off or on
     #: (:class:`~jaxvvo.env.spaces.ActionSpec`). Read by the setup that builds the environment.
     cap_commands: bool = False
+    #: What the training observation holds at t: ``actual`` (the half-hour's actual loads and
+    #: PV, the paper's AMI/SCADA reading of offline training) or ``forecast`` (the training
+    #: rows' forecasts, as online testing sees them; the physics stays on the actual values).
+    #: Read by the setup that builds the training split.
+    train_observe: str = "actual"
+    #: The physics adversary of the training reward (:mod:`jaxvvo.env.adversary`): ``none``,
+    #: ``corners`` or ``pgd``; its gradient steps and the shrink of the EnbPI box toward the
+    #: forecast (1: the whole box). Read by the setup that builds the environment.
+    adversary: str = "none"
+    adversary_steps: int = 5
+    adversary_shrink: float = 1.0
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):
@@ -115,6 +133,21 @@ class _Shared:
         check_actor_objective(self.pretrain_actor)
         if self.tap_step < 0:
             raise ValueError(f"{type(self).__name__}: tap_step must be >= 0, got {self.tap_step}")
+        if self.train_observe not in TRAIN_OBSERVE:
+            raise ValueError(
+                f"{type(self).__name__}: train_observe {self.train_observe!r} is not one of "
+                f"{', '.join(TRAIN_OBSERVE)}"
+            )
+        if self.adversary not in ADVERSARIES:
+            raise ValueError(
+                f"{type(self).__name__}: adversary {self.adversary!r} is not one of "
+                f"{', '.join(ADVERSARIES)}"
+            )
+        if self.adversary_steps < 1 or not 0.0 < self.adversary_shrink <= 1.0:
+            raise ValueError(
+                f"{type(self).__name__}: adversary_steps must be >= 1 and adversary_shrink in "
+                f"(0, 1], got {self.adversary_steps} and {self.adversary_shrink}"
+            )
         if self.episode_starts not in EPISODE_STARTS:
             raise ValueError(
                 f"{type(self).__name__}: episode_starts {self.episode_starts!r} is not one of "
@@ -158,11 +191,27 @@ class DDPGConfig(_Shared):
     #: then holds or nudges the taps in force, where absolute taps let one saturated head
     #: throw a regulator across its range.
     tap_step: int = 2
+    #: Weight of the state-adversarial regulariser (SA-DDPG, Zhang et al. 2020; 0: none): the
+    #: actor's loss adds ``sa_weight * mean(max ||mu(s') - mu(s)||^2)`` over observations ``s'``
+    #: whose forecast blocks lie anywhere inside their conformal bounds (the robust state's
+    #: ``p_lo..q_hi``), the maximum found by ``sa_steps`` signed-gradient steps from a random
+    #: point of the box. Needs the robust observation.
+    sa_weight: float = 0.0
+    sa_steps: int = 5
 
     def __post_init__(self):
         super().__post_init__()
         if self.policy_delay < 1:
             raise ValueError(f"DDPGConfig: policy_delay must be >= 1, got {self.policy_delay}")
+        if self.sa_weight < 0 or self.sa_steps < 1:
+            raise ValueError(
+                f"DDPGConfig: sa_weight must be >= 0 and sa_steps >= 1, got {self.sa_weight} "
+                f"and {self.sa_steps}"
+            )
+        if self.sa_weight > 0 and not self.robust:
+            raise ValueError(
+                "DDPGConfig: sa_weight > 0 needs the conformal bounds in the state (robust=True)"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)

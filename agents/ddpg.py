@@ -39,6 +39,11 @@ How the paper is read (Sections III.D, IV.C, Algorithm 1, Table II):
 - **Robust DDPG** is this learner on the adversarial state ``s_adv = [s, y_L, y_U]`` (Eq. 15):
   the environment appends the EnbPI bounds when built robust, so the agent only sees a wider
   ``obs_dim``. :func:`make_robust_ddpg` is that thin wrapper.
+- **State-adversarial regulariser** (``sa_weight > 0``; beyond the paper's text, its ASMDP made
+  explicit as in SA-DDPG): the actor's loss adds ``sa_weight`` times the squared change of the
+  actor's heads between the observation and the worst one whose forecasts lie inside their
+  conformal bounds (:mod:`agents.state_adversary`); the factory then needs the observation's
+  ``obs_box`` (:meth:`jaxvvo.env.obs.ObsLayout.forecast_box`).
 """
 
 from __future__ import annotations
@@ -54,6 +59,8 @@ from agents.config import DDPGConfig
 from agents.losses import gradient_step, mse, soft_update, td_target
 from agents.networks import MLP, apply_twin, critic_input, init_twin
 from agents.spaces import ActionSpec, action_from_unit, action_to_unit
+from agents.state_adversary import state_adversarial_penalty
+from jaxvvo.env.obs import ForecastBox
 
 __all__ = ["DDPGState", "make_ddpg", "make_robust_ddpg"]
 
@@ -73,9 +80,20 @@ class DDPGState:
     step: jax.Array
 
 
-def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
-    """DDPG on observations of size ``obs_dim`` controlling the devices of ``spec``."""
+def make_ddpg(
+    spec: ActionSpec, obs_dim: int, config: DDPGConfig, *, obs_box: ForecastBox | None = None
+) -> Agent:
+    """DDPG on observations of size ``obs_dim`` controlling the devices of ``spec``.
+
+    ``obs_box``: where the forecasts and their bounds sit in the observation, for the
+    state-adversarial regulariser (needed where ``config.sa_weight > 0``, ignored otherwise).
+    """
     chex.assert_scalar_positive(obs_dim)
+    if config.sa_weight > 0 and obs_box is None:
+        raise ValueError(
+            "DDPG with sa_weight > 0 needs the observation's obs_box "
+            "(env.layout.forecast_box() of a robust environment)"
+        )
     n_disc, n_reg, top = spec.n_discrete, spec.n_regulators, spec.tap_choices - 1
     top_c = spec.cap_choices - 1
     acts = config.hidden_activations
@@ -143,9 +161,14 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
             disc, cont = noisy(key, disc, cont, config.noise)
         return action_from_unit(spec, disc, cont)
 
+    def heads(params, obs):
+        return jnp.concatenate(policy(params, obs), axis=-1)
+
     def update(key, state: DDPGState, batch: Transition, *, actor_objective: str = "q"):
         check_batch(batch, obs_dim)
         check_actor_objective(actor_objective)
+        if config.sa_weight > 0:  # without it, the same draws as a learner without the option
+            key, k_sa = jax.random.split(key)
         disc, cont = action_to_unit(spec, batch.action)
         next_disc, next_cont = policy(state.actor_target, batch.next_obs)
         if config.target_noise > 0:
@@ -169,20 +192,27 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
             z = actor.apply(params, batch.obs)
             d, c = squash(z)
             if actor_objective == "bc":
-                return mse(d, disc) * n_disc + mse(c, cont) * (spec.n_devices - n_disc), None
+                bc = mse(d, disc) * n_disc + mse(c, cont) * (spec.n_devices - n_disc)
+                return bc, jnp.zeros(())
             # zero while every head is inside +-head_bound, so it only stops saturation
             excess = jnp.maximum(jnp.abs(z) - config.head_bound, 0.0)
             bound = config.head_penalty * jnp.mean(jnp.sum(jnp.square(excess), axis=-1))
             if config.straight_through:
                 d = on_grid(d)
-            return -jnp.mean(q_values(critic_params, batch.obs, d, c)[0]) + bound, None
+            loss = -jnp.mean(q_values(critic_params, batch.obs, d, c)[0]) + bound
+            if config.sa_weight > 0:
+                sa = state_adversarial_penalty(
+                    heads, params, obs_box, batch.obs, k_sa, steps=config.sa_steps
+                )
+                return loss + config.sa_weight * sa, sa
+            return loss, jnp.zeros(())
 
         if actor_objective != "none":
-            (a_loss, _), actor_params, actor_opt = gradient_step(
+            (a_loss, sa_loss), actor_params, actor_opt = gradient_step(
                 actor_tx, actor_loss, state.actor, state.actor_opt
             )
         else:
-            a_loss = actor_loss(state.actor)[0]
+            a_loss, sa_loss = actor_loss(state.actor)
             actor_params, actor_opt = state.actor, state.actor_opt
         actor_target = soft_update(state.actor_target, actor_params, config.tau)
         critic_target = soft_update(state.critic_target, critic_params, config.tau)
@@ -208,6 +238,8 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
             step=state.step + 1,
         )
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": jnp.mean(qs)}
+        if config.sa_weight > 0:
+            metrics["sa_penalty"] = sa_loss
         return new, metrics
 
     def q(state: DDPGState, obs, action):
@@ -216,7 +248,9 @@ def make_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
     return Agent(init=init, act=act, update=update, q=q)
 
 
-def make_robust_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agent:
+def make_robust_ddpg(
+    spec: ActionSpec, obs_dim: int, config: DDPGConfig, *, obs_box: ForecastBox | None = None
+) -> Agent:
     """Robust DDPG (Algorithm 1): :func:`make_ddpg` on the adversarial state of size ``obs_dim``.
 
     ``obs_dim`` must be that of the robust environment (state plus EnbPI bounds, Eq. 15);
@@ -226,4 +260,4 @@ def make_robust_ddpg(spec: ActionSpec, obs_dim: int, config: DDPGConfig) -> Agen
         raise ValueError(
             "make_robust_ddpg needs a config with robust=True (get_config('robust_ddpg'))"
         )
-    return make_ddpg(spec, obs_dim, config)
+    return make_ddpg(spec, obs_dim, config, obs_box=obs_box)

@@ -25,8 +25,17 @@ def uses_robust_obs(algo: str) -> bool:
     return base_algorithm(algo) == "robust_ddpg"
 
 
-def make_agent(algo: str, spec: ActionSpec, obs_dim: int, config=None, *, feeder="ieee13") -> Agent:
-    """The agent ``algo`` with ``config`` (default: Table II's for ``feeder``)."""
+def make_agent(
+    algo: str, spec: ActionSpec, obs_dim: int, config=None, *, feeder="ieee13", obs_box=None
+) -> Agent:
+    """The agent ``algo`` with ``config`` (default: Table II's for ``feeder``).
+
+    ``obs_box``: the observation's :class:`~jaxvvo.env.obs.ForecastBox`, for DDPG's
+    state-adversarial regulariser (``sa_weight``); the other learners do not read it.
+    """
     if config is None:
         config = get_config(algo, feeder, n_devices=spec.n_devices)
-    return _FACTORIES[base_algorithm(algo)](spec, obs_dim, config)
+    base = base_algorithm(algo)
+    if base in ("ddpg", "robust_ddpg"):
+        return _FACTORIES[base](spec, obs_dim, config, obs_box=obs_box)
+    return _FACTORIES[base](spec, obs_dim, config)

@@ -27,7 +27,7 @@ from agents import (
 )
 from agents.base import Agent
 from agents.checkpoint import load_json
-from jaxvvo.cli.train import Setup, build_setup, rebuild_setup, run_config
+from jaxvvo.cli.train import Setup, build_setup, obs_box, rebuild_setup, run_config
 
 __all__ = ["LoadedRun", "load_run", "pretrained_states", "run_config"]
 
@@ -70,7 +70,7 @@ def load_run(
     run = load_json(out / "run.json")
     setup, config = rebuild_setup(run, setup_fn=setup_fn, progress=progress)
     spec = setup.env.action_spec
-    agent = make_agent(run["algo"], spec, setup.env.obs_dim, config)
+    agent = make_agent(run["algo"], spec, setup.env.obs_dim, config, obs_box=obs_box(setup.env))
     tc = run["train_config"]
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     train_config = TrainConfig(**{k: v for k, v in tc.items() if k in known})

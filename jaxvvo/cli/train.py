@@ -84,10 +84,13 @@ from jaxvvo.metrics import write_table
 __all__ = [
     "ABSENT_FIELDS",
     "SETUP_FIELDS",
+    "VALIDATION_DAYS",
     "Setup",
     "as_transition",
     "build_setup",
+    "eval_rows",
     "evaluate_run",
+    "obs_box",
     "rebuild_setup",
     "register",
     "run_config",
@@ -144,9 +147,13 @@ def build_setup(
     net = powerflow_network(engine)  # one network for the training and the test splits
     n_devices = ActionSpec.from_case(engine.case).n_devices
     cfg = get_config(algo, engine.case.name, n_devices=n_devices, **(config_overrides or {}))
+    adversary = {} if cfg.adversary == "none" else {
+        "adversary": cfg.adversary, "adversary_steps": cfg.adversary_steps,
+        "adversary_shrink": cfg.adversary_shrink,
+    }  # fmt: skip
     env = make_env(
         engine, robust=uses_robust_obs(algo), tap_step=cfg.tap_step,
-        cap_commands=cfg.cap_commands, observe_voltages=cfg.observe_voltages,
+        cap_commands=cfg.cap_commands, observe_voltages=cfg.observe_voltages, **adversary,
     )  # fmt: skip
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
     kw = {"costs": costs, "network": net}
@@ -158,25 +165,46 @@ def build_setup(
         )
     taps_prev, caps_prev = start_settings(cfg.episode_starts, engine, data, frame)
     params = make_params(
-        env, engine, data, split="train", observe="actual", taps_prev=taps_prev,
+        env, engine, data, split="train", observe=cfg.train_observe, taps_prev=taps_prev,
         caps_prev=caps_prev, **kw,
     )  # fmt: skip
-    batch, _ = history_transitions(env, engine, data, frame, split="history", costs=costs)
+    batch, _ = history_transitions(
+        env, engine, data, frame, split="history", costs=costs, observe=cfg.train_observe
+    )
 
-    def eval_env(split: str):
-        a, b = split_rows(data, split)
+    def eval_env(split: str, observe: str = "forecast"):
+        a, b = eval_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
         first = _first_midnight(data.time, a, b)
         # the training environment (its action and observation), one episode long
         long_env = dataclasses.replace(env, episode_length=b - first - 2, info_voltages=True)
-        p = make_params(long_env, engine, data, split=split, observe="forecast", **kw)
+        p = make_params(long_env, engine, data, split=(a, b), observe=observe, **kw)
         return long_env, p
 
     def series_row0(split: str) -> int:
         # jaxvvo.env.obs.build_series keeps the row before the split (its t - 1) as row 0
-        return max(split_rows(data, split)[0] - 1, 0)
+        return max(eval_rows(data, split)[0] - 1, 0)
 
     return Setup(engine.case.name, env, params, as_transition(batch), eval_env, series_row0)
+
+
+#: Days at the end of the training split that ``evaluate --split validation`` sweeps: where
+#: configurations are compared, so that the test split is swept once, for the final table.
+VALIDATION_DAYS = 14
+
+
+def eval_rows(data, split: str) -> tuple[int, int]:
+    """The rows an evaluation of ``split`` sweeps: a split of the case series, or
+    ``"validation"``, the last :data:`VALIDATION_DAYS` days of the training split (rows the
+    learners trained on, with the online forecasts of the test protocol in the state)."""
+    if split != "validation":
+        return split_rows(data, split)
+    a, b = split_rows(data, "train")
+    per_day = 1440 // int(getattr(data, "step_minutes", 30))
+    n = VALIDATION_DAYS * per_day + 2  # whole days from a midnight, a row before and after
+    if b - a < n:
+        raise ValueError(f"the training split ({b - a} rows) is shorter than {n} rows")
+    return b - n, b
 
 
 def _first_midnight(time, a: int, b: int) -> int:
@@ -202,11 +230,16 @@ def _trainer(
     spec = setup.env.action_spec
     if cfg is None:
         cfg = get_config(algo, setup.case_name, n_devices=spec.n_devices, **(overrides or {}))
-    agent = make_agent(algo, spec, setup.env.obs_dim, cfg)
+    agent = make_agent(algo, spec, setup.env.obs_dim, cfg, obs_box=obs_box(setup.env))
     config = TrainConfig(
         total_steps=steps, chunk_steps=min(chunk, steps), pretrain_steps=None if pretrain else 0
     )
     return make_trainer(setup.env, agent, cfg, config), agent, cfg
+
+
+def obs_box(env):
+    """The environment's :class:`~jaxvvo.env.ForecastBox` (robust observations), else ``None``."""
+    return env.layout.forecast_box() if env.layout.robust else None
 
 
 def setup_kwargs(
@@ -226,9 +259,26 @@ def setup_kwargs(
 
 #: Config fields a ``run.json`` may lack (written before the field existed) and the value its
 #: run used, so that a missing field never takes today's default.
-ABSENT_FIELDS = {"cap_commands": False, "observe_voltages": False, "tap_step": 0}
+ABSENT_FIELDS = {
+    "adversary": "none",
+    "cap_commands": False,
+    "observe_voltages": False,
+    "sa_weight": 0.0,
+    "tap_step": 0,
+    "train_observe": "actual",
+}
 #: Config fields the setup reads (the environment, the training split, the costs).
-SETUP_FIELDS = ("cap_commands", "episode_starts", "observe_voltages", "reward_scale", "tap_step")
+SETUP_FIELDS = (
+    "adversary",
+    "adversary_shrink",
+    "adversary_steps",
+    "cap_commands",
+    "episode_starts",
+    "observe_voltages",
+    "reward_scale",
+    "tap_step",
+    "train_observe",
+)
 
 
 def run_config(run: dict, case_name: str, n_devices: int | None):
@@ -525,7 +575,12 @@ def register(sub) -> None:
 
     e = add_command(sub, "evaluate")
     e.add_argument("dir", help="a folder written by `jaxvvo train`")
-    e.add_argument("--split", default="test", help="split to sweep (default test)")
+    e.add_argument(
+        "--split",
+        default="test",
+        help="split to sweep: test (default), train, history, or validation (the last "
+        f"{VALIDATION_DAYS} days of the training split, where configurations are compared)",
+    )
     e.add_argument("--steps", type=int, help="steps to run (default: the whole split)")
     add_data_arguments(e, default="the run's (run.json), else SimBench's")
     e.add_argument("--quiet", action="store_true", help="no progress bar")

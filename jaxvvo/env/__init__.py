@@ -23,7 +23,7 @@ from jaxvvo.env.history import (
     settings_before,
     write_dataset,
 )
-from jaxvvo.env.obs import EnvSeries, ObsLayout
+from jaxvvo.env.obs import EnvSeries, ForecastBox, ObsLayout
 from jaxvvo.env.reward import Costs, make_costs
 from jaxvvo.env.spaces import (
     ActionSpec,
@@ -46,6 +46,7 @@ __all__ = [
     "EnvParams",
     "EnvSeries",
     "EnvState",
+    "ForecastBox",
     "HistoryBatch",
     "ObsLayout",
     "PhysicsResult",

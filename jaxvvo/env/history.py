@@ -232,13 +232,16 @@ class HistoryBatch(NamedTuple):
     done: Any
 
 
-def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="history", costs=None):
+def history_transitions(
+    env, engine, data, frame: pd.DataFrame, *, split="history", costs=None, observe="actual"
+):
     """Pre-training transitions from the dataset, built with the environment's own code.
 
     Every half-hour ``t`` of the split that has a ``t - 1`` and a ``t + 1`` becomes one
     transition: the observation with the settings in force before it (the previous half-hour's
     settled taps and capacitors, no inverter Q) and actual values in place of forecasts (the
-    paper's AMI/SCADA assumption); the action the controllers settled on (``q = 0``: the utility
+    paper's AMI/SCADA assumption; ``observe="forecast"``: the split's forecasts, as a learner
+    trained on forecasts sees them); the action the controllers settled on (``q = 0``: the utility
     does not use the inverters; as tap commands where ``env`` takes them,
     :func:`~jaxvvo.env.spaces.tap_commands`); the reward of Eq. (11) from that half-hour's
     OpenDSS solution (recomputed from the stored voltages where the dataset has them); ``done``
@@ -258,7 +261,7 @@ def history_transitions(env, engine, data, frame: pd.DataFrame, *, split="histor
     taps_prev, caps_prev = settings_before(frame, engine, total)
     # the step's pure pieces only (the physics is the dataset's): parameters without a network
     params = make_params(
-        replace(env, physics=None), engine, data, split=(a, b), observe="actual", costs=costs,
+        replace(env, physics=None), engine, data, split=(a, b), observe=observe, costs=costs,
         taps_prev=taps_prev, caps_prev=caps_prev, need_starts=False,
     )  # fmt: skip
     first = max(a - 1, 0)  # global row of local row 0

@@ -55,6 +55,7 @@ import pandas as pd
 __all__ = [
     "NOMINAL_V_PREV",
     "EnvSeries",
+    "ForecastBox",
     "ObsLayout",
     "build_series",
     "make_layout",
@@ -64,6 +65,16 @@ __all__ = [
 
 #: The voltage summary ``(v_min, v_max, share violated)`` before any solution: all nominal.
 NOMINAL_V_PREV = (1.0, 1.0, 0.0)
+
+
+class ForecastBox(NamedTuple):
+    """Indices into ``obs`` of the forecast entries and of their lower and upper conformal
+    bounds, each ``[2B]`` int32 (numpy, static): ``obs[value[i]]`` lies in the interval
+    ``[obs[lo[i]], obs[hi[i]]]`` when the forecast is inside its own bounds."""
+
+    value: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +117,20 @@ class ObsLayout:
             out[name] = slice(start, start + n)
             start += n
         return out
+
+    def forecast_box(self) -> ForecastBox:
+        """Where the forecast blocks (``p_hat``, ``q_hat``) and their bounds sit in ``obs``.
+
+        Raises:
+          ValueError: the layout is not robust (no bounds in the observation).
+        """
+        if not self.robust:
+            raise ValueError("the observation holds no conformal bounds (make_env(robust=True))")
+        sl = self.slices()
+        idx = lambda *names: np.concatenate(  # noqa: E731
+            [np.arange(sl[n].start, sl[n].stop) for n in names]
+        ).astype(np.int32)
+        return ForecastBox(idx("p_hat", "q_hat"), idx("p_lo", "q_lo"), idx("p_hi", "q_hi"))
 
     @property
     def obs_dim(self) -> int:
