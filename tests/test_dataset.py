@@ -3,7 +3,12 @@ engine; the schema round-trips through parquet; pre-training transitions by hand
 
 import numpy as np
 import pytest
-from tolerances import FLOAT32_RTOL, FLOAT32_STORED_PU, OPENDSS_RESOLVE_LOSS_RTOL
+from tolerances import (
+    FLOAT32_ACCUM_RTOL,
+    FLOAT32_RTOL,
+    FLOAT32_STORED_PU,
+    OPENDSS_RESOLVE_LOSS_RTOL,
+)
 
 from jaxvvo.data import synthetic_series
 from jaxvvo.env import (
@@ -131,6 +136,24 @@ def test_pretraining_transitions_by_hand(built):
     np.testing.assert_allclose(seen.obs[1:, -3:], by_hand, rtol=FLOAT32_RTOL, atol=1e-5)
     np.testing.assert_array_equal(seen.obs[0, -3:], 0.0)
     np.testing.assert_array_equal(seen.obs[:, :-3], batch.obs)
+    # Forecasts observed (a learner trained on them): only the p_hat and q_hat blocks change,
+    # q_hat to the forecast load kvar at t (its ratio to the actual block cancels the scale).
+    fc = history_transitions(env, engine, data, frame, observe="forecast")[0]
+    layout = env.layout
+
+    def by_bus(x):
+        out = np.zeros((len(rows), layout.n_bus))
+        np.add.at(out.T, layout.load_bus, np.asarray(x)[rows].T)
+        return out
+
+    hat, actual = by_bus(data.load_kvar_hat), by_bus(data.load_kvar)
+    ok = actual > 1.0
+    seen, was = np.asarray(fc.obs[:, sl["q_hat"]]), np.asarray(batch.obs[:, sl["q_hat"]])
+    np.testing.assert_allclose(seen[ok] / was[ok], hat[ok] / actual[ok], rtol=FLOAT32_ACCUM_RTOL)
+    other = np.ones(env.obs_dim, bool)
+    other[sl["p_hat"]] = other[sl["q_hat"]] = False
+    np.testing.assert_array_equal(fc.obs[:, other], batch.obs[:, other])
+    np.testing.assert_array_equal(fc.reward, batch.reward)
     taps_prev, caps_prev = settings_before(frame, engine, len(data.time))
     assert taps_prev[0].tolist() == engine.default_scenario().taps.tolist()
     np.testing.assert_array_equal(taps_prev[1:, 0], taps[:-1])

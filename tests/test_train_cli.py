@@ -4,10 +4,12 @@ real training and evaluation path is tested in test_agents_vvo.py)."""
 
 import json
 
+import numpy as np
 import pytest
 from train_stub import Stop, stub_training
 
 import jaxvvo.cli.train as tc
+from agents.config import parse_overrides
 from jaxvvo.cli import build_parser
 from jaxvvo.cli.data_options import load_options
 from jaxvvo.data import DEFAULT_LOADS, load_construction
@@ -109,3 +111,28 @@ def test_evaluate_rebuilds_the_run_as_it_was_trained(stubbed, tmp_path):
         tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
     assert calls[-1] == {"config_overrides": {"tap_step": tc.ABSENT_FIELDS["tap_step"]}}
     assert tc.run_config(run, "ieee13", 6).tap_step == 0
+
+
+def test_robust_options_round_trip_through_run_json(stubbed, tmp_path):
+    setup, calls = stubbed
+    options = {"train_observe": "forecast", "sa_weight": 1.0, "adversary": "corners"}
+    _train(tmp_path, setup, algo="robust_ddpg", config_overrides=options)
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert {k: run["agent_config"][k] for k in options} == options
+    with pytest.raises(Stop):
+        tc.evaluate_run(tmp_path, progress=False, setup_fn=setup)
+    assert calls[-1] == {"config_overrides": options}
+    assert tc.run_config(run, "ieee13", 6).sa_weight == 1.0
+    with pytest.raises(ValueError, match="train_observe 'future'"):
+        parse_overrides("robust_ddpg", ["train_observe=future"])
+
+
+def test_the_validation_rows_end_the_training_split():
+    class Data:
+        time = np.arange(10_000)
+        split = type("S", (), {"_fields": ("train",), "train": (1000, 5000)})()
+        step_minutes = 30
+
+    a, b = tc.eval_rows(Data, "validation")
+    assert (a, b) == (5000 - tc.VALIDATION_DAYS * 48 - 2, 5000)
+    assert tc.eval_rows(Data, "train") == (1000, 5000)
