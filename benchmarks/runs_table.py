@@ -10,6 +10,10 @@ with, the pooled VVR (Eq. 22) with each seed's, the mean loss (MW) with each see
 voltage range, each regulator's mean tap over the test sweep (averaged over seeds), and
 whether every seed acts on the state (:func:`agents.diagnostics.policy_behaviour`: the discrete
 settings change at least once a day on average and no inverter's Q is pinned).
+
+``--compact`` gives the seeds' range (min-max) in place of every seed's value, and the pooled
+VVR of the folder's other evaluations where they exist: ``metrics_validation.csv`` (``jaxvvo
+evaluate DIR --split validation``, where configurations are compared).
 """
 
 from __future__ import annotations
@@ -28,7 +32,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.diagnostics import policy_behaviour
 
 
-def run_row(folder: Path, label: str | None = None) -> dict:
+def _pooled_vvr(path: Path) -> str:
+    if not path.exists():
+        return "-"
+    metrics = pd.read_csv(path)
+    seeds = metrics.iloc[:-1]["vvr_pct"]
+    return f"{metrics.iloc[-1]['vvr_pct']:.3f} ({seeds.min():.3f}-{seeds.max():.3f})"
+
+
+def run_row(folder: Path, label: str | None = None, *, compact: bool = False) -> dict:
     """The table row of one evaluated run folder (see the module docstring)."""
     run = json.loads((folder / "run.json").read_text())
     metrics = pd.read_csv(folder / "metrics_test.csv")
@@ -43,6 +55,17 @@ def run_row(folder: Path, label: str | None = None) -> dict:
     vvr = " / ".join(f"{v:.2f}" for v in seeds["vvr_pct"])
     loss = " / ".join(f"{v:.4f}" for v in seeds["loss_mean_mw"])
     taps = record["taps"].mean(axis=(0, 1))
+    if compact:
+        return {
+            "run": name,
+            "seeds": len(seeds),
+            "validation VVR % (range)": _pooled_vvr(folder / "metrics_validation.csv"),
+            "test VVR % (range)": _pooled_vvr(folder / "metrics_test.csv"),
+            "loss MW (range)": f"{pooled['loss_mean_mw']:.4f} "
+            f"({seeds['loss_mean_mw'].min():.4f}-{seeds['loss_mean_mw'].max():.4f})",
+            "V min-max (pu)": f"{pooled['v_min_pu']:.3f}-{pooled['v_max_pu']:.3f}",
+            "acts on state": f"{sum(acts)}/{len(acts)}",
+        }
     return {
         "run": name,
         "VVR % (seeds)": f"{pooled['vvr_pct']:.2f} ({vvr})",
@@ -67,6 +90,9 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--label", action="append", default=[], metavar="NAME=DIR", help="a run with a row name"
     )
+    parser.add_argument(
+        "--compact", action="store_true", help="seed ranges, and the validation VVR"
+    )
     args = parser.parse_args(argv)
     items = [(None, f) for f in args.folders]
     for pair in args.label:
@@ -75,7 +101,7 @@ def main(argv=None) -> int:
     missing = [str(f) for _, f in items if not (f / "metrics_test.csv").exists()]
     if missing:
         parser.error(f"not evaluated (no metrics_test.csv): {', '.join(missing)}")
-    print(markdown([run_row(f, name) for name, f in items]))
+    print(markdown([run_row(f, name, compact=args.compact) for name, f in items]))
     return 0
 
 
