@@ -112,6 +112,12 @@ class _Shared:
     #: Each capacitor's action is off, keep or on in place of off or on
     #: (:class:`~jaxvvo.env.spaces.ActionSpec`). Read by the setup that builds the environment.
     cap_commands: bool = False
+    #: Train and act on the adversarial state ``s_adv = [s, y_L, y_U]`` (Eq. 15: the EnbPI
+    #: bounds appended); robust DDPG's, and an option of every learner. Read by the setup that
+    #: builds the environment.
+    robust: bool = False
+    #: The bounds' confidence level (the EnbPI intervals of the data, 95 %).
+    confidence: float = 0.95
     #: What the training observation holds at t: ``actual`` (the half-hour's actual loads and
     #: PV, the paper's AMI/SCADA reading of offline training) or ``forecast`` (the training
     #: rows' forecasts, as online testing sees them; the physics stays on the actual values).
@@ -169,8 +175,6 @@ class DDPGConfig(_Shared):
     critic_lr: float = 1e-3
     tau: float = 0.005
     noise: float
-    robust: bool = False
-    confidence: float = 0.95
     #: The actor's loss queries the critic at the rounded action (taps on the grid, capacitors
     #: 0/1) with the identity gradient through the rounding (straight-through).
     straight_through: bool = True

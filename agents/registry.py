@@ -21,8 +21,8 @@ _FACTORIES = {
 
 def uses_robust_obs(algo: str) -> bool:
     """Whether ``algo`` (a name of :data:`~agents.config.ALL_ALGORITHMS`) trains on the
-    adversarial state (the environment built robust)."""
-    return base_algorithm(algo) == "robust_ddpg"
+    adversarial state (the environment built robust): its config's ``robust``."""
+    return bool(get_config(algo).robust)
 
 
 def make_agent(

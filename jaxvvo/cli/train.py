@@ -55,7 +55,6 @@ from agents import (
     make_trainer,
     restore_state,
     rollout,
-    uses_robust_obs,
 )
 from agents.checkpoint import load_json
 from agents.config import TABLE_COLUMNS, parse_overrides
@@ -152,7 +151,7 @@ def build_setup(
         "adversary_shrink": cfg.adversary_shrink,
     }  # fmt: skip
     env = make_env(
-        engine, robust=uses_robust_obs(algo), tap_step=cfg.tap_step,
+        engine, robust=cfg.robust, tap_step=cfg.tap_step,
         cap_commands=cfg.cap_commands, observe_voltages=cfg.observe_voltages, **adversary,
     )  # fmt: skip
     costs = make_costs(scale=cfg.reward_scale, v_min=engine.case.v_min, v_max=engine.case.v_max)
@@ -263,6 +262,7 @@ ABSENT_FIELDS = {
     "adversary": "none",
     "cap_commands": False,
     "observe_voltages": False,
+    "robust": False,
     "sa_weight": 0.0,
     "tap_step": 0,
     "train_observe": "actual",
@@ -276,6 +276,7 @@ SETUP_FIELDS = (
     "episode_starts",
     "observe_voltages",
     "reward_scale",
+    "robust",
     "tap_step",
     "train_observe",
 )
