@@ -129,6 +129,14 @@ class _Shared:
     adversary: str = "none"
     adversary_steps: int = 5
     adversary_shrink: float = 1.0
+    #: Weight of the state-adversarial regulariser (SA-DDPG, Zhang et al. 2020; 0: none;
+    #: DDPG and SAC): the actor's loss adds ``sa_weight * mean(max ||mu(s') - mu(s)||^2)`` over
+    #: observations ``s'`` whose forecast blocks lie anywhere inside their conformal bounds (the
+    #: robust state's ``p_lo..q_hi``), ``mu`` the actor's heads (SAC: its probabilities and
+    #: inverter means), the maximum found by ``sa_steps`` signed-gradient steps from a random
+    #: point of the box (:mod:`agents.state_adversary`). Needs the robust observation.
+    sa_weight: float = 0.0
+    sa_steps: int = 5
 
     def __post_init__(self):
         if len(self.activations) < len(self.hidden):
@@ -153,6 +161,16 @@ class _Shared:
             raise ValueError(
                 f"{type(self).__name__}: adversary_steps must be >= 1 and adversary_shrink in "
                 f"(0, 1], got {self.adversary_steps} and {self.adversary_shrink}"
+            )
+        if self.sa_weight < 0 or self.sa_steps < 1:
+            raise ValueError(
+                f"{type(self).__name__}: sa_weight must be >= 0 and sa_steps >= 1, got "
+                f"{self.sa_weight} and {self.sa_steps}"
+            )
+        if self.sa_weight > 0 and not self.robust:
+            raise ValueError(
+                f"{type(self).__name__}: sa_weight > 0 needs the conformal bounds in the state "
+                "(robust=True)"
             )
         if self.episode_starts not in EPISODE_STARTS:
             raise ValueError(
@@ -195,27 +213,11 @@ class DDPGConfig(_Shared):
     #: then holds or nudges the taps in force, where absolute taps let one saturated head
     #: throw a regulator across its range.
     tap_step: int = 2
-    #: Weight of the state-adversarial regulariser (SA-DDPG, Zhang et al. 2020; 0: none): the
-    #: actor's loss adds ``sa_weight * mean(max ||mu(s') - mu(s)||^2)`` over observations ``s'``
-    #: whose forecast blocks lie anywhere inside their conformal bounds (the robust state's
-    #: ``p_lo..q_hi``), the maximum found by ``sa_steps`` signed-gradient steps from a random
-    #: point of the box. Needs the robust observation.
-    sa_weight: float = 0.0
-    sa_steps: int = 5
 
     def __post_init__(self):
         super().__post_init__()
         if self.policy_delay < 1:
             raise ValueError(f"DDPGConfig: policy_delay must be >= 1, got {self.policy_delay}")
-        if self.sa_weight < 0 or self.sa_steps < 1:
-            raise ValueError(
-                f"DDPGConfig: sa_weight must be >= 0 and sa_steps >= 1, got {self.sa_weight} "
-                f"and {self.sa_steps}"
-            )
-        if self.sa_weight > 0 and not self.robust:
-            raise ValueError(
-                "DDPGConfig: sa_weight > 0 needs the conformal bounds in the state (robust=True)"
-            )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -30,12 +30,14 @@ def make_agent(
 ) -> Agent:
     """The agent ``algo`` with ``config`` (default: Table II's for ``feeder``).
 
-    ``obs_box``: the observation's :class:`~jaxvvo.env.obs.ForecastBox`, for DDPG's
-    state-adversarial regulariser (``sa_weight``); the other learners do not read it.
+    ``obs_box``: the observation's :class:`~jaxvvo.env.obs.ForecastBox`, for the
+    state-adversarial regulariser of DDPG and SAC (``sa_weight``); DQN does not read it.
     """
     if config is None:
         config = get_config(algo, feeder, n_devices=spec.n_devices)
     base = base_algorithm(algo)
-    if base in ("ddpg", "robust_ddpg"):
-        return _FACTORIES[base](spec, obs_dim, config, obs_box=obs_box)
-    return _FACTORIES[base](spec, obs_dim, config)
+    if base == "dqn":
+        if getattr(config, "sa_weight", 0.0) > 0:
+            raise ValueError("dqn has no state-adversarial regulariser (sa_weight must be 0)")
+        return _FACTORIES[base](spec, obs_dim, config)
+    return _FACTORIES[base](spec, obs_dim, config, obs_box=obs_box)

@@ -25,6 +25,10 @@ decoupled from devices, scaling linearly with the number of devices rather than 
 - **Pre-training** (``actor_objective``): ``"bc"`` maximises the likelihood of the historical
   actions (behaviour cloning) while the critics learn their values; ``"none"`` updates the
   critics only.
+- **State-adversarial regulariser** (``sa_weight > 0``, on the robust state): the actor's loss
+  adds ``sa_weight`` times the squared change of its probabilities and inverter means between
+  the observation and the worst one whose forecasts lie inside their conformal bounds
+  (:mod:`agents.state_adversary`); the factory then needs the observation's ``obs_box``.
 - **Acting**: ``explore=True`` samples the policy; ``explore=False`` takes each categorical's mode
   and ``tanh(mean)``.
 """
@@ -43,6 +47,8 @@ from agents.config import SACConfig
 from agents.losses import gradient_step, mse, soft_update, squashed_gaussian, td_target
 from agents.networks import MLP, Branches, apply_twin, critic_input, init_twin
 from agents.spaces import ActionSpec, VVOAction
+from agents.state_adversary import state_adversarial_penalty
+from jaxvvo.env.obs import ForecastBox
 
 __all__ = ["SACState", "make_sac"]
 
@@ -61,9 +67,20 @@ class SACState:
     step: jax.Array
 
 
-def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
-    """SAC on observations of size ``obs_dim`` controlling the devices of ``spec``."""
+def make_sac(
+    spec: ActionSpec, obs_dim: int, config: SACConfig, *, obs_box: ForecastBox | None = None
+) -> Agent:
+    """SAC on observations of size ``obs_dim`` controlling the devices of ``spec``.
+
+    ``obs_box``: where the forecasts and their bounds sit in the observation, for the
+    state-adversarial regulariser (needed where ``config.sa_weight > 0``, ignored otherwise).
+    """
     chex.assert_scalar_positive(obs_dim)
+    if config.sa_weight > 0 and obs_box is None:
+        raise ValueError(
+            "SAC with sa_weight > 0 needs the observation's obs_box "
+            "(env.layout.forecast_box() of a robust environment)"
+        )
     if spec.n_discrete < 1:
         raise ValueError("make_sac: the action spec has no regulator or capacitor")
     heads = Branches(spec.discrete_sizes)
@@ -157,9 +174,17 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
         choice = choice.astype(jnp.int32)
         return VVOAction(taps=choice[..., :r], caps=choice[..., r:], q=q)
 
+    def policy_heads(params, obs):
+        """``[..., D K + G]``: the probabilities and inverter means the regulariser compares."""
+        log_probs, mean, _ = distribution(params, obs)
+        flat = jnp.exp(log_probs).reshape(*log_probs.shape[:-2], -1)
+        return jnp.concatenate([flat, jnp.tanh(mean)], axis=-1)
+
     def update(key, state: SACState, batch: Transition, *, actor_objective: str = "q"):
         check_batch(batch, obs_dim)
         check_actor_objective(actor_objective)
+        if config.sa_weight > 0:  # without it, the same draws as a learner without the option
+            key, k_sa = jax.random.split(key)
         k_next, k_pi = jax.random.split(key)
         dtype = batch.obs.dtype
         next_oh, _, next_q, next_logp, next_h = sample(k_next, state.actor, batch.next_obs)
@@ -178,17 +203,24 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
 
         def actor_loss(params):
             if actor_objective == "bc":
-                return -jnp.mean(log_likelihood(params, batch.obs, batch.action)), jnp.zeros(())
+                bc = -jnp.mean(log_likelihood(params, batch.obs, batch.action))
+                return bc, (jnp.zeros(()), jnp.zeros(()))
             oh, _, q, logp, h = sample(k_pi, params, batch.obs, straight_through=True)
             q_min = jnp.min(q_values(critic_params, batch.obs, oh, q), axis=0)
-            return jnp.mean(alpha * (logp - h) - q_min), jnp.mean(h - logp)
+            loss = jnp.mean(alpha * (logp - h) - q_min)
+            sa = jnp.zeros(())
+            if config.sa_weight > 0:
+                sa = state_adversarial_penalty(
+                    policy_heads, params, obs_box, batch.obs, k_sa, steps=config.sa_steps
+                )
+            return loss + config.sa_weight * sa, (jnp.mean(h - logp), sa)
 
         if actor_objective != "none":
-            (a_loss, ent), actor_params, actor_opt = gradient_step(
+            (a_loss, (ent, sa_loss)), actor_params, actor_opt = gradient_step(
                 actor_tx, actor_loss, state.actor, state.actor_opt
             )
         else:
-            (a_loss, ent), actor_params, actor_opt = (
+            (a_loss, (ent, sa_loss)), actor_params, actor_opt = (
                 actor_loss(state.actor),
                 state.actor,
                 state.actor_opt,
@@ -208,6 +240,8 @@ def make_sac(spec: ActionSpec, obs_dim: int, config: SACConfig) -> Agent:
             "q_mean": jnp.mean(qs),
             "entropy": ent,
         }
+        if config.sa_weight > 0:
+            metrics["sa_penalty"] = sa_loss
         return new, metrics
 
     def q(state: SACState, obs, action):

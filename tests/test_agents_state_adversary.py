@@ -10,6 +10,7 @@ from tolerances import FLOAT32_ATOL
 from agents.config import get_config
 from agents.ddpg import make_ddpg, make_robust_ddpg
 from agents.probes import TargetAction, random_transitions
+from agents.registry import make_agent
 from agents.state_adversary import box_bounds, state_adversarial_penalty, worst_observation
 from jaxvvo.env.obs import ForecastBox, ObsLayout
 
@@ -109,3 +110,16 @@ def test_the_update_adds_the_penalty_and_refuses_without_the_box():
     np.testing.assert_allclose(
         float(metrics["critic_loss"]), float(base["critic_loss"]), atol=FLOAT32_ATOL
     )
+
+
+def test_sac_adds_the_penalty_and_dqn_refuses_it():
+    env = TargetAction(obs_dim=7)
+    spec = env.action_spec
+    cfg = get_config("sac", "ieee13", robust=True, sa_weight=1.0, sa_steps=2)
+    data = random_transitions(env, jax.random.PRNGKey(1), 64)
+    agent = make_agent("sac", spec, 7, cfg, obs_box=BOX)
+    _, metrics = jax.jit(agent.update)(jax.random.PRNGKey(2), agent.init(jax.random.PRNGKey(0)),
+                                       data)  # fmt: skip
+    assert float(metrics["sa_penalty"]) > 0.0
+    with pytest.raises(ValueError, match="state-adversarial"):
+        make_agent("dqn", spec, 7, get_config("dqn", "ieee13", robust=True, sa_weight=1.0))
