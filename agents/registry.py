@@ -21,12 +21,23 @@ _FACTORIES = {
 
 def uses_robust_obs(algo: str) -> bool:
     """Whether ``algo`` (a name of :data:`~agents.config.ALL_ALGORITHMS`) trains on the
-    adversarial state (the environment built robust)."""
-    return base_algorithm(algo) == "robust_ddpg"
+    adversarial state (the environment built robust): its config's ``robust``."""
+    return bool(get_config(algo).robust)
 
 
-def make_agent(algo: str, spec: ActionSpec, obs_dim: int, config=None, *, feeder="ieee13") -> Agent:
-    """The agent ``algo`` with ``config`` (default: Table II's for ``feeder``)."""
+def make_agent(
+    algo: str, spec: ActionSpec, obs_dim: int, config=None, *, feeder="ieee13", obs_box=None
+) -> Agent:
+    """The agent ``algo`` with ``config`` (default: Table II's for ``feeder``).
+
+    ``obs_box``: the observation's :class:`~jaxvvo.env.obs.ForecastBox`, for the
+    state-adversarial regulariser of DDPG and SAC (``sa_weight``); DQN does not read it.
+    """
     if config is None:
         config = get_config(algo, feeder, n_devices=spec.n_devices)
-    return _FACTORIES[base_algorithm(algo)](spec, obs_dim, config)
+    base = base_algorithm(algo)
+    if base == "dqn":
+        if getattr(config, "sa_weight", 0.0) > 0:
+            raise ValueError("dqn has no state-adversarial regulariser (sa_weight must be 0)")
+        return _FACTORIES[base](spec, obs_dim, config)
+    return _FACTORIES[base](spec, obs_dim, config, obs_box=obs_box)
