@@ -36,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from agents.base import check_actor_objective
+from jaxvvo.env.adversary import ADVERSARIES
 from jaxvvo.env.starts import EPISODE_STARTS
 
 __all__ = [
@@ -67,8 +68,6 @@ ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS
 
 #: What a training observation may hold at t (``train_observe``).
 TRAIN_OBSERVE: tuple[str, ...] = ("actual", "forecast")
-#: Physics adversaries of the training reward (``adversary``).
-ADVERSARIES: tuple[str, ...] = ("none", "corners", "pgd")
 
 _HIDDEN = ((30, 40, 80), (40, 60, 80), (120, 120))
 _GAMMA = (0.95, 0.95, 0.99)

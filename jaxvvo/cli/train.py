@@ -114,6 +114,9 @@ class Setup(NamedTuple):
     :class:`~jaxvvo.data.Profiles`) for user data. ``series_row0(split)``, where
     given, is the case-series row of that environment's series row 0, so that the record's
     ``row`` (``row0 + info/t``) joins with the case series and the historical dataset.
+    ``uncertainty(split, shrink)``, where given, is the
+    :class:`~jaxvvo.env.uncertainty.UncertaintySet` of that environment's series rows (the
+    EnbPI box shrunk by ``shrink``), which ``evaluate --adversary`` attacks in.
     """
 
     case_name: str
@@ -122,6 +125,7 @@ class Setup(NamedTuple):
     history: Any
     eval_env: Callable[[str], tuple[Any, Any]]
     series_row0: Callable[[str], int] | None = None
+    uncertainty: Callable[[str, float], Any] | None = None
 
 
 def build_setup(
@@ -173,13 +177,13 @@ def build_setup(
         env, engine, data, frame, split="history", costs=costs, observe=cfg.train_observe
     )
 
-    def eval_env(split: str, observe: str = "forecast"):
+    def eval_env(split: str):
         a, b = eval_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
         first = _first_midnight(data.time, a, b)
         # the training environment (its action and observation), one episode long
         long_env = dataclasses.replace(env, episode_length=b - first - 2, info_voltages=True)
-        p = make_params(long_env, engine, data, split=(a, b), observe=observe, **kw)
+        p = make_params(long_env, engine, data, split=(a, b), observe="forecast", **kw)
         return long_env, p
 
     def series_row0(split: str) -> int:
@@ -187,7 +191,7 @@ def build_setup(
         return max(eval_rows(data, split)[0] - 1, 0)
 
     def uncertainty(split: str, shrink: float):
-        rows = (series_row0(split), split_rows(data, split)[1])  # the eval series' rows
+        rows = (series_row0(split), eval_rows(data, split)[1])  # the eval series' rows
         return uncertainty_set(data, rows, shrink=shrink)
 
     return Setup(
@@ -454,7 +458,8 @@ def evaluate_run(
     row, where the setup knows it) and, on feeders of at most 1000 nodes, node voltages),
     ``eval_<split>.csv`` (tidy, without voltages),
     ``metrics_<split>.csv`` (:mod:`jaxvvo.metrics` rows: one per seed, one pooled),
-    ``actions.png`` (Fig. 11) and ``voltages.png`` (Fig. 10, seed 0); returns a summary.
+    ``actions.png`` (Fig. 11) and ``voltages.png`` (Fig. 10, seed 0; ``actions_<split>.png``
+    and ``voltages_<split>.png`` for a split other than the test's); returns a summary.
     """
     out = Path(out)
     if not (out / "run.json").exists():
@@ -519,10 +524,11 @@ def evaluate_run(
     )
     record_frame(records).to_csv(out / f"eval_{split}{suffix}.csv", index=False)
     title = f"{setup.case_name}, {run['algo']}"
-    if not suffix:
-        plot_actions(out / "actions.png", records[0], title=title)
+    if not suffix:  # figures of another split than the test's carry its name
+        tag = "" if split == "test" else f"_{split}"
+        plot_actions(out / f"actions{tag}.png", records[0], title=title)
         plot_voltage_profile(
-            out / "voltages.png",
+            out / f"voltages{tag}.png",
             records[0],
             env.monitored,
             title=title,
