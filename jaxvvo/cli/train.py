@@ -439,6 +439,7 @@ def evaluate_run(
     setup_fn: Callable[..., Setup] = build_setup, data: dict | None = None,
     observe: str = "forecast", adversary: str = "none", adversary_steps: int = 20,
     adversary_restarts: int = 4, adversary_shrink: float = 1.0, adversary_seed: int = 0,
+    adversary_every: int = 1,
 ) -> dict:  # fmt: skip
     """Sweep ``split`` with every seed's deterministic policy; write the record and the metrics.
 
@@ -452,7 +453,9 @@ def evaluate_run(
     (:func:`jaxvvo.env.adversary.worst_case`: the actual injections, the forecast, the corners,
     ``adversary_steps`` pgd steps from the better corner and from ``adversary_restarts``
     random starts inside the set of budget ``adversary_shrink``) and writes
-    ``metrics_<split>[_actual]_adversary.csv`` (:func:`jaxvvo.cli.evaluate.adversary_rows`).
+    ``metrics_<split>[_actual]_adversary.csv`` (:func:`jaxvvo.cli.evaluate.adversary_rows`);
+    ``adversary_every=N`` attacks every N-th step only (an evenly spread subset, whose online
+    VVR the file gives beside the worst case).
 
     Writes ``eval_<split>.npz`` (per seed: actions, reward, ``info``, ``row`` (the case-series
     row, where the setup knows it) and, on feeders of at most 1000 nodes, node voltages),
@@ -543,12 +546,14 @@ def evaluate_run(
         uset = setup.uncertainty(split, adversary_shrink)
         found = [
             attack_sweep(env, params, uset, start, r, jax.random.PRNGKey(adversary_seed + i),
-                         steps=adversary_steps, restarts=adversary_restarts)
+                         steps=adversary_steps, restarts=adversary_restarts,
+                         every=adversary_every)
             for i, r in enumerate(records)
         ]  # fmt: skip
         opts = {"steps": adversary_steps, "restarts": adversary_restarts,
                 "shrink": adversary_shrink}  # fmt: skip
-        frame = adversary_rows(found, records, env.monitored, name=run["algo"], **opts)
+        subset = [{k: v[::adversary_every] for k, v in r.items()} for r in records]
+        frame = adversary_rows(found, subset, env.monitored, name=run["algo"], **opts)
         frame.to_csv(out / f"metrics_{split}{suffix}_adversary.csv", index=False)
         if progress:
             print(frame.to_string(index=False))
@@ -592,6 +597,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         adversary_steps=args.adversary_steps,
         adversary_restarts=args.adversary_restarts,
         adversary_shrink=args.adversary_shrink,
+        adversary_every=args.adversary_every,
     )
     print(json.dumps(summary))
     return 0
@@ -658,6 +664,10 @@ def register(sub) -> None:
         "--adversary-shrink", type=float, default=1.0,
         help="the set's budget rho in (0, 1]: the EnbPI box shrunk toward the forecast "
         "(default 1.0)",
+    )  # fmt: skip
+    e.add_argument(
+        "--adversary-every", type=int, default=1, metavar="N",
+        help="attack every N-th step only, an evenly spread subset (default 1: every step)",
     )  # fmt: skip
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_run_evaluate)

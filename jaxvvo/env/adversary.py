@@ -336,7 +336,7 @@ def applied_settings(spec: ActionSpec, taps0, caps0, taps, caps):
 
 
 def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps=20, restarts=4,
-                 batch_size: int = 64) -> AttackResult:  # fmt: skip
+                 batch_size: int = 64, every: int = 1) -> AttackResult:  # fmt: skip
     """:func:`worst_case` on one seed's evaluation sweep (``jaxvvo evaluate --adversary``).
 
     Args:
@@ -346,14 +346,19 @@ def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps
       start: the sweep's first :class:`~jaxvvo.env.core.EnvState` (the settings in force).
       record: the sweep's record (:func:`jaxvvo.cli.evaluate.sweep_record`: ``taps``, ``caps``,
         ``q`` and ``info/t`` of every step, ``[T, ...]``).
+      every: attack every that many-th step only (steps ``0, every, 2 every, ...``: an evenly
+        spread subset; the settings in force are still those the whole sweep put in force).
 
     Returns:
-      host :class:`AttackResult` of ``[T]``.
+      host :class:`AttackResult` of ``[ceil(T / every)]``.
     """
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
     s = params.series
     t = jnp.asarray(record["info/t"], jnp.int32)
     taps, caps = applied_settings(env.spec, start.taps, start.caps, record["taps"], record["caps"])
     q = jnp.clip(jnp.asarray(record["q"], s.pv_kw.dtype), -1.0, 1.0)
+    t, taps, caps, q = t[::every], taps[::every], caps[::every], q[::every]
     kva = jnp.broadcast_to(params.pv_kva, q.shape)
     adv = make_adversary(env.physics, env.monitored, n_loads=s.load_kw.shape[1])
     limits = (params.costs.v_min, params.costs.v_max)
