@@ -27,7 +27,7 @@ from agents import (
 )
 from agents.base import Agent
 from agents.checkpoint import load_json
-from jaxvvo.cli.train import Setup, build_setup, obs_box, rebuild_setup, run_config
+from jaxvvo.cli.setup import Setup, build_setup, obs_box, rebuild_setup, run_config
 
 __all__ = ["LoadedRun", "load_run", "pretrained_states", "run_config"]
 
