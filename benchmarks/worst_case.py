@@ -2,6 +2,7 @@
 
     python benchmarks/worst_case.py CASE [--split test] [--shrink 1.0 0.5] [--steps 20]
                                          [--restarts 4] [--history FILE] [--rows N]
+                                         [--every N]
 
 The case's default data (:func:`jaxvvo.data.build_case_series`), the historical controllers'
 settled taps and capacitor states of every half-hour of the split (the historical dataset,
@@ -49,6 +50,9 @@ def main(argv=None) -> int:
     parser.add_argument("--history", help="historical dataset parquet (jaxvvo dataset CASE)")
     parser.add_argument("--rows", type=int, help="only the split's first N half-hours")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--every", type=int, default=1, help="attack every N-th half-hour (evaluate's subset)"
+    )
     args = parser.parse_args(argv)
 
     engine = OpenDSSCase(args.case)
@@ -65,6 +69,9 @@ def main(argv=None) -> int:
     taps = frame[[f"tap.{g.name.lower()}" for g in case.regulators]].to_numpy(np.int32)
     caps = frame[[f"cap.{c.name.lower()}" for c in case.capacitors]].to_numpy(np.int32)
     rows = frame["row"].to_numpy()
+    keep = slice(None, None, args.every)
+    taps, caps, rows = taps[keep], caps[keep], rows[keep]
+    frame = frame.iloc[keep]
     n_mon = int(np.sum(engine.monitored))
     kva = jnp.asarray([pv.kva_rated for pv in case.pvs])
     g = len(case.pvs)
