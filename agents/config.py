@@ -47,6 +47,7 @@ __all__ = [
     "PAPER_ALGORITHMS",
     "TABLE_COLUMNS",
     "TRAIN_OBSERVE",
+    "VARIANTS",
     "DDPGConfig",
     "DQNConfig",
     "SACConfig",
@@ -64,7 +65,12 @@ ALGORITHMS: tuple[str, ...] = ("robust_ddpg", "ddpg", "sac", "dqn")
 #: leaves open (see the module docstring).
 PAPER_ALGORITHMS: tuple[str, ...] = tuple(f"{a}_paper" for a in ALGORITHMS)
 #: Every name :func:`get_config` and the CLI accept.
-ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS
+#: This project's robust agent beyond the paper: name -> (the learner, the fields it sets);
+#: docs/agents.md says what each adds and results/robust.md how it was chosen.
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "robust_sac": ("sac", {"robust": True, "adversary": "corners"}),
+}
+ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS + tuple(VARIANTS)
 
 #: What a training observation may hold at t (``train_observe``).
 TRAIN_OBSERVE: tuple[str, ...] = ("actual", "forecast")
@@ -278,6 +284,8 @@ def base_algorithm(algo: str) -> str:
     """
     if algo not in ALL_ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALL_ALGORITHMS)}")
+    if algo in VARIANTS:
+        return VARIANTS[algo][0]
     return algo.removesuffix("_paper")
 
 
@@ -287,9 +295,12 @@ def get_config(algo: str, feeder: str = "ieee13", *, n_devices: int | None = Non
     A ``_paper`` name turns off this project's readings (module docstring): rewards as they are,
     episodes from the compiled settings, actions that set tap positions, and DDPG with one critic
     queried at the unrounded actor output, no head penalty, no delayed policy or target noise.
+    A :data:`VARIANTS` name is its learner's config with the variant's fields.
     Keyword ``overrides`` replace fields (e.g. ``batch_size=32`` in a test); unknown names raise.
     """
     base = base_algorithm(algo)
+    if algo in VARIANTS:
+        return get_config(base, feeder, n_devices=n_devices, **(VARIANTS[algo][1] | overrides))
     col = table_column(feeder, n_devices)
     common = {"hidden": _HIDDEN[col], "gamma": _GAMMA[col]}
     if algo != base:

@@ -4,10 +4,12 @@ import dataclasses
 
 import pytest
 
+from agents import uses_robust_obs
 from agents.config import (
     ALGORITHMS,
     ALL_ALGORITHMS,
     PAPER_ALGORITHMS,
+    VARIANTS,
     DDPGConfig,
     DQNConfig,
     SACConfig,
@@ -71,7 +73,7 @@ def test_paper_names_turn_off_the_projects_readings():
     assert ddpg.straight_through and ddpg.rounded_target
     assert not (paper.straight_through or paper.rounded_target)
     assert get_config("robust_ddpg_paper").robust
-    assert set(ALL_ALGORITHMS) == set(ALGORITHMS) | set(PAPER_ALGORITHMS)
+    assert set(ALL_ALGORITHMS) == set(ALGORITHMS) | set(PAPER_ALGORITHMS) | set(VARIANTS)
     with pytest.raises(ValueError, match="unknown algorithm 'sac_pape'"):
         base_algorithm("sac_pape")
 
@@ -105,3 +107,15 @@ def test_overrides_from_text_take_the_fields_types():
         parse_overrides("dqn", ["episode_starts=dawn"])
     with pytest.raises(ValueError, match="policy_delay must be >= 1"):
         parse_overrides("ddpg", ["policy_delay=0"])
+
+
+def test_a_variant_is_its_learner_with_its_fields():
+    for name, (learner, fields) in VARIANTS.items():
+        assert "robust" in name and base_algorithm(name) == learner
+        cfg = get_config(name, "ieee123")
+        plain = get_config(learner, "ieee123")
+        assert type(cfg) is type(plain)
+        assert {k: getattr(cfg, k) for k in fields} == fields
+        assert dataclasses.replace(plain, **fields) == cfg  # nothing else differs
+        assert uses_robust_obs(name) == cfg.robust
+        assert get_config(name, "ieee123", batch_size=32).batch_size == 32
