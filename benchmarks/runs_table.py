@@ -13,7 +13,9 @@ settings change at least once a day on average and no inverter's Q is pinned).
 
 ``--compact`` gives the seeds' range (min-max) in place of every seed's value, and the pooled
 VVR of the folder's other evaluations where they exist: ``metrics_validation.csv`` (``jaxvvo
-evaluate DIR --split validation``, where configurations are compared).
+evaluate DIR --split validation``, where configurations are compared) and the worst case of
+``metrics_test_adversary.csv`` (``jaxvvo evaluate DIR --adversary pgd``) beside the online VVR
+of the same attacked steps.
 """
 
 from __future__ import annotations
@@ -40,6 +42,17 @@ def _pooled_vvr(path: Path) -> str:
     return f"{metrics.iloc[-1]['vvr_pct']:.3f} ({seeds.min():.3f}-{seeds.max():.3f})"
 
 
+def _worst_vvr(path: Path) -> str:
+    if not path.exists():
+        return "-"
+    metrics = pd.read_csv(path)
+    seeds, pooled = metrics.iloc[:-1], metrics.iloc[-1]
+    return (
+        f"{pooled['vvr_worst_pct']:.2f} ({seeds['vvr_worst_pct'].min():.2f}-"
+        f"{seeds['vvr_worst_pct'].max():.2f}; online {pooled['vvr_pct']:.3f})"
+    )
+
+
 def run_row(folder: Path, label: str | None = None, *, compact: bool = False) -> dict:
     """The table row of one evaluated run folder (see the module docstring)."""
     run = json.loads((folder / "run.json").read_text())
@@ -61,6 +74,9 @@ def run_row(folder: Path, label: str | None = None, *, compact: bool = False) ->
             "seeds": len(seeds),
             "validation VVR % (range)": _pooled_vvr(folder / "metrics_validation.csv"),
             "test VVR % (range)": _pooled_vvr(folder / "metrics_test.csv"),
+            "worst-case VVR % (range; online, same steps)": _worst_vvr(
+                folder / "metrics_test_adversary.csv"
+            ),
             "loss MW (range)": f"{pooled['loss_mean_mw']:.4f} "
             f"({seeds['loss_mean_mw'].min():.4f}-{seeds['loss_mean_mw'].max():.4f})",
             "V min-max (pu)": f"{pooled['v_min_pu']:.3f}-{pooled['v_max_pu']:.3f}",
