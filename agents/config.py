@@ -68,6 +68,7 @@ PAPER_ALGORITHMS: tuple[str, ...] = tuple(f"{a}_paper" for a in ALGORITHMS)
 #: This project's robust agent beyond the paper: name -> (the learner, the fields it sets);
 #: docs/agents.md says what each adds and results/robust.md how it was chosen.
 VARIANTS: dict[str, tuple[str, dict]] = {
+    "robust_sac": ("sac", {"adversary": "corners"}),
     "robust_ddpg_minmax": ("robust_ddpg", {"train_observe": "forecast", "adversary": "pgd"}),
 }
 ALL_ALGORITHMS: tuple[str, ...] = ALGORITHMS + PAPER_ALGORITHMS + tuple(VARIANTS)
