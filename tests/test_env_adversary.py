@@ -8,8 +8,8 @@ import pytest
 from tolerances import ADVERSARY_FD_RTOL, FD_ATOL, FLOAT64_EXACT
 
 from jaxvvo.data import synthetic_series
-from jaxvvo.env import ActionSpec, VVOAction, make_env, make_params
-from jaxvvo.env.adversary import Decision, applied_settings, make_adversary, worst_case
+from jaxvvo.env import VVOAction, make_env, make_params
+from jaxvvo.env.adversary import Decision, attack_sweep, make_adversary, worst_case
 from jaxvvo.env.core import reset_state
 from jaxvvo.env.environment import surrogate_physics
 from jaxvvo.env.uncertainty import flat, set_row, uncertainty_set
@@ -106,14 +106,37 @@ def test_no_adversary_leaves_the_environment_as_it_was(case):
         make_env(engine, adversary="pgd", adversary_shrink=1.5)
 
 
-def test_applied_settings_resolve_commands():
-    spec = ActionSpec(n_regulators=1, n_capacitors=1, tap_step=2, cap_commands=True)
-    taps, caps = applied_settings(
-        spec, jnp.array([16]), jnp.array([0]), jnp.array([[4], [4], [0], [2]]),
-        jnp.array([[2], [1], [0], [1]]),
-    )  # fmt: skip
-    np.testing.assert_array_equal(taps[:, 0], [18, 20, 18, 18])
-    np.testing.assert_array_equal(caps[:, 0], [1, 1, 0, 0])
+def test_a_sweep_is_attacked_at_the_settings_it_put_in_force(case):
+    # a record of an environment with tap commands holds the taps put in force
+    # (agents.rollout), which the attack must hold as they are, not resolve again as commands
+    engine, data, _, net, adv, d, lim = case
+    env = make_env(engine, obs_dtype=jnp.float64, tap_step=2)
+    params = make_params(env, engine, data, observe="actual", network=net)
+    t = np.array([20, 21, 22])
+    record = {"taps": np.array([[0, 0, 0], [32, 32, 32], [16, 16, 16]]),
+              "caps": np.ones((3, 2), np.int32), "q": np.zeros((3, 3)), "info/t": t}  # fmt: skip
+    record["taps"] = record["taps"][:, : env.spec.n_regulators]
+    record["q"] = record["q"][:, : env.spec.n_inverters]
+    uset = uncertainty_set(data, (0, len(data.time)), shrink=1e-9)  # the forecast point
+    found = attack_sweep(env, params, uset, record, jax.random.key(0), steps=1, restarts=1)
+    held = d._replace(
+        taps=jnp.asarray(record["taps"]),
+        caps=jnp.asarray(record["caps"]),
+        q=jnp.zeros((3, *d.q.shape)),
+        pv_kva=jnp.broadcast_to(d.pv_kva, (3, *d.pv_kva.shape)),
+    )
+
+    def count(names):
+        x = flat(*(jnp.asarray(getattr(data, k)[t]) for k in names))
+        ev = jax.vmap(lambda xi, di: adv.evaluate(net, xi, di, lim).n_violations)
+        return np.asarray(jax.jit(ev)(x, held))
+
+    expect = np.maximum(
+        count(("load_kw", "load_kvar", "pv_kw")),
+        count(("load_kw_hat", "load_kvar_hat", "pv_kw_hat")),
+    )
+    np.testing.assert_array_equal(np.asarray(found.n_violations), expect)
+    assert expect[0] > 0 and expect[1] > 0  # tap 0 and tap 32 violate: the taps were held
 
 
 @pytest.mark.slow

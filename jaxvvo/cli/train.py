@@ -321,7 +321,7 @@ def evaluate_run(
     if adversary != "none":
         uset = setup.uncertainty(split, adversary_shrink)
         found = [
-            attack_sweep(env, params, uset, start, r, jax.random.PRNGKey(adversary_seed + i),
+            attack_sweep(env, params, uset, r, jax.random.PRNGKey(adversary_seed + i),
                          steps=adversary_steps, restarts=adversary_restarts,
                          every=adversary_every)
             for i, r in enumerate(records)

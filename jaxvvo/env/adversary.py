@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxvvo.env.reward import summarize
-from jaxvvo.env.spaces import ActionSpec, VVOAction, inverter_kvar, resolve_action
+from jaxvvo.env.spaces import inverter_kvar
 from jaxvvo.env.uncertainty import UncertaintySet, flat, set_row, split_flat
 from jaxvvo.grid.scenario import Scenario
 
@@ -49,7 +49,6 @@ __all__ = [
     "AttackResult",
     "Decision",
     "Point",
-    "applied_settings",
     "attack_sweep",
     "make_adversary",
     "worst_case",
@@ -310,32 +309,7 @@ def worst_case(
     return jax.lax.map(one, (decisions, boxes, x_actual, keys), batch_size=batch_size)
 
 
-def applied_settings(spec: ActionSpec, taps0, caps0, taps, caps):
-    """The taps and capacitor states in force at every step of a sweep of actions.
-
-    The actions may be tap or capacitor commands (:func:`~jaxvvo.env.spaces.resolve_action`),
-    each resolved against the settings the previous step put in force.
-
-    Args:
-      taps0, caps0: [R], [C] int settings in force before the first step.
-      taps, caps: [T, R], [T, C] the actions' taps and capacitors (a record's ``taps``/``caps``).
-
-    Returns:
-      ``(taps[T, R], caps[T, C])`` int32.
-    """
-
-    def body(carry, a):
-        t, c = carry
-        zero_q = jnp.zeros((0,), jnp.float32)
-        act = resolve_action(spec, t, VVOAction(a[0], a[1], zero_q), c)
-        return (act.taps, act.caps), (act.taps, act.caps)
-
-    init = (jnp.asarray(taps0, jnp.int32), jnp.asarray(caps0, jnp.int32))
-    xs = (jnp.asarray(taps, jnp.int32), jnp.asarray(caps, jnp.int32))
-    return jax.lax.scan(body, init, xs)[1]
-
-
-def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps=20, restarts=4,
+def attack_sweep(env, params, uset: UncertaintySet, record, key, *, steps=20, restarts=4,
                  batch_size: int = 64, every: int = 1) -> AttackResult:  # fmt: skip
     """:func:`worst_case` on one seed's evaluation sweep (``jaxvvo evaluate --adversary``).
 
@@ -343,9 +317,10 @@ def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps
       env, params: the sweep's environment (its physics, action spec, monitored phases) and
         parameters (series, costs, ratings, network).
       uset: the uncertainty set in the rows of ``params.series``.
-      start: the sweep's first :class:`~jaxvvo.env.core.EnvState` (the settings in force).
       record: the sweep's record (:func:`jaxvvo.cli.evaluate.sweep_record`: ``taps``, ``caps``,
-        ``q`` and ``info/t`` of every step, ``[T, ...]``).
+        ``q`` and ``info/t`` of every step, ``[T, ...]``; its taps and capacitor states are
+        the settings put in force, also where the actions are commands, as
+        :func:`agents.rollout` records them).
       every: attack every that many-th step only (steps ``0, every, 2 every, ...``: an evenly
         spread subset; the settings in force are still those the whole sweep put in force).
 
@@ -356,7 +331,8 @@ def attack_sweep(env, params, uset: UncertaintySet, start, record, key, *, steps
         raise ValueError(f"every must be >= 1, got {every}")
     s = params.series
     t = jnp.asarray(record["info/t"], jnp.int32)
-    taps, caps = applied_settings(env.spec, start.taps, start.caps, record["taps"], record["caps"])
+    taps = jnp.asarray(record["taps"], jnp.int32)
+    caps = jnp.asarray(record["caps"], jnp.int32)
     q = jnp.clip(jnp.asarray(record["q"], s.pv_kw.dtype), -1.0, 1.0)
     t, taps, caps, q = t[::every], taps[::every], caps[::every], q[::every]
     kva = jnp.broadcast_to(params.pv_kva, q.shape)
