@@ -62,7 +62,7 @@ from jaxvvo.env.core import (
     transition,
 )
 from jaxvvo.env.obs import EnvSeries, build_series, make_layout
-from jaxvvo.env.reward import Costs, make_costs
+from jaxvvo.env.reward import Costs, VoltageSummary, make_costs, reward_terms
 from jaxvvo.env.spaces import ActionSpec, VVOAction
 from jaxvvo.env.uncertainty import set_row
 from jaxvvo.grid.surrogate import powerflow_network
@@ -159,16 +159,22 @@ class VVOEnv(EnvStatic):
             params.network, decision, set_row(uset, state.t), (costs.v_min, costs.v_max), v0,
             kind=self.adversary, steps=self.adversary_steps,
         )  # fmt: skip
-        worst = jnp.maximum(info["n_violations"], adv.n_violations)
-        violation = costs.c_v * worst
-        reward = (-costs.scale * (info["loss_cost"] + violation + info["switching_cost"])).astype(
-            self.obs_dtype
+        # Eq. (11) of the actual step's summary with the worst violation count in it
+        summary = VoltageSummary(
+            p_loss_kw=info["p_loss_kw"],
+            n_violations=jnp.maximum(info["n_violations"], adv.n_violations),
+            v_min=info["v_min"],
+            v_max=info["v_max"],
+            v_mean=info["v_mean"],
+            ok=info["converged"],
         )
+        terms = reward_terms(costs, summary, state.taps, scenario.taps, state.caps, scenario.caps)
+        reward = terms.reward.astype(self.obs_dtype)
         info = dict(info)
         info.update(
             reward=reward,
             adv_n_violations=adv.n_violations,
-            adv_violation_cost=violation,
+            adv_violation_cost=terms.violation_cost,
             adv_objective=adv.objective,
             adv_failed=adv.n_failed,
         )
