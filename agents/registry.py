@@ -37,7 +37,7 @@ def make_agent(
         config = get_config(algo, feeder, n_devices=spec.n_devices)
     base = base_algorithm(algo)
     if base == "dqn":
-        if getattr(config, "sa_weight", 0.0) > 0:
+        if config.sa_weight > 0:
             raise ValueError("dqn has no state-adversarial regulariser (sa_weight must be 0)")
         return _FACTORIES[base](spec, obs_dim, config)
     return _FACTORIES[base](spec, obs_dim, config, obs_box=obs_box)

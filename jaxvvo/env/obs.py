@@ -52,7 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from jaxvvo.env.uncertainty import UncertaintySet, uncertainty_set
+from jaxvvo.env.uncertainty import UncertaintySet, series_field, uncertainty_set
 
 __all__ = [
     "NOMINAL_V_PREV",
@@ -244,13 +244,6 @@ def _to_bus(values: np.ndarray, index: np.ndarray, n_bus: int) -> np.ndarray:
     return out
 
 
-def _field(data, name: str, where: str) -> np.ndarray:
-    value = getattr(data, name, None)
-    if value is None:
-        raise ValueError(f"{where}: the series has no field {name!r}")
-    return np.asarray(value, dtype=float)
-
-
 def build_series(
     layout: ObsLayout,
     engine,
@@ -295,8 +288,9 @@ def build_series(
         raise ValueError(f"{where}: rows [{a}, {b}) outside the series of {total} half-hours")
     lo = max(a - 1, 0)
     sel = slice(lo, b)
-    load_kw, load_kvar = _field(data, "load_kw", where)[sel], _field(data, "load_kvar", where)[sel]
-    pv_kw = _field(data, "pv_kw", where)[sel]
+    load_kw, load_kvar, pv_kw = (
+        series_field(data, k, where)[sel] for k in ("load_kw", "load_kvar", "pv_kw")
+    )
     L, G = len(layout.load_bus), len(layout.pv_bus)
     for name, arr, n in (("load_kw", load_kw, L), ("load_kvar", load_kvar, L), ("pv_kw", pv_kw, G)):
         if arr.shape[1:] != (n,):
@@ -305,7 +299,8 @@ def build_series(
     p_bus = _to_bus(pv_kw, layout.pv_bus, nb) - _to_bus(load_kw, layout.load_bus, nb)
     q_bus = -_to_bus(load_kvar, layout.load_bus, nb)
     if observe == "forecast":
-        hat = {k: _field(data, f"{k}_hat", where)[sel] for k in ("load_kw", "load_kvar", "pv_kw")}
+        names = ("load_kw", "load_kvar", "pv_kw")
+        hat = {k: series_field(data, f"{k}_hat", where)[sel] for k in names}
         p_obs = _to_bus(hat["pv_kw"], layout.pv_bus, nb) - _to_bus(
             hat["load_kw"], layout.load_bus, nb
         )
@@ -315,7 +310,7 @@ def build_series(
     n = b - lo
     if layout.robust:
         bd = {
-            f"{k}_{s}": _field(data, f"{k}_{s}", where)[sel]
+            f"{k}_{s}": series_field(data, f"{k}_{s}", where)[sel]
             for k in ("load_kw", "load_kvar", "pv_kw")
             for s in ("lo", "hi")
         }

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["UncertaintySet", "flat", "set_row", "split_flat", "uncertainty_set"]
+__all__ = ["UncertaintySet", "flat", "series_field", "set_row", "split_flat", "uncertainty_set"]
 
 _FIELDS = ("load_kw", "load_kvar", "pv_kw")
 
@@ -46,10 +46,12 @@ class UncertaintySet(NamedTuple):
     hat: jax.Array
 
 
-def _get(data, name: str, where: str) -> np.ndarray:
+def series_field(data, name: str, where: str) -> np.ndarray:
+    """Field ``name`` of a case series as a float array; a ValueError naming the series
+    (``where``) and the field where it is missing."""
     value = getattr(data, name, None)
     if value is None:
-        raise ValueError(f"{where}: the series has no field {name!r} (the uncertainty set's)")
+        raise ValueError(f"{where}: the series has no field {name!r}")
     return np.asarray(value, dtype=float)
 
 
@@ -73,9 +75,9 @@ def uncertainty_set(
     sel = rows if isinstance(rows, slice) else slice(int(rows[0]), int(rows[1]))
     parts = {"lo": [], "hi": [], "hat": []}
     for name in _FIELDS:
-        hat = _get(data, f"{name}_hat", where)[sel]
-        lo = _get(data, f"{name}_lo", where)[sel]
-        hi = _get(data, f"{name}_hi", where)[sel]
+        hat = series_field(data, f"{name}_hat", where)[sel]
+        lo = series_field(data, f"{name}_lo", where)[sel]
+        hi = series_field(data, f"{name}_hi", where)[sel]
         bad = np.argwhere(hi < lo)
         if bad.size:
             t, j = bad[0]
