@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "micp": ("jaxvvo.cli.micp", "run the MICP (DistFlow) baseline on a case's test steps"),
     "train": ("jaxvvo.cli.train", "train an agent on a case (Algorithm 1), seeds vmapped"),
     "evaluate": ("jaxvvo.cli.train", "online testing of a trained run on the test split"),
+    "paper": (
+        "jaxvvo.cli.paper",
+        "every method of the paper and ours on one case: Tables III-VI and the figures",
+    ),
 }
 
 

@@ -3,6 +3,9 @@
 * EnbPI intervals (``jaxvvo conformal``): :func:`plot_interval` (the paper's Fig. 7, a PV unit,
   and Fig. 8, total load) and :func:`plot_coverage_by_hour`;
 * training (``jaxvvo train``): :func:`plot_training`, reward and voltage deviation (Fig. 9);
+  ``jaxvvo paper``: :func:`plot_training_methods`, the same for several learners (Figs. 9, 12,
+  13), and :func:`plot_voltage_extremes`, every method's lowest and highest voltage per
+  half-hour of the test sweep (Fig. 10);
 * online testing (``jaxvvo evaluate``): :func:`plot_voltage_profile` (Fig. 10) and
   :func:`plot_actions` (Fig. 11);
 * the MICP baseline (``jaxvvo micp``): :func:`plot_micp`, loss and voltages per half-hour.
@@ -24,6 +27,8 @@ __all__ = [
     "plot_interval",
     "plot_micp",
     "plot_training",
+    "plot_training_methods",
+    "plot_voltage_extremes",
     "plot_voltage_profile",
     "two_day_window",
 ]
@@ -140,6 +145,56 @@ def plot_training(path: str | Path, logs: dict, *, title: str) -> Path:
         ax.set_ylabel(label)
     axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
     fig.suptitle(f"{title}: offline training ({logs['reward'].shape[0]} seeds)")
+    return _save(fig, path, dpi=120)
+
+
+def _deviation(logs: dict) -> np.ndarray | None:
+    if "info/v_max" not in logs or "info/v_min" not in logs:
+        return None
+    return np.maximum(np.abs(logs["info/v_max"] - 1.0), np.abs(logs["info/v_min"] - 1.0))
+
+
+def plot_training_methods(path: str | Path, logs: dict, *, title: str) -> Path:
+    """Offline training of several learners (the paper's Figs. 9, 12 and 13): reward per step
+    and largest voltage deviation, daily moving averages of each learner's ``[S, T]`` logs
+    (``logs`` maps a learner's name to them; line: the seeds' mean, band: their range)."""
+    fig = Figure(figsize=(8, 6), constrained_layout=True)
+    axes = fig.subplots(2, 1, sharex=True)
+    for name, log in logs.items():
+        for ax, y in zip(axes, (log["reward"], _deviation(log)), strict=True):
+            if y is None:
+                continue
+            y = _smooth(np.asarray(y, float), 48)
+            x = np.arange(y.shape[1]) + 48 // 2
+            (line,) = ax.plot(x, y.mean(0), lw=1.1, label=name)
+            ax.fill_between(x, y.min(0), y.max(0), alpha=0.15, lw=0, color=line.get_color())
+    axes[0].set_ylabel("reward per step")
+    axes[1].set_ylabel("max voltage deviation (pu)")
+    axes[0].legend(fontsize=8, ncol=3)
+    axes[-1].set_xlabel("training sample (daily moving average; band: seeds' range)")
+    fig.suptitle(f"{title}: offline training")
+    return _save(fig, path, dpi=120)
+
+
+def plot_voltage_extremes(path: str | Path, steps: dict, *, title: str, v_min, v_max,
+                          days: int = 7) -> Path:  # fmt: skip
+    """Voltage in online testing (Fig. 10), one panel per method: the lowest and highest
+    monitored voltage of each half-hour of the first ``days`` days of the sweep (seed 0 of
+    ``steps``, a method's ``steps.csv`` frame with ``seed``, ``row``, ``v_min``, ``v_max``),
+    the limits dashed."""
+    n = len(steps)
+    fig = Figure(figsize=(8, 1.6 * n + 0.8), constrained_layout=True)
+    axes = np.atleast_1d(fig.subplots(n, 1, sharex=True, sharey=True))
+    for ax, (name, frame) in zip(axes, steps.items(), strict=True):
+        f = frame[frame["seed"] == frame["seed"].min()].sort_values("row")
+        f = f[f["row"] < f["row"].min() + days * 48]
+        hours = (f["row"].to_numpy() - f["row"].min()) / 2
+        ax.fill_between(hours, f["v_min"], f["v_max"], step="post", alpha=0.4, lw=0)
+        for lim in (v_min, v_max):
+            ax.axhline(float(lim), color="k", ls="--", lw=0.8)
+        ax.set_ylabel(name, fontsize=8)
+    axes[-1].set_xlabel("hour of the test sweep (band: lowest to highest monitored voltage, pu)")
+    fig.suptitle(f"{title}: voltages in online testing")
     return _save(fig, path, dpi=120)
 
 

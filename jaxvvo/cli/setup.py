@@ -51,6 +51,7 @@ __all__ = [
     "rebuild_setup",
     "run_config",
     "setup_kwargs",
+    "sweep_rows",
 ]
 
 
@@ -134,9 +135,9 @@ def build_setup(
     def eval_env(split: str):
         a, b = eval_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
-        first = _first_midnight(data.time, a, b)
+        first, stop = sweep_rows(data, split)
         # the training environment (its action and observation), one episode long
-        long_env = dataclasses.replace(env, episode_length=b - first - 2, info_voltages=True)
+        long_env = dataclasses.replace(env, episode_length=stop - first, info_voltages=True)
         p = make_params(long_env, engine, data, split=(a, b), observe="forecast", **kw)
         return long_env, p
 
@@ -170,6 +171,14 @@ def eval_rows(data, split: str) -> tuple[int, int]:
     if b - a < n:
         raise ValueError(f"the training split ({b - a} rows) is shorter than {n} rows")
     return b - n, b
+
+
+def sweep_rows(data, split: str) -> tuple[int, int]:
+    """The case-series rows ``[start, stop)`` an evaluation's sweep of ``split`` visits (the
+    record's ``row``): from the first midnight after the split's first row to two rows before
+    its end (the sweep's series keeps the row before each step and the one after)."""
+    a, b = eval_rows(data, split)
+    return _first_midnight(data.time, a, b), b - 2
 
 
 def _first_midnight(time, a: int, b: int) -> int:
