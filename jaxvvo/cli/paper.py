@@ -261,21 +261,23 @@ def run_paper(args) -> dict:
     floor_path = out / "floor.json"
     floor = json.loads(floor_path.read_text()) if floor_path.exists() else None
     result = collect(out, methods, n_mon, floor=floor, case=engine.case.name)
-    figures = paper_figures(plan, engine, data, sweep, result)
+    report = Path(args.report or out)
+    figures = paper_figures(plan, engine, data, sweep, result, folder=report / "figures")
     provenance = {
         "command": _command(args),
         "date": dt.date.today().isoformat(), "commit": _commit(), "machine": _machine(),
         "wall_minutes": sum(h["seconds"] for h in history) / 60, "invocations": len(history),
         "test_steps": len(sweep), "seeds": plan.seeds, "steps": plan.steps,
-        "micp_every": plan.micp_every, "jobs": args.jobs,
+        "micp_every": plan.micp_every, "jobs": args.jobs, "out": str(out),
         "attack": {"every": plan.attack_every, "steps": plan.attack_steps,
                    "restarts": plan.attack_restarts, "shrink": plan.attack_shrink},
     }  # fmt: skip
     result["provenance"] = provenance
     result["failed"] = failed
-    write_report(out, result, provenance=provenance,
-                 figures=[str(Path(f).relative_to(out)) for f in figures])  # fmt: skip
-    paper_methods.write_json(out / "summary.json", result)
+    write_report(report / "report.md", result, provenance=provenance,
+                 figures=[str(Path(f).relative_to(report)) for f in figures])  # fmt: skip
+    paper_methods.write_json(report / "summary.json", result)
+    result["report"] = str(report / "report.md")
     return result
 
 
@@ -312,7 +314,7 @@ def _invocations(out: Path, seconds: float) -> list[dict]:
 def _run(args: argparse.Namespace) -> int:
     result = run_paper(args)
     if not args.quiet:
-        print((Path(args.out) / "report.md").read_text())
+        print(Path(result["report"]).read_text())
     for name, err in result["failed"].items():
         print(f"jaxvvo paper: job {name} failed: {err}", file=sys.stderr)
     if args.json:
@@ -369,6 +371,12 @@ def register(sub) -> None:
         type=float,
         default=1.0,
         help="the uncertainty set's budget in (0, 1] (default 1: the EnbPI box)",
+    )
+    p.add_argument(
+        "--report",
+        metavar="DIR",
+        help="folder of report.md, summary.json and "
+        "figures/ (default: --out), e.g. to publish them without the run folders",
     )
     p.add_argument("--no-floor", action="store_true", help="skip the VVR floor's search")
     add_load_arguments(p)

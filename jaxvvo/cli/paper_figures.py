@@ -33,10 +33,11 @@ __all__ = ["TRAINING_FIGURE", "paper_figures"]
 TRAINING_FIGURE = {"ieee13": 9, "ieee123": 12, "ieee8500": 13}
 
 
-def paper_figures(plan: PaperPlan, engine, data, sweep, result: dict) -> list[Path]:
-    """Draw every figure whose data the folder holds; returns their paths."""
+def paper_figures(plan: PaperPlan, engine, data, sweep, result: dict, *, folder) -> list[Path]:
+    """Draw, into ``folder``, every figure whose data the results folder holds; returns their
+    paths."""
     out = Path(plan.out)
-    fig = out / "figures"
+    fig = Path(folder)
     case = engine.case
     paths = []
     test = np.zeros(len(np.asarray(data.time)), bool)

@@ -186,9 +186,9 @@ def _vvr_cell(e: dict) -> str:
     return f"{e['vvr_pct']:.3f}{spread}"
 
 
-def write_report(out, result: dict, *, provenance: dict, figures: list[str]) -> Path:
-    """Write ``out/report.md`` from :func:`collect`'s summary; returns its path."""
-    out = Path(out)
+def write_report(path, result: dict, *, provenance: dict, figures: list[str]) -> Path:
+    """Write the report (``report.md``) at ``path`` from :func:`collect`'s summary; ``figures``
+    relative to its folder; returns ``path``."""
     case = result["case"]
     paper = PUBLISHED.get(case, {})
     methods = result["methods"]
@@ -198,7 +198,7 @@ def write_report(out, result: dict, *, provenance: dict, figures: list[str]) -> 
         f"(commit {provenance['commit']}, {provenance['machine']}); whole command "
         f"{provenance['wall_minutes']:.1f} min of wall time over {provenance['invocations']} "
         "invocation(s). Every number below is computed by the command from the run folders "
-        "beside this file.", "",
+        f"in `{provenance['out']}`.", "",
     ]  # fmt: skip
     lines += [f"Test sweep: {provenance['test_steps']} half-hours; learners: "
               f"{provenance['seeds']} seeds each, {provenance['steps']} training samples, "
@@ -219,21 +219,21 @@ def write_report(out, result: dict, *, provenance: dict, figures: list[str]) -> 
                 _f(p.get("v_mean_pu")),
             ]
         )
-    lines += _table(["method", "min", "max", "mean", "paper: min", "paper: max",
+    lines += _table(["method", "half-hours", "min", "max", "mean", "paper: min", "paper: max",
                      "paper: mean"], rows)  # fmt: skip
     lines += ["", "## Tables IV-V: loss and VVR, whole test sweep", ""]
     rows = []
     for m, e in methods.items():
         p = paper.get(m, {})
         rows.append([
-            _label(m), _e(e["loss_mean_mw"]), _e(e["loss_std_mw"]),
+            _label(m), str(e["steps"]), _e(e["loss_mean_mw"]), _e(e["loss_std_mw"]),
             _e(e["loss_mean_mw_seed_std"]) if e["seeds"] > 1 else "", _vvr_cell(e),
             _f(e["vvr_worst_pct"], ".3f"), _e(p.get("loss_mean_mw")), _e(p.get("loss_std_mw")),
             _f(p.get("vvr_pct"), ".2f"),
         ])  # fmt: skip
-    lines += _table(["method", "loss mean (MW)", "loss std (MW)", "seeds' std of the mean",
-                     "VVR %", "worst-case VVR %", "paper: loss mean", "paper: loss std",
-                     "paper: VVR %"], rows)  # fmt: skip
+    lines += _table(["method", "half-hours", "loss mean (MW)", "loss std (MW)",
+                     "seeds' std of the mean", "VVR %", "worst-case VVR %",
+                     "paper: loss mean", "paper: loss std", "paper: VVR %"], rows)  # fmt: skip
     attack = provenance["attack"]
     lines += ["", f"Worst-case VVR: every {attack['every']}-th half-hour of the sweep attacked "
               f"inside the EnbPI box (budget {attack['shrink']}), the decisions held: "
@@ -294,6 +294,7 @@ def write_report(out, result: dict, *, provenance: dict, figures: list[str]) -> 
             for m, e in methods.items()]  # fmt: skip
     lines += _table(["method", "minutes (its own jobs)"], rows)
     lines += ["", f"Machine: {provenance['machine']}; jobs at once: {provenance['jobs']}.", ""]
-    path = out / "report.md"
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
     return path
