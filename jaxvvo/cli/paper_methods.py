@@ -125,7 +125,23 @@ class PaperPlan:
 
 def case_series(plan: PaperPlan, *, progress: bool = False):
     """``(engine, data, sweep)``: the compiled case, its case series built with the plan's data
-    options (as the learners' setup builds it) and the test sweep's rows ``[T]``."""
+    options (as the learners' setup builds it) and the test sweep's rows ``[T]``; built once per
+    process for the same options (jobs run one after another in a process share it)."""
+    key = json.dumps([plan.case, plan.loads, plan.train_forecasts, plan.data], sort_keys=True)
+    if key not in _SERIES:
+        _SERIES.clear()
+        _ATTACKS.clear()  # keyed by the engine's id
+        _SERIES[key] = _case_series(plan, progress)
+    return _SERIES[key]
+
+
+_SERIES: dict = {}
+_ATTACKS: dict = {}
+#: Half-hours attacked at once; calls are padded to a multiple, so a process compiles once.
+ATTACK_BATCH = 64
+
+
+def _case_series(plan: PaperPlan, progress: bool):
     engine = OpenDSSCase(plan.case)
     data = build_case_series(
         engine,
@@ -328,58 +344,70 @@ def run_attack(plan: PaperPlan, *, method: str) -> dict:
         return {"skipped": True}
     start = time.perf_counter()
     engine, data, sweep = case_series(plan)
-    ev = np.load(folder / "eval_test.npz")
-    chosen = np.isin(ev["row"][0], attack_rows(plan, sweep))
-    frames = []
-    for s in range(ev["reward"].shape[0]):
-        rows = ev["row"][s][chosen]
-        worst = attack_decisions(plan, engine, data, rows, ev["taps"][s][chosen],
-                                 ev["caps"][s][chosen], ev["q"][s][chosen], seed=s)  # fmt: skip
-        worst["n_worst"] = np.maximum(worst["n_worst"], ev["info/n_violations"][s][chosen])
-        frames.append(worst.assign(seed=s))
-    worst = pd.concat(frames)[["seed", "row", "n_worst", "failed"]]
+    with np.load(folder / "eval_test.npz") as z:
+        ev = {k: z[k] for k in ("row", "taps", "caps", "q", "info/n_violations")}
+    chosen = np.isin(ev["row"], attack_rows(plan, sweep))  # [S, T]
+    seed = np.broadcast_to(np.arange(chosen.shape[0])[:, None], chosen.shape)[chosen]
+    worst = attack_decisions(plan, engine, data, ev["row"][chosen], ev["taps"][chosen],
+                             ev["caps"][chosen], ev["q"][chosen])  # fmt: skip
+    worst["n_worst"] = np.maximum(worst["n_worst"], ev["info/n_violations"][chosen])
+    worst = worst.assign(seed=seed)[["seed", "row", "n_worst", "failed"]]
     _write_csv(worst, folder / "worst.csv")
     times = json.loads((folder / "paper_times.json").read_text())
     attack_s = time.perf_counter() - start
     write_done(folder, seconds=times["train_s"] + times["evaluate_s"] + attack_s,
-               seeds=int(ev["reward"].shape[0]), attack_s=attack_s, **times)  # fmt: skip
+               seeds=int(chosen.shape[0]), attack_s=attack_s, **times)  # fmt: skip
     return {"seconds": attack_s}
 
 
-def attack_decisions(plan: PaperPlan, engine, data, rows, taps, caps, q, *, seed: int = 0):
+def attack_decisions(plan: PaperPlan, engine, data, rows, taps, caps, q):
     """The evaluation attack on held decisions at case-series ``rows``.
 
     Args:
-      rows: ``[T]`` case-series rows; taps ``[T, R]`` positions in force; caps ``[T, C]``
-        states; q ``[T, G]`` inverter fractions of the headroom (:func:`~jaxvvo.env.spaces.
-        inverter_kvar`).
-      seed: added to the plan's seed for the random restarts.
+      rows: ``[T]`` case-series rows (a row may repeat: several seeds' decisions); taps
+        ``[T, R]`` positions in force; caps ``[T, C]`` states; q ``[T, G]`` inverter fractions
+        of the headroom (:func:`~jaxvvo.env.spaces.inverter_kvar`).
 
     Returns:
       a DataFrame: ``row``, ``n_worst`` (the attack's most violated phases, the actual
-      injections included), ``failed`` (solves that did not converge).
+      injections included), ``failed`` (solves that did not converge). The random restarts
+      draw from the plan's seed, one key per call.
     """
     rows = np.asarray(rows, np.int64)
-    if rows.size == 0:
+    n = rows.size
+    if n == 0:
         return pd.DataFrame({"row": rows, "n_worst": rows, "failed": rows})
-    physics, net = surrogate_physics(engine)
-    adv = make_adversary(physics, engine.monitored, n_loads=len(engine.loads))
+    pad = np.concatenate([np.arange(n), np.full(-n % ATTACK_BATCH, n - 1)])
+    rows_p = rows[pad]
+    case = engine.case
+    dtype = jnp.result_type(float)
     lo = int(rows.min())
     boxes = uncertainty_set(data, (lo, int(rows.max()) + 1), shrink=plan.attack_shrink)
-    boxes = jax.tree_util.tree_map(lambda v: v[rows - lo], boxes)
-    x = flat(*(jnp.asarray(np.asarray(getattr(data, k), float)[rows])
+    boxes = jax.tree_util.tree_map(lambda v: v[rows_p - lo], boxes)
+    x = flat(*(jnp.asarray(np.asarray(getattr(data, k), float)[rows_p], dtype)
                for k in ("load_kw", "load_kvar", "pv_kw")))  # fmt: skip
-    case = engine.case
-    kva = jnp.asarray([p.kva_rated for p in case.pvs], x.dtype)
-    d = Decision(jnp.asarray(taps, jnp.int32), jnp.asarray(caps, jnp.int32),
-                 jnp.clip(jnp.asarray(q, x.dtype), -1.0, 1.0),
-                 jnp.broadcast_to(kva, (rows.size, kva.size)))  # fmt: skip
-    limits = (jnp.asarray(case.v_min, x.dtype), jnp.asarray(case.v_max, x.dtype))
-    opts = {"steps": plan.attack_steps, "restarts": plan.attack_restarts}
-    run = jax.jit(lambda k: worst_case(adv, net, d, boxes, x, limits, k, **opts))
-    found = jax.device_get(run(jax.random.PRNGKey(plan.seed + seed)))
-    return pd.DataFrame({"row": rows, "n_worst": np.asarray(found.n_violations, np.int64),
-                         "failed": np.asarray(found.n_failed, np.int64)})  # fmt: skip
+    kva = jnp.asarray([p.kva_rated for p in case.pvs], dtype)
+    d = Decision(jnp.asarray(np.asarray(taps)[pad], jnp.int32),
+                 jnp.asarray(np.asarray(caps)[pad], jnp.int32),
+                 jnp.clip(jnp.asarray(np.asarray(q)[pad], dtype), -1.0, 1.0),
+                 jnp.broadcast_to(kva, (pad.size, kva.size)))  # fmt: skip
+    limits = (jnp.asarray(case.v_min, dtype), jnp.asarray(case.v_max, dtype))
+    run, net = _attack(engine, plan.attack_steps, plan.attack_restarts)
+    found = jax.device_get(run(net, d, boxes, x, limits, jax.random.PRNGKey(plan.seed)))
+    return pd.DataFrame({"row": rows, "n_worst": np.asarray(found.n_violations, np.int64)[:n],
+                         "failed": np.asarray(found.n_failed, np.int64)[:n]})  # fmt: skip
+
+
+def _attack(engine, steps: int, restarts: int):
+    """The jitted attack of a case and its network, made once per process and engine."""
+    key = (id(engine), steps, restarts)
+    if key not in _ATTACKS:
+        physics, net = surrogate_physics(engine)
+        adv = make_adversary(physics, engine.monitored, n_loads=len(engine.loads))
+        opts = {"steps": steps, "restarts": restarts, "batch_size": ATTACK_BATCH}
+        run = jax.jit(lambda net, d, b, x, lim, k: worst_case(adv, net, d, b, x, lim, k, **opts))
+        _ATTACKS[key] = (run, net)
+    return _ATTACKS[key]
 
 
 def run_floor(plan: PaperPlan) -> dict:

@@ -208,17 +208,9 @@ def write_report(path, result: dict, *, provenance: dict, figures: list[str]) ->
     rows = []
     for m, e in methods.items():
         p = paper.get(m, {})
-        rows.append(
-            [
-                _label(m),
-                _f(e["v_min_pu"]),
-                _f(e["v_max_pu"]),
-                _f(e["v_mean_pu"]),
-                _f(p.get("v_min_pu")),
-                _f(p.get("v_max_pu")),
-                _f(p.get("v_mean_pu")),
-            ]
-        )
+        rows.append([_label(m), str(e["steps"]), _f(e["v_min_pu"]), _f(e["v_max_pu"]),
+                     _f(e["v_mean_pu"]), _f(p.get("v_min_pu")), _f(p.get("v_max_pu")),
+                     _f(p.get("v_mean_pu"))])  # fmt: skip
     lines += _table(["method", "half-hours", "min", "max", "mean", "paper: min", "paper: max",
                      "paper: mean"], rows)  # fmt: skip
     lines += ["", "## Tables IV-V: loss and VVR, whole test sweep", ""]
