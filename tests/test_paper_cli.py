@@ -173,3 +173,32 @@ def test_rerun_resumes_and_other_options_are_refused(paper_run, capsys):
         assert "attack_shrink" in capsys.readouterr().err
         assert main(["paper", "ieee13", "--out", str(out / "x"), "--methods", "nope"]) == 2
         assert "unknown method" in capsys.readouterr().err
+
+
+def test_results_notebook_shows_the_summary(paper_run, monkeypatch):
+    import os
+    from pathlib import Path
+
+    import nbclient
+    import nbformat
+
+    _, out, summary = paper_run
+    root = Path(__file__).resolve().parents[1]
+    monkeypatch.setenv(
+        "PYTHONPATH", os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))
+    )
+    nb = nbformat.read(root / "notebooks" / "paper_results.ipynb", as_version=4)
+    cell = next(c for c in nb.cells if "parameters" in c.source)
+    cell.source = f"RESULTS = {str(out)!r}"
+    nbclient.NotebookClient(
+        nb, timeout=120, kernel_name="python3", resources={"metadata": {"path": str(root)}}
+    ).execute()
+    shown = "\n".join(
+        o.get("data", {}).get("text/plain", "") for c in nb.cells for o in c.get("outputs", [])
+    )
+    # the loss and VVR table: every method, its VVR as the summary has it
+    for name, m in summary["methods"].items():
+        assert name in shown
+        assert f"{m['vvr_pct']:.6f}"[:6] in shown
+    assert sum(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
+               for c in nb.cells for o in c.get("outputs", [])) >= 4  # fmt: skip
