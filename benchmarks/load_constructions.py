@@ -14,8 +14,8 @@ the test split's half-hours twice:
 
 ``--day-stride K`` keeps every K-th day of the split (default 1; the 8500-node feeder's
 controllers take about a tenth of a second per half-hour). Where the action grid is at most
-``--max-grid`` actions (the 13-node case: 1188), the grid-search floor of
-``benchmarks/vvr_floor.py`` runs on the same half-hours.
+``--max-grid`` actions (the 13-node case: 1188), the grid-search floor
+(:func:`jaxvvo.env.floor_counts`, as ``benchmarks/vvr_floor.py``) runs on the same half-hours.
 
     JAXVVO_FEEDERS=... python benchmarks/load_constructions.py ieee13 ieee123 \
         [--loads single-mean aggregate ...] [--day-stride K] [--json] [--markdown FILE]
@@ -36,7 +36,7 @@ from tqdm.auto import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from jaxvvo.data import LOAD_PRESETS, build_case_series, case_loads
-from jaxvvo.env import split_rows
+from jaxvvo.env import floor_counts, grid_size, split_rows
 from jaxvvo.env.history import baseline_metrics, historical_dataset
 from jaxvvo.grid.opendss import OpenDSSCase, Scenario
 from jaxvvo.metrics import violation_counts, vvr_from_counts
@@ -126,17 +126,10 @@ def controllers(engine, data, days) -> dict:
 
 
 def grid_floor(engine, data, days, max_grid: int) -> float | None:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from vvr_floor import action_grid, floor_counts
-
-    case = engine.case
-    size = case.taps.positions ** len(case.regulators) * 2 ** len(case.capacitors)
-    size *= 3 ** min(len(case.pvs), 2)
-    if size > max_grid:
+    if grid_size(engine.case) > max_grid:
         return None
-    grid = action_grid(case)
     rows = [t for a, b in days for t in range(a, b)]
-    best = floor_counts(engine, data, rows, grid)
+    best = floor_counts(engine, data, rows, search="grid", max_grid=max_grid).counts
     return vvr_from_counts(best, int(np.asarray(engine.monitored).sum()))
 
 

@@ -1,78 +1,41 @@
-"""How low can the VVR of a split go? A grid-search floor and the case's own controllers.
+"""How low can the VVR of a split go? A searched floor and the case's own controllers.
 
-For every test half-hour the JAX power flow (float32, vmapped) solves a grid of actions: every tap
-position, every capacitor combination, and inverter Q fractions in {-1, 0, 1} (the first inverter
-on its own, the others together). The fewest violated monitored phases over the grid, summed over
-the split, gives an upper bound on the smallest VVR (Eq. 22) any policy can reach on that data;
-the historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.env.history`) give the
-utility's own. The grid grows as 33^R 4^C: meant for the 13-bus case (1188 actions per step).
+For every test half-hour (or every N-th, ``--rows N``) :func:`jaxvvo.env.floor_counts` solves the
+JAX power flow (float32, vmapped) at many settings of the taps, capacitors and inverter Q and
+keeps the fewest violated monitored phases. ``--search grid`` tries every setting of
+:func:`jaxvvo.env.action_grid` (every tap position, every capacitor combination, inverter Q
+fractions in {-1, 0, 1}, the first inverter on its own and the others together: 33^R 2^C 9
+settings, 1188 on the 13-bus case); ``--search coordinate`` is a coordinate search per half-hour
+(each device in turn over all its values, the others held), from the neutral tap with capacitors
+on and Q 0, or from the controllers' settings (``--start history``); ``auto`` (the default)
+takes the grid where it has at most ``--max-grid`` settings. Summed over the rows, the counts
+give an upper bound on the smallest VVR (Eq. 22) any policy can reach on that data; the
+historical controllers (OpenDSS RegControl/CapControl, :mod:`jaxvvo.env.history`, run over the
+whole split) give the utility's own, on the same rows.
 
     JAXVVO_FEEDERS=... python benchmarks/vvr_floor.py ieee13 [--split test] [--json]
-        [--loads NAME]
+        [--loads NAME] [--search auto|grid|coordinate] [--rows N] [--start neutral|history]
+        [--passes K] [--max-grid A]
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import sys
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 # the checkout under test, ahead of benchmarks/ (whose conformal.py would shadow the package)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from jaxvvo.data import DEFAULT_LOADS, LOAD_PRESETS, build_case_series
-from jaxvvo.env import split_rows, surrogate_physics
+from jaxvvo.env import FLOOR_SEARCHES, floor_counts, grid_size, split_rows
 from jaxvvo.env.history import baseline_metrics, historical_dataset
-from jaxvvo.env.spaces import inverter_kvar
-from jaxvvo.grid.opendss import OpenDSSCase, Scenario
-from jaxvvo.metrics import violation_counts, vvr_from_counts
-
-
-def action_grid(case) -> jnp.ndarray:
-    """[A, R + C + G] every tap and capacitor setting with inverter Q in {-1, 0, 1} (the
-    first inverter on its own, the others together)."""
-    R, C, G = len(case.regulators), len(case.capacitors), len(case.pvs)
-    levels = (-1.0, 0.0, 1.0)
-    qs = [(q0, *([q1] * (G - 1))) for q0 in levels for q1 in (levels if G > 1 else (0.0,))]
-    grid = [
-        (*taps, *caps, *(q if G else ()))
-        for taps in itertools.product(range(case.taps.positions), repeat=R)
-        for caps in itertools.product((0, 1), repeat=C)
-        for q in (qs if G else qs[:1])
-    ]
-    return jnp.asarray(grid, jnp.float32)
-
-
-def floor_counts(engine, data, rows, grid) -> np.ndarray:
-    """[len(rows)] the fewest violated monitored phases over ``grid`` at each row (float32)."""
-    case = engine.case
-    mon = np.asarray(engine.monitored, bool)
-    f32 = jnp.float32
-    load_kw, load_kvar = jnp.asarray(data.load_kw, f32), jnp.asarray(data.load_kvar, f32)
-    pv_kw = jnp.asarray(data.pv_kw, f32)
-    kva = jnp.asarray([pv.kva_rated for pv in case.pvs], f32)
-    R, C = len(case.regulators), len(case.capacitors)
-    physics, net = surrogate_physics(engine)
-
-    def violations(row, g):
-        q = g[R + C :]
-        s = Scenario(
-            load_kw[row], load_kvar[row], pv_kw[row], inverter_kvar(q, pv_kw[row], kva),
-            g[:R].astype(jnp.int32), g[R : R + C].astype(jnp.int32),
-        )  # fmt: skip
-        r = physics(net, s)
-        n = violation_counts(r.vpu, mon, v_min=case.v_min, v_max=case.v_max)
-        return jnp.where(r.converged, n, mon.sum())
-
-    best_of = jax.jit(lambda row: jax.vmap(violations, in_axes=(None, 0))(row, grid).min())
-    return np.array([int(best_of(r)) for r in rows])
+from jaxvvo.grid.opendss import OpenDSSCase
+from jaxvvo.metrics import vvr_from_counts
 
 
 def main(argv=None) -> int:
@@ -82,7 +45,16 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true")
     p.add_argument("--loads", choices=list(LOAD_PRESETS), help="load construction (default "
                    "the data's default)")  # fmt: skip
+    p.add_argument("--search", choices=FLOOR_SEARCHES, default="auto")
+    p.add_argument("--rows", type=int, default=1, metavar="N", help="every N-th row of the split")
+    p.add_argument("--start", choices=("neutral", "history"), default="neutral",
+                   help="the coordinate search's start: ratio 1.0, capacitors on, Q 0, or the "
+                   "controllers' settled settings (Q 0)")  # fmt: skip
+    p.add_argument("--passes", type=int, default=3)
+    p.add_argument("--max-grid", type=int, default=4096)
     args = p.parse_args(argv)
+    if args.rows < 1:
+        p.error(f"--rows must be >= 1, not {args.rows}")
 
     engine = OpenDSSCase(args.case)
     case = engine.case
@@ -90,26 +62,41 @@ def main(argv=None) -> int:
     a, b = split_rows(data, args.split)
     mon = np.asarray(engine.monitored, bool)
     t0 = time.perf_counter()
-    hist = baseline_metrics(historical_dataset(engine, data, rows=(a, b), progress=False))
+    frame = historical_dataset(engine, data, rows=(a, b), progress=False)
     t_hist = time.perf_counter() - t0
+    pick = np.arange(0, b - a, args.rows)
+    hist = baseline_metrics(frame.iloc[pick])
+    rows = a + pick
 
-    grid = action_grid(case)
+    start = None
+    if args.start == "history":
+        taps = frame[[f"tap.{g.name}" for g in case.regulators]].to_numpy()[pick]
+        caps = frame[[f"cap.{u.name}" for u in case.capacitors]].to_numpy()[pick]
+        start = (taps, caps)
     t0 = time.perf_counter()
-    best = floor_counts(engine, data, range(a, b), grid)
-    t_grid = time.perf_counter() - t0
+    found = floor_counts(
+        engine, data, rows, search=args.search, max_grid=args.max_grid, passes=args.passes,
+        start=start,
+    )  # fmt: skip
+    t_floor = time.perf_counter() - t0
+    best = found.counts
     out = {
         "case": case.name,
         "split": args.split,
         "loads": args.loads or DEFAULT_LOADS,
-        "half_hours": int(b - a),
-        "grid_actions": int(grid.shape[0]),
+        "half_hours": len(rows),
+        "every_nth_row": args.rows,
+        "search": found.search,
+        "search_description": found.description,
+        "grid_actions": grid_size(case),
+        "actions_per_half_hour": round(found.actions, 1),
         "floor_vvr_pct": vvr_from_counts(best, int(mon.sum())),
         "floor_steps_with_violation": int((best > 0).sum()),
         "historical_vvr_pct": float(hist["vvr"]),
         "historical_loss_mw_mean": float(hist["loss_mw_mean"]),
         "historical_v_min": float(hist["v_min"]),
         "historical_v_max": float(hist["v_max"]),
-        "seconds": {"historical": round(t_hist, 1), "grid": round(t_grid, 1)},
+        "seconds": {"historical": round(t_hist, 1), found.search: round(t_floor, 1)},
     }
     if args.json:
         print(json.dumps(out))

@@ -8,11 +8,13 @@
 - :mod:`.twin`: :class:`~jaxvvo.env.twin.OpenDSSVVOEnv`, the same environment on OpenDSS
   (a ``gymnasium.Env``; needs the ``gym`` extra, so it is not imported here);
 - :mod:`.history`: the historical dataset (the utility's own controllers) and its transitions;
-- :mod:`.starts`: the settings training episodes start from.
+- :mod:`.starts`: the settings training episodes start from;
+- :mod:`.floor`: the fewest violations a search over settings finds (the VVR floor).
 """
 
 from jaxvvo.env.core import EnvParams, EnvState, PhysicsResult
 from jaxvvo.env.environment import VVOEnv, make_env, make_params, split_rows, surrogate_physics
+from jaxvvo.env.floor import FLOOR_SEARCHES, FloorResult, action_grid, floor_counts, grid_size
 from jaxvvo.env.history import (
     MAX_VOLTAGE_COLUMNS,
     HistoryBatch,
@@ -40,12 +42,14 @@ from jaxvvo.env.starts import EPISODE_STARTS, start_settings
 
 __all__ = [
     "EPISODE_STARTS",
+    "FLOOR_SEARCHES",
     "MAX_VOLTAGE_COLUMNS",
     "ActionSpec",
     "Costs",
     "EnvParams",
     "EnvSeries",
     "EnvState",
+    "FloorResult",
     "ForecastBox",
     "HistoryBatch",
     "ObsLayout",
@@ -54,10 +58,13 @@ __all__ = [
     "VVOEnv",
     "action_from_box",
     "action_from_unit",
+    "action_grid",
     "action_to_box",
     "action_to_unit",
     "baseline_metrics",
     "cap_commands",
+    "floor_counts",
+    "grid_size",
     "historical_dataset",
     "history_transitions",
     "make_costs",
