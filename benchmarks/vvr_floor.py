@@ -15,7 +15,7 @@ whole split) give the utility's own, on the same rows.
 
     JAXVVO_FEEDERS=... python benchmarks/vvr_floor.py ieee13 [--split test] [--json]
         [--loads NAME] [--search auto|grid|coordinate] [--rows N] [--start neutral|history]
-        [--passes K] [--max-grid A]
+        [--passes K] [--max-grid A] [--one-device]
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ def main(argv=None) -> int:
                    help="the coordinate search's start: ratio 1.0, capacitors on, Q 0, or the "
                    "controllers' settled settings (Q 0)")  # fmt: skip
     p.add_argument("--passes", type=int, default=3)
+    p.add_argument("--one-device", action="store_true", help="coordinate moves of one device "
+                   "at a time (taps without the inverters' joint Q)")  # fmt: skip
     p.add_argument("--max-grid", type=int, default=4096)
     args = p.parse_args(argv)
     if args.rows < 1:
@@ -76,7 +78,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     found = floor_counts(
         engine, data, rows, search=args.search, max_grid=args.max_grid, passes=args.passes,
-        start=start,
+        start=start, joint_q=not args.one_device,
     )  # fmt: skip
     t_floor = time.perf_counter() - t0
     best = found.counts

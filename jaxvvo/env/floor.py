@@ -11,13 +11,17 @@ Two searches:
 
 - ``grid``: every setting of :func:`action_grid` (every tap position of every regulator, every
   capacitor combination, inverter Q in {-1, 0, 1} with the first inverter on its own and the others
-  together). It grows as ``33^R 2^C 9``: 1188 settings on the 13-bus case, ~1e9 on the 123-bus
+  together). It grows as ``33^R 2^C 9``: 1188 settings on the 13-bus case, 5.6e9 on the 123-bus
   one.
 - ``coordinate``: from a start setting per row, each device in turn (regulators, then capacitors,
-  then inverters) tries every value it has (33 tap positions; off/on; Q in {-1, 0, 1}) with the
-  others held and keeps the best (a tie keeps the current value); ``passes`` passes, or fewer
-  where a pass changes nothing. Per pass a row costs ``1 + 33 R + 2 C + 3 G`` solves. Being a
-  local search, it finds at least the grid's count where both apply, and at most its start's.
+  then inverters) tries every value it has with the others held and keeps the best (a tie keeps
+  the current value); ``passes`` passes, or fewer where a pass changes nothing. A regulator tries
+  its 33 positions with every inverter at Q -1, 0 and 1 together (``joint_q``: a tap and the
+  inverters' Q often have to move together, which one-device moves cannot do; on a 13-bus row
+  with limits 0.98/1.02 the one-device search stops at 16 violations where the grid has 6), a
+  capacitor off/on, an inverter Q in {-1, 0, 1}. Per pass a row costs ``1 + 99 R + 2 C + 3 G``
+  solves (``1 + 33 R + 2 C + 3 G`` without ``joint_q``). It is a local search: it may stop above
+  the grid's count, and it may also go below it, since its inverters move one by one.
 
 A solve that does not converge counts every monitored phase, as the environment does.
 """
@@ -170,7 +174,7 @@ def _grid_search(count, inputs, grid, progress):
     return np.asarray(counts, np.int64), np.asarray(grid)[np.asarray(picks, np.int64)]
 
 
-def _coordinate_pass(count, case):
+def _coordinate_pass(count, case, joint_q: bool):
     """One pass over every device for one row: ``(lk, lq, pv, x[D]) -> (x, count)``."""
     R, C, G = len(case.regulators), len(case.capacitors), len(case.pvs)
     solve_many = jax.vmap(count, in_axes=(None, None, None, 0))
@@ -180,7 +184,9 @@ def _coordinate_pass(count, case):
 
         def step(carry, d):
             x, n = carry
-            cands = jnp.broadcast_to(x, (values.shape[0], x.shape[0])).at[:, d].set(values)
+            cands = jnp.broadcast_to(x, (values.shape[0], x.shape[0])).at[:, d].set(values[:, 0])
+            if values.shape[1] > 1:  # the second column sets every inverter's Q together
+                cands = cands.at[:, R + C :].set(values[:, 1:])
             ns = solve_many(*inputs, cands)
             j = jnp.argmin(ns)
             better = ns[j] < n  # a tie keeps the current value
@@ -190,9 +196,15 @@ def _coordinate_pass(count, case):
             return carry
         return jax.lax.scan(step, carry, jnp.asarray(devices, jnp.int32))[0]
 
-    taps = jnp.arange(case.taps.positions, dtype=jnp.float32)
-    caps = jnp.asarray((0.0, 1.0), jnp.float32)
-    qs = jnp.asarray(_Q_LEVELS, jnp.float32)
+    f32 = jnp.float32
+    taps = jnp.arange(case.taps.positions, dtype=f32)[:, None]
+    if joint_q and G:  # every tap position with every inverter at -1, 0 and 1 together
+        levels = jnp.asarray(_Q_LEVELS, f32)
+        taps = jnp.stack(
+            [jnp.repeat(taps[:, 0], len(_Q_LEVELS)), jnp.tile(levels, case.taps.positions)], 1
+        )
+    caps = jnp.asarray((0.0, 1.0), f32)[:, None]
+    qs = jnp.asarray(_Q_LEVELS, f32)[:, None]
 
     def one_pass(lk, lq, pv, x):
         inputs = (lk, lq, pv)
@@ -204,8 +216,8 @@ def _coordinate_pass(count, case):
     return one_pass
 
 
-def _coordinate_search(count, case, inputs, x0, passes, batch, progress):
-    one_pass = jax.jit(jax.vmap(_coordinate_pass(count, case)))
+def _coordinate_search(count, case, inputs, x0, passes, batch, joint_q, progress):
+    one_pass = jax.jit(jax.vmap(_coordinate_pass(count, case, joint_q)))
     n = len(x0)
     x = np.array(x0, np.float32)
     counts = np.zeros(n, np.int64)
@@ -242,6 +254,7 @@ def floor_counts(
     max_grid: int = 4096,
     passes: int = 3,
     start=None,
+    joint_q: bool = True,
     batch: int = 32,
     progress: bool = False,
 ) -> FloorResult:
@@ -265,6 +278,10 @@ def floor_counts(
         (``[len(rows), R]``, ``[len(rows), C]``, ``[len(rows), G]``, or one setting for every
         row), e.g. the historical controllers' settings; default every regulator at ratio 1.0,
         capacitors on, Q 0.
+      joint_q: in the coordinate search, try each regulator's tap positions with every
+        inverter at Q -1, 0 and 1 together (``3 x 33`` settings) rather than with the inverters
+        held: a tap and the inverters' Q often have to move together (a higher tap with Q
+        absorbing, a lower one with Q injecting), which one-device moves cannot do.
       batch: rows vmapped together in the coordinate search (the last batch is padded).
       progress: report progress on stderr.
 
@@ -307,18 +324,22 @@ def floor_counts(
         )
     x0 = _start_settings(case, start, len(rows))
     counts, settings, used = _coordinate_search(
-        count, case, inputs, x0, passes, max(1, min(batch, len(rows))), progress
+        count, case, inputs, x0, passes, max(1, min(batch, len(rows))), joint_q, progress
     )
-    per_pass = 1 + case.taps.positions * R + 2 * C + 3 * G
+    joint_q = joint_q and G > 0
+    per_pass = 1 + case.taps.positions * R * (3 if joint_q else 1) + 2 * C + 3 * G
     origin = "the neutral tap, capacitors on, Q 0" if start is None else "the given settings"
+    joint = " x every inverter at Q -1, 0, 1 together" if joint_q else ""
     return FloorResult(
         counts=counts,
         search="coordinate",
         actions=float(used.mean() * per_pass),
         description=(
             f"coordinate search from {origin}: each of {R} regulators ({case.taps.positions} "
-            f"taps), {C} capacitors (off/on) and {G} inverters (Q in {{-1, 0, 1}}) in turn, "
-            f"others held, up to {passes} passes (mean {used.mean():.2f}; grid of {size:.3g})"
+            f"taps{joint}), {C} capacitors (off/on) and {G} inverters (Q in {{-1, 0, 1}}) in "
+            f"turn, the others held, keeping the fewest violations (a tie keeps the current); "
+            f"up to {passes} passes (mean {used.mean():.2f}), {used.mean() * per_pass:.0f} "
+            f"settings per half-hour (the full grid: {size:.3g})"
         ),
         settings=settings,
     )
