@@ -298,7 +298,8 @@ def floor_counts(
         search = "grid" if size <= max_grid else "coordinate"
     if search == "grid" and size > max_grid:
         raise ValueError(
-            f"the action grid of {case.name!r} has {size:.3g} settings "
+            f"the action grid of {case.name!r} has {size if size < 10**6 else f'{size:.3g}'} "
+            "settings "
             f"({case.taps.positions}^{R} taps x 2^{C} capacitor states x inverter Q), over "
             f"max_grid={max_grid}: use search='coordinate'"
         )
@@ -307,6 +308,7 @@ def floor_counts(
     rows = np.asarray(list(rows), np.int64)
     if rows.size == 0:
         raise ValueError("floor_counts needs at least one row")
+    x0 = None if search == "grid" else _start_settings(case, start, len(rows))
     inputs = _row_inputs(data, rows)
     count = _counter(engine)
     if search == "grid":
@@ -322,7 +324,6 @@ def floor_counts(
             ),
             settings=settings,
         )
-    x0 = _start_settings(case, start, len(rows))
     counts, settings, used = _coordinate_search(
         count, case, inputs, x0, passes, max(1, min(batch, len(rows))), joint_q, progress
     )
