@@ -202,3 +202,26 @@ def test_results_notebook_shows_the_summary(paper_run, monkeypatch):
         assert f"{m['vvr_pct']:.6f}"[:6] in shown
     assert sum(o.get("output_type") == "display_data" and "image/png" in o.get("data", {})
                for c in nb.cells for o in c.get("outputs", [])) >= 4  # fmt: skip
+
+
+def test_findings_name_the_methods_the_numbers_pick():
+    from jaxvvo.cli.paper_report import findings
+
+    def entry(vvr, worst, loss, steps=100):
+        return {"vvr_pct": vvr, "vvr_worst_pct": worst, "loss_mean_mw": loss, "steps": steps,
+                "vvr_pct_seed_range": [vvr, vvr]}  # fmt: skip
+
+    methods = {
+        "micp": entry(0.5, 3.0, 0.030, steps=10),  # its subset only
+        "micp_oracle": entry(0.0, 2.0, 0.029, steps=10),
+        "sac": entry(0.0, 1.0, 0.035),
+        "robust_ddpg": entry(0.2, 0.5, 0.036),
+        "controllers": entry(5.0, 9.0, 0.034),
+    }
+    lines = findings(methods)
+    assert lines[0] == "Safest online: sac (VVR 0.0000 %)."
+    assert lines[1] == "Safest under the attack: robust_ddpg (worst-case VVR 0.5000 %)."
+    assert lines[2].startswith("Least loss: controllers (0.034 MW")
+    assert lines[3] == "VVR 0 on every half-hour and seed: sac (0.035 MW)."
+    assert "robust DDPG" in lines[-1] and "0.2000 %" in lines[-1]
+    assert not any("perfect foresight" in x for x in lines)  # the oracle covers 10 steps only

@@ -27,7 +27,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["METRIC_KEYS", "PUBLISHED", "collect", "method_metrics", "write_report"]
+__all__ = [
+    "METRIC_KEYS",
+    "PUBLISHED",
+    "collect",
+    "findings",
+    "method_metrics",
+    "write_report",
+]
 
 #: The keys of every method's entry in the JSON summary (and of its ``subset``).
 METRIC_KEYS = (
@@ -182,8 +189,56 @@ def _table(header, rows) -> list[str]:
 
 def _vvr_cell(e: dict) -> str:
     lo, hi = e["vvr_pct_seed_range"]
-    spread = f" ({lo:.3f}-{hi:.3f})" if e["seeds"] > 1 else ""
-    return f"{e['vvr_pct']:.3f}{spread}"
+    spread = f" ({lo:.4f}-{hi:.4f})" if e["seeds"] > 1 else ""
+    return f"{e['vvr_pct']:.4f}{spread}"
+
+
+def findings(methods: dict, *, key: str | None = None) -> list[str]:
+    """The report's plain statements, from the numbers: the safest method online and under
+    the attack, the one that loses least, and which reach VVR 0 at what loss. ``key``:
+    ``"subset"`` for the MICP's half-hours; else the methods that cover the whole sweep."""
+    if key is None:
+        most = max(e["steps"] for e in methods.values())
+        rows = {m: e for m, e in methods.items() if e["steps"] == most}
+    else:
+        rows = {m: e[key] for m, e in methods.items() if key in e}
+    oracle = rows.pop("micp_oracle", None)  # perfect foresight: not an online method
+    if not rows:
+        return []
+
+    def best(field):
+        have = {m: e[field] for m, e in rows.items() if e.get(field) is not None}
+        if not have:
+            return None, None
+        low = min(have.values())
+        return [m for m, v in have.items() if v == low], low
+
+    out = []
+    safe, vvr = best("vvr_pct")
+    out.append(f"Safest online: {', '.join(safe)} (VVR {vvr:.4f} %).")
+    worst, wv = best("vvr_worst_pct")
+    if worst:
+        out.append(f"Safest under the attack: {', '.join(worst)} (worst-case VVR {wv:.4f} %).")
+    cheap, loss = best("loss_mean_mw")
+    cheap_vvr = ", ".join(f"{rows[m]['vvr_pct']:.4f} %" for m in cheap)
+    out.append(f"Least loss: {', '.join(cheap)} ({loss:.4g} MW mean, at VVR {cheap_vvr}).")
+    zero = [m for m, e in rows.items() if e["vvr_pct"] == 0.0]
+    if zero:
+        said = ", ".join(f"{m} ({rows[m]['loss_mean_mw']:.4g} MW)" for m in zero)
+        out.append(f"VVR 0 on every half-hour and seed: {said}.")
+    else:
+        out.append("No method reaches VVR 0.")
+    if oracle is not None:
+        out.append(f"The MICP planned on the actual values (perfect foresight, not an online "
+                   f"method): VVR {oracle['vvr_pct']:.4f} %, loss "
+                   f"{oracle['loss_mean_mw']:.4g} MW.")  # fmt: skip
+    r = rows.get("robust_ddpg")
+    if r is not None:
+        out.append(
+            f"The paper's robust DDPG (its Tables IV-V: VVR 0): {r['vvr_pct']:.4f} % here, "
+            f"seeds {r['vvr_pct_seed_range'][0]:.4f}-{r['vvr_pct_seed_range'][1]:.4f} %."
+        )
+    return out
 
 
 def write_report(path, result: dict, *, provenance: dict, figures: list[str]) -> Path:
@@ -204,7 +259,13 @@ def write_report(path, result: dict, *, provenance: dict, figures: list[str]) ->
               f"{provenance['seeds']} seeds each, {provenance['steps']} training samples, "
               "Table II's hyperparameters for the case. The VVR range in brackets is the seeds' "
               "(lowest to highest).", ""]  # fmt: skip
-    lines += ["## Table III: voltage magnitude (pu), whole test sweep", ""]
+    lines += ["## Findings", ""]
+    lines += [f"- {x}" for x in findings(methods)]
+    n_sub = result.get("subset_steps")
+    if n_sub is not None and n_sub < provenance["test_steps"]:
+        lines += [f"- On the MICP's {n_sub} half-hours: " + " ".join(
+            findings(methods, key="subset"))]  # fmt: skip
+    lines += ["", "## Table III: voltage magnitude (pu), whole test sweep", ""]
     rows = []
     for m, e in methods.items():
         p = paper.get(m, {})
@@ -220,22 +281,21 @@ def write_report(path, result: dict, *, provenance: dict, figures: list[str]) ->
         rows.append([
             _label(m), str(e["steps"]), _e(e["loss_mean_mw"]), _e(e["loss_std_mw"]),
             _e(e["loss_mean_mw_seed_std"]) if e["seeds"] > 1 else "", _vvr_cell(e),
-            _f(e["vvr_worst_pct"], ".3f"), _e(p.get("loss_mean_mw")), _e(p.get("loss_std_mw")),
+            _f(e["vvr_worst_pct"], ".4f"), _e(p.get("loss_mean_mw")), _e(p.get("loss_std_mw")),
             _f(p.get("vvr_pct"), ".2f"),
         ])  # fmt: skip
     lines += _table(["method", "half-hours", "loss mean (MW)", "loss std (MW)",
                      "seeds' std of the mean", "VVR %", "worst-case VVR %",
                      "paper: loss mean", "paper: loss std", "paper: VVR %"], rows)  # fmt: skip
     attack = provenance["attack"]
-    lines += ["", f"Worst-case VVR: every {attack['every']}-th half-hour of the sweep attacked "
+    lines += ["", f"Worst-case VVR: one half-hour in {attack['every']} of the sweep attacked "
               f"inside the EnbPI box (budget {attack['shrink']}), the decisions held: "
               f"{attack['steps']} pgd steps from the better corner and from {attack['restarts']} "
               "random starts, the corners, the forecast and the actual injections "
               "(`jaxvvo evaluate --adversary pgd`); for the MICPs, on the attacked half-hours "
               "they ran on.", ""]  # fmt: skip
-    n_sub = result.get("subset_steps")
     if n_sub is not None and n_sub < provenance["test_steps"]:
-        lines += [f"## The MICP's half-hours ({n_sub}, every {provenance['micp_every']}-th of "
+        lines += [f"## The MICP's half-hours ({n_sub}, one in {provenance['micp_every']} of "
                   "the sweep)", ""]  # fmt: skip
         rows = []
         for m, e in methods.items():
@@ -244,8 +304,8 @@ def write_report(path, result: dict, *, provenance: dict, figures: list[str]) ->
                 continue
             lo, hi = s["vvr_ci95_pct"]
             rows.append([_label(m), _e(s["loss_mean_mw"]), _e(s["loss_std_mw"]),
-                         f"{s['vvr_pct']:.3f}", f"{lo:.3f}-{hi:.3f}",
-                         _f(s["vvr_worst_pct"], ".3f"), _f(s["v_min_pu"]),
+                         f"{s['vvr_pct']:.4f}", f"{lo:.4f}-{hi:.4f}",
+                         _f(s["vvr_worst_pct"], ".4f"), _f(s["v_min_pu"]),
                          _f(s["v_max_pu"])])  # fmt: skip
         lines += _table(
             [
@@ -278,8 +338,9 @@ def write_report(path, result: dict, *, provenance: dict, figures: list[str]) ->
     if floor:
         lines += ["## The VVR floor", "", f"{floor['description']}: VVR "
                   f"{floor['floor_vvr_pct']:.4f} % over {floor['steps']} half-hours "
-                  f"({floor['seconds']:.0f} s). No setting does better on those half-hours "
-                  "than this upper bound on the least VVR any policy reaches.", ""]  # fmt: skip
+                  f"({floor['seconds']:.0f} s): the fewest violations the search found at each "
+                  "half-hour, an upper bound on the least VVR any policy can reach there.",
+                  ""]  # fmt: skip
     lines += ["## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
     lines += ["", "## Run times", ""]
     rows = [[_label(m), f"{e['seconds'] / 60:.1f}" if e.get("seconds") else ""]
