@@ -28,10 +28,11 @@ from jaxvvo.micp.model import MICPConfig
 from jaxvvo.micp.series import half_hour_series
 from jaxvvo.micp.step import SolverOptions
 
-__all__ = ["register"]
+__all__ = ["register", "require_solvers"]
 
 
-def _require_solvers() -> None:
+def require_solvers() -> None:
+    """Raise a ValueError naming the missing MICP solvers and the extra that installs them."""
     # found, not imported: jaxvvo.micp.solvers imports them where a step is solved
     missing = [m for m in ("clarabel", "pyscipopt") if importlib.util.find_spec(m) is None]
     if missing:
@@ -39,7 +40,7 @@ def _require_solvers() -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    _require_solvers()
+    require_solvers()
     if args.steps is not None and args.steps < 1:
         raise ValueError(f"--steps must be >= 1, not {args.steps}")
     if args.time_limit <= 0:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime as dt
 import json
 import multiprocessing
@@ -44,7 +45,15 @@ from jaxvvo.cli.data_options import (
 )
 from jaxvvo.cli.paper_methods import BASELINES, PaperPlan
 
-__all__ = ["DEFAULT_METHODS", "Job", "paper_jobs", "register", "run_jobs", "run_paper"]
+__all__ = [
+    "DEFAULT_METHODS",
+    "Job",
+    "check_methods",
+    "paper_jobs",
+    "register",
+    "run_jobs",
+    "run_paper",
+]
 
 #: The methods of the paper, in its order, then this project's robust configuration.
 DEFAULT_METHODS = (
@@ -70,18 +79,27 @@ class Job(NamedTuple):
     weight: float = 1.0
 
 
-def paper_jobs(plan: PaperPlan, methods, n_micp_rows: int, *, floor: bool = True) -> list[Job]:
-    """The jobs of ``methods`` under ``plan``."""
+def check_methods(methods) -> None:
+    """Raise a ValueError naming unknown methods, or the MICP's missing solvers."""
     from agents import ALL_ALGORITHMS
 
-    jobs: list[Job] = []
-    learners = [m for m in methods if m not in BASELINES]
-    unknown = [m for m in learners if m not in ALL_ALGORITHMS]
+    unknown = [m for m in methods if m not in BASELINES and m not in ALL_ALGORITHMS]
     if unknown:
         raise ValueError(
             f"unknown method(s) {unknown}: choose from {list(BASELINES)} and the learners "
             f"{list(ALL_ALGORITHMS)}"
         )
+    if {"micp", "micp_oracle"} & set(methods):
+        from jaxvvo.cli.micp import require_solvers
+
+        require_solvers()
+
+
+def paper_jobs(plan: PaperPlan, methods, n_micp_rows: int, *, floor: bool = True) -> list[Job]:
+    """The jobs of ``methods`` under ``plan``."""
+    check_methods(methods)
+    jobs: list[Job] = []
+    learners = [m for m in methods if m not in BASELINES]
     if learners:
         jobs.append(Job("history", "run_history", {}, weight=50.0))
     for m in learners:
@@ -216,7 +234,8 @@ def _plan(args, engine, n_sweep: int) -> PaperPlan:
         seed=args.seed, chunk=args.chunk,
         loads=load_options(args).as_dict(),
         train_forecasts=args.train_forecasts, data=data_options(args), micp_every=micp_every,
-        micp_time_limit=args.micp_time_limit, attack_every=attack_every,
+        micp_time_limit=args.micp_time_limit, micp_corrections=args.micp_corrections,
+        attack_every=attack_every,
         attack_steps=args.attack_steps, attack_restarts=args.attack_restarts,
         attack_shrink=args.attack_shrink,
     )  # fmt: skip
@@ -227,7 +246,10 @@ def _check_plan(out: Path, plan: PaperPlan) -> None:
     if not path.exists():
         paper_methods.write_json(path, plan.as_dict())
         return
-    old = json.loads(path.read_text())
+    # a field a plan.json lacks (written before the field existed) had its default
+    defaults = {f.name: f.default for f in dataclasses.fields(PaperPlan)
+                if f.default is not dataclasses.MISSING}  # fmt: skip
+    old = defaults | json.loads(path.read_text())
     diff = {k: (old.get(k), v) for k, v in plan.as_dict().items() if old.get(k) != v}
     if diff:
         said = ", ".join(f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items())
@@ -246,6 +268,7 @@ def run_paper(args) -> dict:
                         ("--steps", args.steps)):  # fmt: skip
         if value is not None and value < 1:
             raise ValueError(f"{name} must be >= 1, not {value}")
+    check_methods(methods)
     started = time.perf_counter()
     out = Path(args.out)
     probe = PaperPlan(**{**_plan_defaults(args), "out": str(out.absolute())})

@@ -90,6 +90,7 @@ class PaperPlan:
         training rows' forecasts, user profiles or ``None``; :mod:`jaxvvo.cli.data_options`).
       micp_every: the MICP runs on every ``micp_every``-th row of the test sweep.
       micp_time_limit: seconds per MICP step for the local search.
+      micp_corrections: exact-power-flow voltage corrections per MICP step.
       attack_every: the attack runs on every ``attack_every``-th row of the test sweep.
       attack_steps, attack_restarts, attack_shrink: the attack's pgd steps, random starts and
         budget (:func:`jaxvvo.env.adversary.worst_case`, :func:`~jaxvvo.env.uncertainty_set`).
@@ -111,6 +112,7 @@ class PaperPlan:
     attack_steps: int
     attack_restarts: int
     attack_shrink: float
+    micp_corrections: int = 1
 
     @property
     def history(self) -> str:
@@ -249,7 +251,9 @@ def run_micp_part(plan: PaperPlan, *, method: str, part: int) -> dict:
     engine, data, sweep = case_series(plan)
     rows = micp_rows(plan, sweep)[part * MICP_PART : (part + 1) * MICP_PART]
     config = BaselineConfig(
-        options=SolverOptions(method="rrf", time_limit=plan.micp_time_limit),
+        options=SolverOptions(
+            method="rrf", time_limit=plan.micp_time_limit, corrections=plan.micp_corrections
+        ),
         plan="actual" if method == "micp_oracle" else "forecast",
     )
     records = run_baseline(engine, data, rows.tolist(), config)
