@@ -380,6 +380,13 @@ def register(sub) -> None:
         help="seconds of local search per MICP step (default 10)",
     )
     p.add_argument(
+        "--micp-corrections",
+        type=int,
+        default=1,
+        help="exact-power-flow voltage corrections per MICP step (default 1; 0 on the largest "
+        "feeders, as `jaxvvo micp --corrections`)",
+    )
+    p.add_argument(
         "--attack-every",
         type=int,
         help="attack every N-th test half-hour "
