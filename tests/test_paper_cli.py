@@ -225,3 +225,20 @@ def test_findings_name_the_methods_the_numbers_pick():
     assert lines[3] == "VVR 0 on every half-hour and seed: sac (0.035 MW)."
     assert "robust DDPG" in lines[-1] and "0.2000 %" in lines[-1]
     assert not any("perfect foresight" in x for x in lines)  # the oracle covers 10 steps only
+
+
+def test_plan_check_reads_older_plans_with_todays_defaults(tmp_path):
+    from dataclasses import replace
+
+    from jaxvvo.cli.paper import check_plan
+    from jaxvvo.cli.paper_methods import PaperPlan
+
+    plan = PaperPlan(case="ieee13", out=str(tmp_path), seeds=2, steps=10, seed=0, chunk=5,
+                     loads={}, train_forecasts="rolling", data=None, micp_every=1,
+                     micp_time_limit=1.0, attack_every=4, attack_steps=1, attack_restarts=1,
+                     attack_shrink=1.0)  # fmt: skip
+    older = {k: v for k, v in plan.as_dict().items() if k != "micp_corrections"}
+    (tmp_path / "plan.json").write_text(json.dumps(older))
+    check_plan(tmp_path, plan)  # the field it lacks had today's default
+    with pytest.raises(ValueError, match=r"micp_corrections: 1 there, 0 now"):
+        check_plan(tmp_path, replace(plan, micp_corrections=0))

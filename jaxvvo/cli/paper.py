@@ -49,6 +49,7 @@ __all__ = [
     "DEFAULT_METHODS",
     "Job",
     "check_methods",
+    "check_plan",
     "paper_jobs",
     "register",
     "run_jobs",
@@ -241,7 +242,9 @@ def _plan(args, engine, n_sweep: int) -> PaperPlan:
     )  # fmt: skip
 
 
-def _check_plan(out: Path, plan: PaperPlan) -> None:
+def check_plan(out: Path, plan: PaperPlan) -> None:
+    """Write ``out/plan.json``, or, where the folder holds one, raise a ValueError naming every
+    option that differs from ``plan``."""
     path = out / "plan.json"
     if not path.exists():
         paper_methods.write_json(path, plan.as_dict())
@@ -274,7 +277,7 @@ def run_paper(args) -> dict:
     probe = PaperPlan(**{**_plan_defaults(args), "out": str(out.absolute())})
     engine, data, sweep = paper_methods.case_series(probe, progress=not args.quiet)
     plan = _plan(args, engine, len(sweep))
-    _check_plan(out, plan)
+    check_plan(out, plan)
     n_micp = len(paper_methods.micp_rows(plan, sweep))
     jobs = paper_jobs(plan, methods, n_micp, floor=not args.no_floor)
     failed = run_jobs(plan, jobs, at_once=args.jobs, progress=not args.quiet)
