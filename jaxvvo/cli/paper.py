@@ -65,8 +65,6 @@ DEFAULT_METHODS = (
 SMALL_NODES = 100
 #: The MICP's half-hours on a larger feeder (evenly spread over the test sweep).
 MICP_ROWS = 192
-#: Paper's figure number of the training curves, by case.
-TRAINING_FIGURE = {"ieee13": 9, "ieee123": 12, "ieee8500": 13}
 
 
 class Job(NamedTuple):
