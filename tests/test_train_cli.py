@@ -136,3 +136,13 @@ def test_the_validation_rows_end_the_training_split():
     a, b = tc.eval_rows(Data, "validation")
     assert (a, b) == (5000 - tc.VALIDATION_DAYS * 48 - 2, 5000)
     assert tc.eval_rows(Data, "train") == (1000, 5000)
+
+
+def test_evaluation_environment_has_no_training_adversary():
+    """A run trained against the physics adversary is tested online on the actual injections:
+    the sweep's environment drops the adversary (its reward and cost are the plain step's)."""
+    setup = tc.build_setup("builtin:ieee13", algo="robust_ddpg_minmax", progress=False)
+    assert setup.env.adversary == "pgd"
+    env, _ = setup.eval_env("test")
+    assert env.adversary == "none" and env.info_voltages
+    assert env.obs_dim == setup.env.obs_dim and env.action_spec == setup.env.action_spec

@@ -62,7 +62,8 @@ class Setup(NamedTuple):
     transitions (an ``agents.Transition`` of ``[H]`` arrays) or ``None``; ``eval_env(split)``
     returns ``(env, params)`` whose one episode sweeps the split in order from its first
     midnight (``params.series.starts[0]``), forecasts observed, the environment made with
-    ``info_voltages=True`` (the metrics are computed from every step's node voltages). A setup
+    ``info_voltages=True`` (the metrics are computed from every step's node voltages) and
+    without a training adversary (its reward is Eq. (11) at the actual injections). A setup
     function is called as ``setup_fn(case, algo=..., history_path=..., progress=...)``, plus
     ``loads=...`` (a :class:`~jaxvvo.data.LoadConstruction`) when that is not the default
     construction, ``train_forecasts="loo"`` when so, and ``profiles=...`` (a
@@ -136,8 +137,11 @@ def build_setup(
         a, b = eval_rows(data, split)
         # one episode over the whole split: the controller runs on, day after day
         first, stop = sweep_rows(data, split)
-        # the training environment (its action and observation), one episode long
-        long_env = dataclasses.replace(env, episode_length=stop - first, info_voltages=True)
+        # the training environment (its action and observation), one episode long; online
+        # testing meets the actual injections only, so a training adversary is left out
+        long_env = dataclasses.replace(
+            env, episode_length=stop - first, info_voltages=True, adversary="none"
+        )
         p = make_params(long_env, engine, data, split=(a, b), observe="forecast", **kw)
         return long_env, p
 
