@@ -271,8 +271,10 @@ def run_micp_part(plan: PaperPlan, *, method: str, part: int) -> dict:
             **{f"cap.{c.name}": int(s) for c, s in zip(case.capacitors, d.caps, strict=True)},
             **{f"q_kvar.{p.name}": float(x) for p, x in zip(case.pvs, d.q_kvar, strict=True)},
         })  # fmt: skip
+    seconds = time.perf_counter() - start
+    write_json(folder / f"part_{part:04d}.json", {"seconds": seconds})
     _write_csv(pd.DataFrame(out), path)
-    return {"seconds": time.perf_counter() - start}
+    return {"seconds": seconds}
 
 
 def micp_parts(plan: PaperPlan, n_rows: int) -> int:
@@ -303,9 +305,10 @@ def finish_micp(plan: PaperPlan, *, method: str, parts: int) -> dict:
     worst = attack_decisions(plan, engine, data, rows, taps, caps, q)
     worst["n_worst"] = np.maximum(worst["n_worst"], chosen["n_violations"].to_numpy())
     _write_csv(worst.assign(seed=0)[["seed", "row", "n_worst", "failed"]], folder / "worst.csv")
-    seconds = float(frame["seconds"].mean())
-    write_done(folder, seconds=time.perf_counter() - start, seeds=1,
-               ms_per_decision=1000.0 * seconds, steps=len(frame))  # fmt: skip
+    per_step = float(frame["seconds"].mean())
+    parts_s = sum(json.loads(p.read_text())["seconds"] for p in folder.glob("part_*.json"))
+    write_done(folder, seconds=parts_s + time.perf_counter() - start, seeds=1,
+               ms_per_decision=1000.0 * per_step, steps=len(frame))  # fmt: skip
     return {"seconds": time.perf_counter() - start}
 
 
