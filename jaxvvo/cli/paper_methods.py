@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from agents.checkpoint import save_text
 from jaxvvo.cli.data_options import read_data
 from jaxvvo.cli.setup import sweep_rows
 from jaxvvo.data import build_case_series, load_construction
@@ -175,18 +176,13 @@ def write_done(folder: Path, **info) -> None:
 
 
 def write_json(path: Path, obj) -> None:
-    """Write ``obj`` as JSON, atomically (a temporary file renamed)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=float))
-    os.replace(tmp, path)
+    """Write ``obj`` as JSON, atomically, keys in their order (the methods' order is the
+    report's)."""
+    save_text(path, json.dumps(obj, indent=1, default=float))
 
 
 def _write_csv(frame: pd.DataFrame, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    frame.to_csv(tmp, index=False)
-    os.replace(tmp, path)
+    save_text(path, frame.to_csv(index=False))
 
 
 def run_history(plan: PaperPlan) -> dict:
@@ -225,16 +221,22 @@ def run_controllers(plan: PaperPlan) -> dict:
     _write_csv(steps, folder / "steps.csv")
     case = engine.case
     chosen = frame[frame["row"].isin(attack_rows(plan, sweep))]
-    taps = chosen[[f"tap.{g.name.lower()}" for g in case.regulators]].to_numpy(np.int32)
-    caps = chosen[[f"cap.{c.name.lower()}" for c in case.capacitors]].to_numpy(np.int32)
-    q = np.zeros((len(chosen), len(case.pvs)))
-    rows = chosen["row"].to_numpy()
-    worst = attack_decisions(plan, engine, data, rows, taps, caps, q)
-    worst["n_worst"] = np.maximum(worst["n_worst"], chosen["n_violations"].to_numpy())
-    _write_csv(worst.assign(seed=0)[["seed", "row", "n_worst", "failed"]], folder / "worst.csv")
+    _attack_one_seed(plan, engine, data, chosen, np.zeros((len(chosen), len(case.pvs))), folder)
     seconds = time.perf_counter() - start
     write_done(folder, seconds=seconds, seeds=1, ms_per_decision=None)
     return {"seconds": seconds}
+
+
+def _attack_one_seed(plan: PaperPlan, engine, data, chosen: pd.DataFrame, q, folder) -> None:
+    """``worst.csv`` of a one-seed method: its settings in force at the ``chosen`` rows
+    (columns ``row``, ``tap.<regulator>``, ``cap.<capacitor>``, ``n_violations``) and inverter
+    fractions ``q`` attacked, never below the row's own count."""
+    case = engine.case
+    taps = chosen[[f"tap.{g.name}" for g in case.regulators]].to_numpy(np.int32)
+    caps = chosen[[f"cap.{c.name}" for c in case.capacitors]].to_numpy(np.int32)
+    worst = attack_decisions(plan, engine, data, chosen["row"].to_numpy(), taps, caps, q)
+    worst["n_worst"] = np.maximum(worst["n_worst"], chosen["n_violations"].to_numpy())
+    _write_csv(worst.assign(seed=0)[["seed", "row", "n_worst", "failed"]], folder / "worst.csv")
 
 
 def run_micp_part(plan: PaperPlan, *, method: str, part: int) -> dict:
@@ -295,16 +297,12 @@ def finish_micp(plan: PaperPlan, *, method: str, parts: int) -> dict:
     if len(chosen) == 0:  # no common row: attack the MICP's own rows
         chosen = frame
     rows = chosen["row"].to_numpy()
-    taps = chosen[[f"tap.{g.name}" for g in case.regulators]].to_numpy(np.int32)
-    caps = chosen[[f"cap.{c.name}" for c in case.capacitors]].to_numpy(np.int32)
     kvar = chosen[[f"q_kvar.{p.name}" for p in case.pvs]].to_numpy(float)
     kva = np.asarray([p.kva_rated for p in case.pvs], float)
     pv = np.asarray(data.pv_kw, float)[rows]
     headroom = np.sqrt(np.maximum(kva**2 - pv**2, 0.0))
     q = np.divide(kvar, headroom, out=np.zeros_like(kvar), where=headroom > 0)
-    worst = attack_decisions(plan, engine, data, rows, taps, caps, q)
-    worst["n_worst"] = np.maximum(worst["n_worst"], chosen["n_violations"].to_numpy())
-    _write_csv(worst.assign(seed=0)[["seed", "row", "n_worst", "failed"]], folder / "worst.csv")
+    _attack_one_seed(plan, engine, data, chosen, q, folder)
     per_step = float(frame["seconds"].mean())
     parts_s = sum(json.loads(p.read_text())["seconds"] for p in folder.glob("part_*.json"))
     write_done(folder, seconds=parts_s + time.perf_counter() - start, seeds=1,
